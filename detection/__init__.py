@@ -1,0 +1,1 @@
+"""impactgym detection: placeholder package; its contents arrive with their issues."""

@@ -1,0 +1,143 @@
+"""Cartesian velocity control on top of joint impedance, with model-based compensation.
+
+The commanded tool twist is resolved to joint velocities by damped least squares (with a posture
+task in the null space), integrated into a joint reference, and tracked by a joint impedance
+``tau = K (q_ref - q) + D (dq_ref - dq) + C(q, dq) dq + g(q)``; Coriolis and gravity come from
+Pinocchio on the same URDF, like a torque-controlled cobot's own compensation. The reference may
+lead the measured configuration only by a bounded error, so a blocked arm pushes with a bounded
+force instead of winding up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from envs.dynamics import RobotDynamics
+
+__all__ = ["CartesianVelocityController", "ControllerSpec"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerSpec:
+    """Gains and limits.
+
+    Attributes:
+        stiffness_nm_per_rad: joint impedance stiffness, per joint.
+        damping_ratio: damping ratio of each joint's impedance against its own inertia.
+        effort_limits_nm: torque saturation, per joint.
+        max_error_nm: the reference leads ``q`` by at most ``max_error_nm / K`` per joint.
+        dls_damping: damping of the least-squares inverse, in m (or rad).
+        posture_gain_per_s: null-space pull towards the posture, 1/s.
+    """
+
+    stiffness_nm_per_rad: tuple[float, ...]
+    effort_limits_nm: tuple[float, ...]
+    damping_ratio: float = 0.8
+    max_error_nm: float = 15.0
+    dls_damping: float = 0.01
+    posture_gain_per_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if len(self.stiffness_nm_per_rad) != len(self.effort_limits_nm):
+            raise ValueError("stiffness_nm_per_rad and effort_limits_nm must have the same length")
+        if not 0.0 < self.damping_ratio <= 2.0:
+            raise ValueError(f"damping_ratio must be in (0, 2], got {self.damping_ratio!r}")
+
+
+class CartesianVelocityController:
+    """Joint torques that make the tool follow a commanded twist.
+
+    Args:
+        dynamics: the arm's Pinocchio model.
+        spec: gains and limits.
+        frame: the controlled frame (the sphere centre).
+        dt_s: control period, s.
+    """
+
+    def __init__(self, dynamics: RobotDynamics, spec: ControllerSpec, *, frame: str, dt_s: float) -> None:
+        self.dyn = dynamics
+        self.spec = spec
+        self.frame = frame
+        self.dt_s = dt_s
+        self.k = np.asarray(spec.stiffness_nm_per_rad, dtype=float)
+        self.effort = np.asarray(spec.effort_limits_nm, dtype=float)
+        self.max_error = spec.max_error_nm / self.k
+        self.d = np.zeros_like(self.k)
+        self.q_ref = np.zeros_like(self.k)
+        self.posture = np.zeros_like(self.k)
+
+    def reset(self, q: NDArray[np.float64]) -> None:
+        """Start from rest at ``q``; the posture is ``q``; the damping is designed on ``M(q)``.
+
+        The damping matrix is the "factorisation design" ``D = 2 z M^1/2 (M^-1/2 K M^-1/2)^1/2 M^1/2``,
+        which gives every coupled mode of the impedance the damping ratio ``z``; a diagonal design
+        on the diagonal of ``M`` would leave the light wrist under-damped and unstable at 1 kHz.
+
+        Raises:
+            ValueError: the impedance would be unstable at this control period.
+        """
+        self.q_ref = np.array(q, dtype=float)
+        self.posture = self.q_ref.copy()
+        w_m, v_m = np.linalg.eigh(self.dyn.mass_matrix(self.q_ref))
+        m_half = (v_m * np.sqrt(w_m)) @ v_m.T
+        m_half_inv = (v_m / np.sqrt(w_m)) @ v_m.T
+        w_a, v_a = np.linalg.eigh(m_half_inv @ np.diag(self.k) @ m_half_inv)
+        omega = np.sqrt(np.maximum(w_a, 0.0))
+        self.d = 2.0 * self.spec.damping_ratio * m_half @ ((v_a * omega) @ v_a.T) @ m_half
+        # Explicit impedance at period T: stable for w T < 2 and 2 z w T < 2; keep a margin.
+        worst = float(omega.max() * self.dt_s)
+        if worst > 0.5 or 2.0 * self.spec.damping_ratio * worst > 1.0:
+            raise ValueError(f"joint impedance too stiff for dt {self.dt_s} s: fastest mode has w*dt = {worst:.2f}")
+
+    def torque(
+        self,
+        q: NDArray[np.float64],
+        dq: NDArray[np.float64],
+        twist: NDArray[np.float64],
+        jacobian: NDArray[np.float64] | None = None,
+    ) -> NDArray[np.float64]:
+        """Joint torques (Nm) for a commanded tool twist ``[v (m/s), w (rad/s)]`` in the base frame.
+
+        ``jacobian`` is the controlled frame's 6 x n Jacobian at ``q`` if the caller has it already.
+        """
+        jac = self.dyn.jacobian(q, self.frame) if jacobian is None else jacobian
+        tau = np.empty_like(q)
+        _impedance(
+            jac,
+            twist,
+            q,
+            dq,
+            self.dyn.nonlinear_effects(q, dq),
+            self.posture,
+            self.q_ref,
+            self.k,
+            self.d,
+            self.max_error,
+            self.effort,
+            self.spec.dls_damping**2,
+            self.spec.posture_gain_per_s,
+            self.dt_s,
+            tau,
+        )
+        return tau
+
+
+@njit(cache=True)
+def _impedance(
+    jac, twist, q, dq, nle, posture, q_ref, k, d, max_error, effort, lam2, gain, dt, tau
+):  # pragma: no cover - compiled
+    """Damped least squares with a posture task, reference update (in place), impedance torques."""
+    dq_null = gain * (posture - q_ref)
+    a = jac @ jac.T + lam2 * np.eye(6)
+    y = np.linalg.solve(a, twist - jac @ dq_null)
+    dq_ref = dq_null + jac.T @ y
+    for i in range(q.size):
+        r = q_ref[i] + dq_ref[i] * dt
+        q_ref[i] = min(max(r, q[i] - max_error[i]), q[i] + max_error[i])
+    t = k * (q_ref - q) + d @ (dq_ref - dq) + nle
+    for i in range(q.size):
+        tau[i] = min(max(t[i], -effort[i]), effort[i])

@@ -1,0 +1,105 @@
+"""Vibration that the drives put into the structure while the arm moves.
+
+Each harmonic drive excites the structure at twice its wave-generator speed (the flexspline's
+two-lobe meshing) and each motor at its commutation frequency; both scale with joint speed. What
+the flange feels is modelled, per joint, as these two tones, with amplitudes proportional to the
+joint speed along a fixed direction drawn per episode, plus broadband roughness proportional to
+the summed joint speed. At rest the drives are silent. Amplitudes are [R] priors of the order seen
+in flange IMU logs of moving cobots (a few 0.1 m/s^2 at 1 rad/s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+__all__ = ["DriveVibration", "DriveVibrationSpec"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class DriveVibrationSpec:
+    """Drive-vibration parameters.
+
+    Attributes:
+        gear_ratio: harmonic-drive reduction.
+        motor_pole_pairs: pole pairs of the motors (commutation tone = pole pairs x motor speed).
+        mesh_mps2_per_radps: meshing-tone amplitude at the flange per rad/s of joint speed.
+        commutation_mps2_per_radps: commutation-tone amplitude per rad/s.
+        broadband_mps2_per_radps: RMS of the broadband part per rad/s of summed joint speed.
+    """
+
+    gear_ratio: float = 100.0
+    motor_pole_pairs: int = 4  # [R]
+    mesh_mps2_per_radps: float = 0.3  # [R]
+    commutation_mps2_per_radps: float = 0.1  # [R]
+    broadband_mps2_per_radps: float = 0.05  # [R]
+
+    def __post_init__(self) -> None:
+        if not self.gear_ratio > 0.0 or self.motor_pole_pairs < 1:
+            raise ValueError(
+                f"gear_ratio and motor_pole_pairs must be positive, got {self.gear_ratio}, {self.motor_pole_pairs}"
+            )
+
+
+class DriveVibration:
+    """Drive vibration felt at the flange: tones in the world frame and a white broadband part."""
+
+    def __init__(self, spec: DriveVibrationSpec, dof: int, *, bin_dt_s: float, block_bins: int) -> None:
+        self.spec = spec
+        self.dof = dof
+        self.bin_dt_s = bin_dt_s
+        self.block_dt_s = block_bins * bin_dt_s
+        self.directions = np.zeros((2 * dof, 3))
+        self.phase = np.zeros(2 * dof)
+        self.freq_per_radps = np.zeros(2 * dof)
+        self.amp_per_radps = np.zeros(2 * dof)
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Draw this episode's directions and phases."""
+        d = rng.standard_normal((2 * self.dof, 3))
+        self.directions = d / np.linalg.norm(d, axis=-1, keepdims=True)  # meshing tones, then commutation
+        self.phase = rng.uniform(0.0, 2.0 * math.pi, 2 * self.dof)
+        s = self.spec
+        self.freq_per_radps = np.repeat(
+            [2.0 * s.gear_ratio / (2.0 * math.pi), s.motor_pole_pairs * s.gear_ratio / (2.0 * math.pi)], self.dof
+        )
+        self.amp_per_radps = np.repeat([s.mesh_mps2_per_radps, s.commutation_mps2_per_radps], self.dof)
+
+    def tones(self, joint_speed_radps: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Tonal acceleration (3,) in the world frame at the end of a block of ``block_dt_s``.
+
+        The tones (tens of Hz at cobot joint speeds) are far below the 1 kHz block rate, so the
+        caller ramps them linearly across the bins from one block's end to the next.
+        """
+        out = np.empty(3)
+        _tones(
+            self.phase,
+            self.freq_per_radps,
+            self.amp_per_radps,
+            self.directions,
+            joint_speed_radps,
+            self.block_dt_s,
+            out,
+        )
+        return out
+
+    def broadband_rms(self, joint_speed_radps: NDArray[np.float64]) -> float:
+        """RMS (m/s^2, per axis, on the bin grid) of the white broadband part; isotropic, so frame-free."""
+        return self.spec.broadband_mps2_per_radps * sum(abs(x) for x in joint_speed_radps.tolist())
+
+
+@njit(cache=True)
+def _tones(phase, freq_per_radps, amp_per_radps, directions, speed, dt, out):  # pragma: no cover - compiled
+    """Advance each tone's phase over ``dt`` (in place) and sum the tones along their directions."""
+    out[:] = 0.0
+    dof = speed.size
+    for i in range(phase.size):
+        w = abs(speed[i % dof])
+        phase[i] = (phase[i] + 2.0 * math.pi * dt * freq_per_radps[i] * w) % (2.0 * math.pi)
+        amp = amp_per_radps[i] * w * math.sin(phase[i])
+        for c in range(3):
+            out[c] += amp * directions[i, c]

@@ -1,0 +1,499 @@
+"""The fast impact subsystem: the tool-target contact resolved far above the 1 kHz world rate.
+
+Everything here lives on one axis, the approach axis ``s`` (into the target is positive). The
+chain, from the robot side:
+
+``arm (m_arm) --mount spring/damper-- tool (m_tool) --contact law-- face (m_face)
+--link spring/damper-- body (m_body) --support spring/damper-- ground``
+
+* ``m_arm + m_tool`` is the robot's reflected mass along the axis. PyBullet integrates the arm at
+  1 kHz; here the arm is a point mass driven by the robot's own free acceleration ``a_free`` (drive,
+  gravity, Coriolis projected on the axis), so that a contact of a fraction of a millisecond is
+  resolved at microseconds and only its impulse is handed back to PyBullet.
+* The tool (sphere, IMU and mount) hangs on the flange by a stiff mount mode. A sub-millisecond
+  metal contact is over before the mount has moved, so only the tool's mass takes part; a 0.2 s
+  foam contact carries the whole reflected mass (PHYSICS.md 2, "effectively coupled mass").
+* The target is a fixed plate (no states), or a PRMS-like surrogate: a pad on a light face plate, a
+  spring to the ISO body mass, a soft support to ground.
+
+The contact law is Hunt-Crossley (``envs.contact``). The integration (compiled with numba) is symplectic Euler with a
+sub-step chosen from the current contact's time scale (about 150 sub-steps per contact) and from
+the chain's linear modes. Output comes in bins of ``bin_dt_s`` (25 us, 40 kHz): mean contact force
+and mean tool acceleration per bin, which is what the IMU model and the impulse hand-back need.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from envs.contact import HuntCrossley, power_law_contact_time
+
+__all__ = [
+    "ImpactResult",
+    "ImpactStep",
+    "ImpactSubsystem",
+    "TargetDynamics",
+    "ToolMount",
+    "simulate_impact",
+]
+
+_INF = math.inf
+# Approach speeds below this set the Hunt-Crossley damping as if at this speed: a resting re-contact
+# would otherwise get an unbounded alpha = c / v_in.
+_MIN_DAMPING_SPEED = 0.01  # m/s
+# Contacts that start closing slower than this are not impacts: no fine sub-stepping for them.
+_SLOW_CONTACT_MPS = 0.005
+
+
+@dataclass(frozen=True, kw_only=True)
+class ToolMount:
+    """The tool's local mass and the mount mode that couples it to the flange.
+
+    Attributes:
+        tool_mass_kg: sphere, IMU housing and mount, the mass that takes part in very short contacts.
+        mount_freq_hz: natural frequency of the tool on the flange against the arm's mass; ``None``
+            makes the tool rigid with the arm (a single point mass).
+        mount_damping_ratio: damping ratio of that mode.
+    """
+
+    tool_mass_kg: float
+    mount_freq_hz: float | None = 500.0  # flange/tool local mode, "several 100 Hz" (PHYSICS.md 3) [R]
+    mount_damping_ratio: float = 0.04  # [R]
+
+    def __post_init__(self) -> None:
+        if not self.tool_mass_kg > 0.0:
+            raise ValueError(f"tool_mass_kg must be positive, got {self.tool_mass_kg!r}")
+        if self.mount_freq_hz is not None and not self.mount_freq_hz > 0.0:
+            raise ValueError(f"mount_freq_hz must be positive or None, got {self.mount_freq_hz!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TargetDynamics:
+    """Target chain behind the contact surface; ``face_mass_kg = inf`` is a fixed plate.
+
+    Attributes:
+        face_mass_kg: mass of the contacted face (inf: rigidly fixed).
+        link_stiffness_n_per_m: spring from face to body (or to ground if ``body_mass_kg`` is inf).
+        link_damping_ns_per_m: damper in parallel with that spring.
+        body_mass_kg: mass behind the spring (inf: ground).
+        support_stiffness_n_per_m: spring from body to ground.
+        support_damping_ns_per_m: damper from body to ground.
+    """
+
+    face_mass_kg: float = _INF
+    link_stiffness_n_per_m: float = 0.0
+    link_damping_ns_per_m: float = 0.0
+    body_mass_kg: float = _INF
+    support_stiffness_n_per_m: float = 0.0
+    support_damping_ns_per_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.face_mass_kg > 0.0 or not self.body_mass_kg > 0.0:
+            raise ValueError(f"masses must be positive, got {self.face_mass_kg!r}, {self.body_mass_kg!r}")
+        if math.isfinite(self.face_mass_kg) and not self.link_stiffness_n_per_m > 0.0:
+            raise ValueError("a movable face needs a positive link_stiffness_n_per_m")
+
+    @classmethod
+    def surrogate(
+        cls,
+        *,
+        stiffness_n_per_m: float,
+        mass_kg: float,
+        face_mass_kg: float,
+        spring_damping_ratio: float,
+        support_freq_hz: float,
+        support_damping_ratio: float,
+    ) -> TargetDynamics:
+        """A PRMS-like body surrogate: face plate, ISO spring, ISO effective mass, soft support."""
+        mu = 1.0 / (1.0 / face_mass_kg + 1.0 / mass_kg)
+        w_s = 2.0 * math.pi * support_freq_hz
+        return cls(
+            face_mass_kg=face_mass_kg,
+            link_stiffness_n_per_m=stiffness_n_per_m,
+            link_damping_ns_per_m=2.0 * spring_damping_ratio * math.sqrt(stiffness_n_per_m * mu),
+            body_mass_kg=mass_kg,
+            support_stiffness_n_per_m=mass_kg * w_s**2,
+            support_damping_ns_per_m=2.0 * support_damping_ratio * mass_kg * w_s,
+        )
+
+    @property
+    def is_fixed(self) -> bool:
+        """True for a rigidly fixed plate."""
+        return math.isinf(self.face_mass_kg)
+
+    def fastest_period_s(self) -> float:
+        """Shortest natural period of the target chain alone (inf for a fixed plate)."""
+        if self.is_fixed:
+            return _INF
+        k = self.link_stiffness_n_per_m
+        return 2.0 * math.pi * math.sqrt(self.face_mass_kg / k)
+
+
+@dataclass
+class ImpactStep:
+    """Output of one world step of the impact subsystem.
+
+    Attributes:
+        force_n: mean normal contact force on the tool in each bin, N (>= 0).
+        tool_acc_mps2: mean tool acceleration along the approach axis in each bin, m/s^2.
+        impulse_ns: contact impulse on the tool over the step, N s (pushes the tool back).
+        in_contact: whether the tool touches the target at the end of the step.
+        indentation_m: indentation at the end of the step (negative: gap).
+    """
+
+    force_n: NDArray[np.float64]
+    tool_acc_mps2: NDArray[np.float64]
+    impulse_ns: float
+    in_contact: bool
+    indentation_m: float
+
+
+@dataclass
+class _State:
+    s_arm: float = 0.0
+    v_arm: float = 0.0
+    u: float = 0.0  # tool deflection relative to the arm
+    du: float = 0.0
+    w_face: float = 0.0
+    v_face: float = 0.0
+    w_body: float = 0.0
+    v_body: float = 0.0
+    in_contact: bool = False
+    alpha: float = 0.0
+    offset: float = 0.0  # subsystem arm position minus the world's, decayed out of contact
+    contact_age_s: float = 0.0  # time since the current contact began
+    impact_time_s: float = 0.0  # contact time expected for the current contact's impact
+
+
+class ImpactSubsystem:
+    """Sub-stepped 1-D contact between the robot's tool and a target.
+
+    Args:
+        contact: contact law between tool and face.
+        target: the target chain.
+        mount: the tool and its mount mode.
+        bin_dt_s: output bin width, s (25 us gives 40 kHz, 4 x the 10 kHz IMU rate).
+        substeps_per_contact: sub-steps per expected contact duration.
+    """
+
+    def __init__(
+        self,
+        *,
+        contact: HuntCrossley,
+        target: TargetDynamics,
+        mount: ToolMount,
+        bin_dt_s: float = 25e-6,
+        substeps_per_contact: int = 150,
+    ) -> None:
+        if not bin_dt_s > 0.0:
+            raise ValueError(f"bin_dt_s must be positive, got {bin_dt_s!r}")
+        self.contact = contact
+        self.target = target
+        self.mount = mount
+        self.bin_dt_s = bin_dt_s
+        self.substeps_per_contact = substeps_per_contact
+        self._c = contact.damping_c
+        self._offset_tau_s = 0.02
+        self._track_tau_s = 0.01
+        self.state = _State()
+
+    def reset(self, *, s_arm_m: float = -1.0, v_arm_mps: float = 0.0) -> None:
+        """Zero every internal state; the arm starts at ``s_arm_m`` (negative: away from the target)."""
+        self.state = _State(s_arm=s_arm_m, v_arm=v_arm_mps)
+
+    # ------------------------------------------------------------------ helpers
+    def _mount_constants(self, reflected_mass_kg: float) -> tuple[float, float, float, float]:
+        """Tool mass, arm mass, mount stiffness and damping for the current reflected mass."""
+        m_t = self.mount.tool_mass_kg
+        if self.mount.mount_freq_hz is None:
+            return reflected_mass_kg, _INF, 0.0, 0.0
+        m_a = max(reflected_mass_kg - m_t, 0.1 * m_t)
+        mu = m_t * m_a / (m_t + m_a)
+        w = 2.0 * math.pi * self.mount.mount_freq_hz
+        k_w = mu * w * w
+        return m_t, m_a, k_w, 2.0 * self.mount.mount_damping_ratio * math.sqrt(k_w * mu)
+
+    def quiescent(self) -> bool:
+        """Whether the tool's mount mode and the target are at rest (nothing to integrate)."""
+        st = self.state
+        return (
+            abs(st.u) < 1e-10
+            and abs(st.du) < 1e-7
+            and abs(st.w_face) < 1e-9
+            and abs(st.v_face) < 1e-7
+            and abs(st.w_body) < 1e-9
+            and abs(st.v_body) < 1e-7
+        )
+
+    # ------------------------------------------------------------------ main step
+    def step(
+        self,
+        *,
+        n_bins: int,
+        s_arm_m: float,
+        v_arm_mps: float,
+        reflected_mass_kg: float,
+        free_acc_mps2: float,
+    ) -> ImpactStep:
+        """Advance ``n_bins`` bins.
+
+        Args:
+            n_bins: number of output bins (the world step is ``n_bins * bin_dt_s``).
+            s_arm_m: the world's arm position on the approach axis (0: tool touches the undeformed
+                surface), m. Used while out of contact; in contact the subsystem keeps its own.
+            v_arm_mps: the world's arm velocity on the axis, m/s.
+            reflected_mass_kg: the robot's reflected mass along the axis at the tool, kg.
+            free_acc_mps2: the robot's acceleration along the axis without contact, m/s^2.
+        """
+        st = self.state
+        dt_step = n_bins * self.bin_dt_s
+        if not st.in_contact:
+            # Follow the world; a leftover offset from the last contact decays instead of jumping.
+            st.offset *= math.exp(-dt_step / self._offset_tau_s)
+            st.s_arm = s_arm_m + st.offset
+            st.v_arm = v_arm_mps
+        else:
+            # In contact the subsystem keeps its own arm state (a sub-millisecond impact is resolved
+            # here, not in the 1 ms world) but is pulled towards the world over ``_track_tau_s``, so a
+            # contact that lasts seconds follows the world's arm instead of drifting from it.
+            gain = 1.0 - math.exp(-dt_step / self._track_tau_s)
+            st.s_arm += gain * (s_arm_m - st.s_arm)
+            st.v_arm += gain * (v_arm_mps - st.v_arm)
+        m_t, m_a, k_w, c_w = self._mount_constants(reflected_mass_kg)
+        tgt = self.target
+        rigid_tool = math.isinf(m_a)
+
+        gap = st.w_face - (st.s_arm + st.u)
+        closing = max(st.v_arm + st.du - st.v_face, 0.0)
+        # Twice the distance the gap can close in this step, plus 10 um: an onset is never skipped.
+        reach = 2.0 * closing * dt_step + abs(free_acc_mps2) * dt_step**2 + 1e-5
+        force = np.zeros(n_bins)
+        acc = np.zeros(n_bins)
+        if not st.in_contact and gap > reach and self.quiescent():
+            st.s_arm += st.v_arm * dt_step + 0.5 * free_acc_mps2 * dt_step**2
+            st.v_arm += free_acc_mps2 * dt_step
+            acc[:] = free_acc_mps2
+            return ImpactStep(force_n=force, tool_acc_mps2=acc, impulse_ns=0.0, in_contact=False, indentation_m=-gap)
+
+        # Sub-step size: resolve the contact (if one can happen) and every linear mode.
+        periods = [tgt.fastest_period_s()]
+        if not rigid_tool:
+            periods.append(2.0 * math.pi * math.sqrt(m_t * m_a / ((m_t + m_a) * k_w)))
+        dt_sub = min(periods) / 60.0
+        law = self.contact
+        m_c = m_t if tgt.is_fixed else 1.0 / (1.0 / m_t + 1.0 / tgt.face_mass_kg)
+        onset_possible = not st.in_contact and gap <= reach
+        if (onset_possible and closing > _SLOW_CONTACT_MPS) or (
+            st.in_contact and st.contact_age_s < 2.0 * st.impact_time_s
+        ):
+            # An impact: ~150 sub-steps over the contact time expected at this closing speed.
+            t_c = power_law_contact_time(m_c, law.stiffness, law.exponent, max(closing, _SLOW_CONTACT_MPS))
+            if onset_possible:
+                st.impact_time_s = t_c
+            dt_sub = min(dt_sub, t_c / self.substeps_per_contact)
+        elif (st.in_contact or onset_possible) and not tgt.is_fixed:
+            # Sustained or creeping contact: the tool side is implicit in the contact (see the loop);
+            # the light face of a surrogate is explicit, so resolve its mode on the pad.
+            delta = max(-gap, 0.0) * 1.5 + 1e-7
+            k_lin = law.exponent * law.stiffness * delta ** (law.exponent - 1.0)
+            dt_sub = min(dt_sub, 2.0 * math.pi * math.sqrt(tgt.face_mass_kg / k_lin) / 20.0)
+        n_sub = max(1, math.ceil(self.bin_dt_s / dt_sub))
+        h = self.bin_dt_s / n_sub
+
+        x = np.array(
+            [
+                st.s_arm,
+                st.v_arm,
+                st.u,
+                st.du,
+                st.w_face,
+                st.v_face,
+                st.w_body,
+                st.v_body,
+                1.0 if st.in_contact else 0.0,
+                st.alpha,
+            ]
+        )
+        params = np.array(
+            [
+                self.contact.stiffness,
+                self.contact.exponent,
+                self._c,
+                m_t,
+                m_a,
+                k_w,
+                c_w,
+                tgt.face_mass_kg,
+                tgt.link_stiffness_n_per_m,
+                tgt.link_damping_ns_per_m,
+                tgt.body_mass_kg,
+                tgt.support_stiffness_n_per_m,
+                tgt.support_damping_ns_per_m,
+                free_acc_mps2,
+            ]
+        )
+        impulse = _integrate(x, params, n_sub, h, self.bin_dt_s, force, acc)
+        st.s_arm, st.v_arm, st.u, st.du, st.w_face, st.v_face, st.w_body, st.v_body = x[:8].tolist()
+        in_c, alpha = bool(x[8] > 0.5), float(x[9])
+        s_a, u, w_f = st.s_arm, st.u, st.w_face
+        st.contact_age_s = st.contact_age_s + dt_step if in_c and st.in_contact else 0.0
+        st.in_contact, st.alpha = in_c, alpha
+        # Remember how far the subsystem's arm has drifted from the world's during the contact.
+        world_s_end = s_arm_m + v_arm_mps * dt_step
+        st.offset = st.s_arm - world_s_end if in_c or impulse > 0.0 else st.offset
+        return ImpactStep(
+            force_n=force, tool_acc_mps2=acc, impulse_ns=impulse, in_contact=in_c, indentation_m=s_a + u - w_f
+        )
+
+
+@dataclass(frozen=True)
+class ImpactResult:
+    """One free impact, from :func:`simulate_impact`.
+
+    Attributes:
+        peak_force_n: highest bin-mean contact force, N.
+        contact_duration_s: time with non-zero contact force, s.
+        rebound_speed_mps: speed of the tool leaving the target, m/s (>= 0 away from it).
+        force_n: contact force per bin, N.
+        bin_dt_s: bin width, s.
+    """
+
+    peak_force_n: float
+    contact_duration_s: float
+    rebound_speed_mps: float
+    force_n: NDArray[np.float64]
+    bin_dt_s: float
+
+
+def simulate_impact(
+    *,
+    contact: HuntCrossley,
+    target: TargetDynamics,
+    mass_kg: float,
+    speed_mps: float,
+    mount: ToolMount | None = None,
+    bin_dt_s: float = 5e-6,
+    max_time_s: float = 1.0,
+) -> ImpactResult:
+    """A free mass (no drive, no gravity) hitting the target at ``speed_mps``; for closed-form checks.
+
+    With ``mount=None`` the impactor is one rigid mass ``mass_kg``; otherwise ``mass_kg`` is the
+    reflected mass and ``mount`` its tool.
+    """
+    if not speed_mps > 0.0:
+        raise ValueError(f"speed_mps must be positive, got {speed_mps!r}")
+    mount = mount or ToolMount(tool_mass_kg=mass_kg, mount_freq_hz=None)
+    sub = ImpactSubsystem(contact=contact, target=target, mount=mount, bin_dt_s=bin_dt_s)
+    sub.reset(s_arm_m=-1e-7, v_arm_mps=speed_mps)
+    sub.state.in_contact = False
+    chunk = 200
+    forces: list[NDArray[np.float64]] = []
+    started = False
+    t = 0.0
+    st = sub.state
+    while t < max_time_s:
+        # Keep the subsystem on its own trajectory: in free flight the "world" is the subsystem.
+        out = sub.step(n_bins=chunk, s_arm_m=st.s_arm, v_arm_mps=st.v_arm, reflected_mass_kg=mass_kg, free_acc_mps2=0.0)
+        st.offset = 0.0
+        forces.append(out.force_n)
+        t += chunk * bin_dt_s
+        started = started or out.impulse_ns > 0.0
+        if started and not out.in_contact and out.force_n[-1] == 0.0:
+            break
+    force = np.concatenate(forces)
+    touching = np.flatnonzero(force > 0.0)
+    duration = (touching[-1] - touching[0] + 1) * bin_dt_s if touching.size else 0.0
+    rebound = -(st.v_arm + st.du)
+    return ImpactResult(
+        peak_force_n=float(force.max()),
+        contact_duration_s=float(duration),
+        rebound_speed_mps=float(rebound),
+        force_n=force,
+        bin_dt_s=bin_dt_s,
+    )
+
+
+@njit(cache=True)
+def _integrate(
+    x: NDArray[np.float64],
+    p: NDArray[np.float64],
+    n_sub: int,
+    h: float,
+    bin_dt: float,
+    force: NDArray[np.float64],
+    acc: NDArray[np.float64],
+) -> float:  # pragma: no cover - compiled
+    """The sub-stepped chain over ``force.size`` bins (symplectic Euler; see the module docstring).
+
+    ``x`` = [s_arm, v_arm, u, du, w_face, v_face, w_body, v_body, in_contact, alpha] is updated in
+    place; ``p`` = [k, n, c, m_tool, m_arm, k_mount, c_mount, m_face, k_link, c_link, m_body,
+    k_support, c_support, a_free]; an infinite mass is a rigid tool / fixed face / grounded body.
+    Writes the mean force and mean tool acceleration per bin and returns the impulse, N s.
+    """
+    k, n_exp, c_hc, m_t, m_a, k_w, c_w = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+    m_f, k_l, c_l, m_b, k_s, c_s, a0 = p[7], p[8], p[9], p[10], p[11], p[12], p[13]
+    rigid_tool = math.isinf(m_a)
+    fixed = math.isinf(m_f)
+    body_ground = math.isinf(m_b)
+    s_a, v_a, u, du, w_f, v_f, w_b, v_b = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    in_c = x[8] > 0.5
+    alpha = x[9]
+    impulse = 0.0
+    for i in range(force.size):
+        v_tool_start = v_a + du
+        f_bin = 0.0
+        for _ in range(n_sub):
+            delta = s_a + u - w_f
+            f = 0.0
+            implicit = 1.0
+            if delta > 0.0:
+                d_delta = v_a + du - v_f
+                if not in_c:
+                    in_c = True
+                    alpha = c_hc / max(d_delta, _MIN_DAMPING_SPEED)
+                spring = k * delta**n_exp
+                f = spring * (1.0 + alpha * d_delta)
+                if f > 0.0:
+                    # Linearly implicit in the contact: the tool's velocity change sees the force's
+                    # growth over the sub-step, so a stiff resting contact is stable at any h.
+                    k_lin = n_exp * spring / delta
+                    implicit = 1.0 / (1.0 + h * (k_lin * (1.0 + alpha * d_delta) * h + alpha * spring) / m_t)
+                else:
+                    f = 0.0
+            else:
+                in_c = False
+            if rigid_tool:
+                a_a = (a0 - f / m_t) * implicit
+                v_a += a_a * h
+                s_a += v_a * h
+            else:
+                f_w = k_w * u + c_w * du
+                a_a = a0 + f_w / m_a
+                a_t = a_a + (a0 - (f + f_w) / m_t - a_a) * implicit
+                v_a += a_a * h
+                du += (a_t - a_a) * h
+                s_a += v_a * h
+                u += du * h
+            if not fixed:
+                if body_ground:
+                    f_l = k_l * w_f + c_l * v_f
+                else:
+                    f_l = k_l * (w_f - w_b) + c_l * (v_f - v_b)
+                    v_b += (f_l - k_s * w_b - c_s * v_b) / m_b * h
+                    w_b += v_b * h
+                v_f += (f - f_l) / m_f * h
+                w_f += v_f * h
+            f_bin += f
+        f_mean = f_bin / n_sub
+        force[i] = f_mean
+        impulse += f_mean * bin_dt
+        acc[i] = (v_a + du - v_tool_start) / bin_dt
+    x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7] = s_a, v_a, u, du, w_f, v_f, w_b, v_b
+    x[8] = 1.0 if in_c else 0.0
+    x[9] = alpha
+    return impulse

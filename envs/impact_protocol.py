@@ -1,0 +1,280 @@
+"""``ImpactGym/ImpactProtocol-v0``: the IMU paper's impact experiment as a Gymnasium environment.
+
+The arm starts at rest at a static pose, and the action (a Cartesian velocity of the sphere
+centre) drives it; :class:`envs.protocol.ProtocolController` replays the paper's protocol (static
+pose, accelerate, straight line into the surface, collide, return). Each episode draws a specimen
+of the material, the sensors' biases and the structural spread from the env's RNG.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numba import njit
+from numpy.typing import NDArray
+
+from envs.materials import MATERIALS, sample_specimen
+from envs.robots import check_robot
+from envs.scenario import ImpactScenario, ProtocolPlan
+from envs.sensors import G0, ImuSpec, JointSensorSpec
+from envs.world import EE_SPEED_RANGE_MPS, WORLD_DT_S, ImpactWorld
+
+__all__ = ["ImpactProtocolEnv"]
+
+MAX_LINEAR_SPEED_MPS = 0.5  # action 1.0 on a linear axis
+MAX_ANGULAR_SPEED_RADPS = 1.0  # action 1.0 on an angular axis
+MIN_EPISODE_S = 3.0  # IMU paper Sec. III-B: each experiment lasts about 3 s
+_SCENARIO_OPTIONS = ("robot", "material", "location", "direction_deg", "speed_mps", "azimuth_deg", "location_offset_m")
+
+
+class ImpactProtocolEnv(gym.Env):
+    """A robot arm hits a material or a body surrogate and feels it.
+
+    Args:
+        robot: "panda" or "iiwa".
+        material: "none", or foam, cardboard, wood, metal, plastic, hand, lower_arm, upper_arm.
+        location: "C2" or "C3".
+        direction_deg: angle between path and surface, 30-90 deg.
+        speed_mps: path speed, 0.05-0.45 m/s.
+        control_dt_s: control period, a whole number of milliseconds (default 1 ms).
+        azimuth_deg: heading of the path in the base x-y plane (0: +x).
+        location_offset_m: shift of the impact point, m.
+        specimen_spread: draw a specimen per episode (False: the nominal material every time).
+        episode_s: episode length; None: at least 3 s and long enough for the protocol.
+        render_mode: None, "human" or "rgb_array".
+
+    Observation (float32, SI units): ``imu_acc`` (K, 3) specific force in the sensor frame,
+    ``imu_gyro`` (K, 3), ``joint_pos``, ``joint_vel``, ``joint_torque`` (link side), ``ee_pos`` and
+    ``ee_vel`` (sphere centre, base frame); K = IMU samples per control step.
+
+    Info: ``time_s``, ``material``, ``contact_force_n`` (K), ``in_contact``, ``onset_time_s``,
+    ``peak_force_n``, and for body surrogates ``iso_limit_n``.
+
+    Reward: minus the step's peak contact force in kN (the protocol is for data, not for a task).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        robot: str = "panda",
+        material: str = "foam",
+        location: str = "C2",
+        direction_deg: float = 90.0,
+        speed_mps: float = 0.25,
+        control_dt_s: float = 0.001,
+        azimuth_deg: float = 0.0,
+        location_offset_m: tuple[float, float, float] | list[float] = (0.0, 0.0, 0.0),
+        specimen_spread: bool = True,
+        episode_s: float | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        self.scenario = ImpactScenario(
+            robot=robot,
+            material=material,
+            location=location,
+            direction_deg=direction_deg,
+            speed_mps=speed_mps,
+            azimuth_deg=azimuth_deg,
+            location_offset_m=tuple(location_offset_m),
+        )
+        steps = _check_control_dt(control_dt_s)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"unknown render_mode {render_mode!r}; allowed: None, {', '.join(self.metadata['render_modes'])}"
+            )
+        if episode_s is not None and not (isinstance(episode_s, int | float) and 0.0 < episode_s <= 60.0):
+            raise ValueError(f"episode_s must be None or in (0, 60] s, got {episode_s!r}")
+        self.control_dt_s = steps * WORLD_DT_S
+        self.specimen_spread = bool(specimen_spread)
+        self.episode_s = episode_s
+        self.render_mode = render_mode
+        self.imu_spec = ImuSpec()
+        self.joint_sensor_spec = joints = JointSensorSpec()
+        self._world: ImpactWorld | None = None
+        self._world_robot: str | None = None
+        self.plan: ProtocolPlan | None = None
+        self.specimen = None
+        self.episode_scenario = self.scenario
+        k = round(self.imu_spec.sample_rate_hz * self.control_dt_s)
+        dof = check_robot(robot).dof
+        acc_hi = self.imu_spec.accel_range_g * G0
+        gyro_hi = math.radians(self.imu_spec.gyro_range_dps)
+        box = lambda lo, hi, shape: spaces.Box(np.float32(lo), np.float32(hi), shape=shape, dtype=np.float32)
+        self.observation_space = spaces.Dict(
+            {
+                "imu_acc": box(-acc_hi, acc_hi, (k, 3)),
+                "imu_gyro": box(-gyro_hi, gyro_hi, (k, 3)),
+                "joint_pos": box(-2 * math.pi, 2 * math.pi, (dof,)),
+                "joint_vel": box(-joints.velocity_range_radps, joints.velocity_range_radps, (dof,)),
+                "joint_torque": box(-joints.torque_range_nm, joints.torque_range_nm, (dof,)),
+                "ee_pos": box(-2.0, 2.0, (3,)),
+                "ee_vel": box(-EE_SPEED_RANGE_MPS, EE_SPEED_RANGE_MPS, (3,)),
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+        self._twist_scale = np.array([MAX_LINEAR_SPEED_MPS] * 3 + [MAX_ANGULAR_SPEED_RADPS] * 3)
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode; ``options`` may override any scenario setting for this episode only.
+
+        Raises:
+            ValueError: an unknown option or a bad value (the message names the allowed ones).
+        """
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if "control_dt_s" in options:
+            raise ValueError(
+                "control_dt_s cannot change per episode: it sets the observation shape "
+                f"(got {options['control_dt_s']!r}); make a new env instead"
+            )
+        unknown = sorted(set(options) - set(_SCENARIO_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown reset options {unknown}; allowed: {', '.join(_SCENARIO_OPTIONS)}")
+        if "location_offset_m" in options:
+            options["location_offset_m"] = tuple(options["location_offset_m"])
+        scenario = self.scenario.replace(**options)
+        robot = check_robot(scenario.robot)
+        if robot.dof != self.observation_space["joint_pos"].shape[0]:
+            raise ValueError(
+                f"robot {scenario.robot!r} has {robot.dof} joints; this env was made for "
+                f"{self.observation_space['joint_pos'].shape[0]}"
+            )
+        episode_seed = int(self.np_random.integers(2**31))
+        self.episode_scenario = scenario.replace(seed=episode_seed)
+        if self._world is None or self._world_robot != scenario.robot:
+            if self._world is not None:
+                self._world.close()
+            self._world = ImpactWorld(
+                robot,
+                control_dt_s=self.control_dt_s,
+                render_mode=self.render_mode,
+                imu=self.imu_spec,
+                joint_sensors=self.joint_sensor_spec,
+            )
+            self._world_robot = scenario.robot
+        world = self._world
+        self.plan = ProtocolPlan.for_scenario(
+            scenario,
+            location_m=np.array(robot.locations_m[scenario.location]),
+            sphere_radius_m=robot.tool.sphere_radius_m,
+        )
+        if scenario.material == "none":
+            self.specimen = None
+        else:
+            self.specimen = sample_specimen(
+                MATERIALS[scenario.material], self.np_random if self.specimen_spread else None
+            )
+        world.set_target(self.specimen, self.plan)
+        q0 = world.start_configuration(self.plan.start_m)
+        self._duration_s = self.episode_s or max(MIN_EPISODE_S, self.plan.duration_s + 0.3)
+        self._onset = math.nan
+        self._peak = 0.0
+        reading = world.reset(q0, self.np_random)
+        return self._obs(reading), self._info(reading)
+
+    def step(self, action: NDArray[np.float32]):
+        """Apply a Cartesian velocity command for one control step.
+
+        Raises:
+            ValueError: the action has the wrong shape or is not finite.
+            RuntimeError: ``step`` before ``reset``.
+        """
+        world = self._world
+        if world is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (6,):
+            raise ValueError(f"action must have shape (6,), got {a.shape}")
+        twist = _twist(a, self._twist_scale)
+        if twist is None:
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        reading = world.step(twist, self.np_random)
+        step_peak = 0.0
+        if not math.isnan(reading.first_contact_s) or reading.in_contact or self._peak > 0.0:
+            if math.isnan(self._onset) and not math.isnan(reading.first_contact_s):
+                self._onset = reading.first_contact_s
+            step_peak = float(reading.contact_force_n.max()) if reading.contact_force_n.size else 0.0
+            self._peak = max(self._peak, step_peak)
+        truncated = world.time_s >= self._duration_s - 1e-9
+        return self._obs(reading), -1e-3 * step_peak, False, truncated, self._info(reading)
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """An RGB frame for ``render_mode="rgb_array"``; the GUI shows itself for "human"."""
+        if self.render_mode == "rgb_array" and self._world is not None:
+            return self._world.render()
+        return None
+
+    def close(self) -> None:
+        """Release PyBullet; safe to call twice."""
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+            self._world_robot = None
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def world(self) -> ImpactWorld:
+        """The simulated world (for scripts and the protocol controller)."""
+        if self._world is None:
+            raise RuntimeError("call reset() first")
+        return self._world
+
+    @property
+    def duration_s(self) -> float:
+        """This episode's length, s."""
+        return self._duration_s
+
+    def _obs(self, r) -> dict[str, NDArray[np.float32]]:
+        # The world's readings are float32 and within their sensors' ranges already.
+        return {
+            "imu_acc": r.imu_acc,
+            "imu_gyro": r.imu_gyro,
+            "joint_pos": r.joint_pos,
+            "joint_vel": r.joint_vel,
+            "joint_torque": r.joint_torque,
+            "ee_pos": r.ee_pos,
+            "ee_vel": r.ee_vel,
+        }
+
+    def _info(self, r) -> dict[str, Any]:
+        info = {
+            "time_s": float(self._world.time_s),
+            "material": self.episode_scenario.material,
+            "contact_force_n": r.contact_force_n.astype(np.float32),
+            "in_contact": bool(r.in_contact),
+            "onset_time_s": float(self._onset),
+            "peak_force_n": float(self._peak),
+        }
+        if self.specimen is not None and self.specimen.material.body is not None:
+            info["iso_limit_n"] = float(self.specimen.material.body.transient_limit_n)
+        return info
+
+
+def _check_control_dt(control_dt_s: Any) -> int:
+    """World steps per control step; a ValueError names the allowed values."""
+    try:
+        dt = float(control_dt_s)
+    except (TypeError, ValueError):
+        dt = math.nan
+    steps = round(dt / WORLD_DT_S) if math.isfinite(dt) else 0
+    if not (1 <= steps <= 100 and abs(steps * WORLD_DT_S - dt) < 1e-9):
+        raise ValueError(f"control_dt_s must be a whole number of milliseconds in [0.001, 0.1] s, got {control_dt_s!r}")
+    return steps
+
+
+@njit(cache=True)
+def _twist(action, scale):  # pragma: no cover - compiled
+    """The clipped, scaled command, or None when the action is not finite."""
+    out = np.empty(6)
+    for i in range(6):
+        x = action[i]
+        if not np.isfinite(x):
+            return None
+        out[i] = min(max(x, -1.0), 1.0) * scale[i]
+    return out

@@ -1,0 +1,162 @@
+"""Compiled forward kinematics of the serial arm, for the 1 kHz hot path.
+
+Pinocchio is the dynamics of record (mass matrix, gravity and Coriolis, inverse kinematics); this
+module computes only the frame placements and Jacobians the controller and the IMU need every
+millisecond, in one compiled call instead of a dozen binding calls. It reads the same URDF text,
+and the tests hold it against Pinocchio.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+__all__ = ["SerialChain"]
+
+
+def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
+    """URDF fixed-axis roll-pitch-yaw: ``Rz(yaw) Ry(pitch) Rx(roll)``."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def _origin(joint: ET.Element) -> NDArray[np.float64]:
+    el = joint.find("origin")
+    xyz = [float(v) for v in (el.get("xyz", "0 0 0") if el is not None else "0 0 0").split()]
+    rpy = [float(v) for v in (el.get("rpy", "0 0 0") if el is not None else "0 0 0").split()]
+    t = np.eye(4)
+    t[:3, :3] = _rpy_matrix(tuple(rpy))
+    t[:3, 3] = xyz
+    return t
+
+
+class SerialChain:
+    """Forward kinematics of the actuated chain and of frames fixed beyond its last joint.
+
+    Args:
+        urdf_text: the URDF.
+        joint_names: the actuated revolute joints, base to tip.
+        frames: link names fixed (through fixed joints) to the last joint's child.
+
+    Raises:
+        ValueError: the joints do not form one chain, or a frame is not beyond its tip.
+    """
+
+    def __init__(self, urdf_text: str, joint_names: tuple[str, ...], frames: tuple[str, ...]) -> None:
+        root = ET.fromstring(urdf_text)
+        by_child = {j.find("child").get("link"): j for j in root.findall("joint")}
+        by_name = {j.get("name"): j for j in root.findall("joint")}
+        missing = [name for name in joint_names if name not in by_name]
+        if missing:
+            raise ValueError(f"joints {missing} not in the URDF")
+        n = len(joint_names)
+        self.pre = np.zeros((n, 4, 4))
+        self.axes = np.zeros((n, 3))
+        previous_child = None
+        for i, name in enumerate(joint_names):
+            joint = by_name[name]
+            if joint.get("type") not in ("revolute", "continuous"):
+                raise ValueError(f"joint {name!r} is {joint.get('type')}, expected revolute")
+            # Fixed joints between the previous actuated joint's child and this joint.
+            t = _origin(joint)
+            link = joint.find("parent").get("link")
+            while link != previous_child:
+                parent_joint = by_child.get(link)
+                if parent_joint is None:
+                    if previous_child is None:
+                        break  # reached the root
+                    raise ValueError(f"joint {name!r} is not downstream of the previous actuated joint")
+                if parent_joint.get("type") != "fixed":
+                    raise ValueError(f"unexpected movable joint {parent_joint.get('name')!r} in the chain")
+                t = _origin(parent_joint) @ t
+                link = parent_joint.find("parent").get("link")
+            self.pre[i] = t
+            axis = joint.find("axis")
+            a = np.array([float(v) for v in (axis.get("xyz") if axis is not None else "1 0 0").split()])
+            self.axes[i] = a / np.linalg.norm(a)
+            previous_child = joint.find("child").get("link")
+        self.tails = np.zeros((len(frames), 4, 4))
+        for k, frame in enumerate(frames):
+            t = np.eye(4)
+            link = frame
+            while link != previous_child:
+                joint = by_child.get(link)
+                if joint is None or joint.get("type") != "fixed":
+                    raise ValueError(f"frame {frame!r} is not fixed beyond the last joint {joint_names[-1]!r}")
+                t = _origin(joint) @ t
+                link = joint.find("parent").get("link")
+            self.tails[k] = t
+        self.frames = tuple(frames)
+        self.dof = n
+
+    def compute(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Positions (m, 3), rotations (m, 3, 3) and world-aligned Jacobians (m, 6, n) of the frames."""
+        pos = np.empty((len(self.frames), 3))
+        rot = np.empty((len(self.frames), 3, 3))
+        jac = np.empty((len(self.frames), 6, self.dof))
+        _chain_fk(q, self.pre, self.axes, self.tails, pos, rot, jac)
+        return pos, rot, jac
+
+
+@njit(cache=True)
+def _chain_fk(q, pre, axes, tails, pos, rot, jac):  # pragma: no cover - compiled
+    """Serial forward kinematics with Jacobians (linear over angular, world-aligned, at each frame)."""
+    n = q.size
+    r = np.eye(3)
+    p = np.zeros(3)
+    tmp = np.empty((3, 3))
+    joint_pos = np.empty((n, 3))
+    joint_axis = np.empty((n, 3))
+    for i in range(n):
+        _apply(r, p, pre[i], tmp)  # fixed transform to the joint frame
+        x, y, z = axes[i, 0], axes[i, 1], axes[i, 2]
+        for a in range(3):
+            joint_pos[i, a] = p[a]
+            joint_axis[i, a] = r[a, 0] * x + r[a, 1] * y + r[a, 2] * z
+        c, s = np.cos(q[i]), np.sin(q[i])
+        v = 1.0 - c
+        m = tmp
+        m[0, 0], m[0, 1], m[0, 2] = c + x * x * v, x * y * v - z * s, x * z * v + y * s
+        m[1, 0], m[1, 1], m[1, 2] = y * x * v + z * s, c + y * y * v, y * z * v - x * s
+        m[2, 0], m[2, 1], m[2, 2] = z * x * v - y * s, z * y * v + x * s, c + z * z * v
+        for a in range(3):
+            r0, r1, r2 = r[a, 0], r[a, 1], r[a, 2]
+            for b in range(3):
+                rot[0, a, b] = r0 * m[0, b] + r1 * m[1, b] + r2 * m[2, b]
+        r[:, :] = rot[0]
+    for k in range(tails.shape[0]):
+        rk = rot[k]
+        for a in range(3):
+            pos[k, a] = p[a] + r[a, 0] * tails[k, 0, 3] + r[a, 1] * tails[k, 1, 3] + r[a, 2] * tails[k, 2, 3]
+            for b in range(3):
+                rk[a, b] = r[a, 0] * tails[k, 0, b] + r[a, 1] * tails[k, 1, b] + r[a, 2] * tails[k, 2, b]
+        for i in range(n):
+            ax, ay, az = joint_axis[i, 0], joint_axis[i, 1], joint_axis[i, 2]
+            dx, dy, dz = pos[k, 0] - joint_pos[i, 0], pos[k, 1] - joint_pos[i, 1], pos[k, 2] - joint_pos[i, 2]
+            jac[k, 0, i] = ay * dz - az * dy
+            jac[k, 1, i] = az * dx - ax * dz
+            jac[k, 2, i] = ax * dy - ay * dx
+            jac[k, 3, i] = ax
+            jac[k, 4, i] = ay
+            jac[k, 5, i] = az
+
+
+@njit(cache=True)
+def _apply(r, p, t, tmp):  # pragma: no cover - compiled
+    """``(r, p) <- (r, p) * t`` for a 4 x 4 homogeneous ``t``, in place."""
+    for a in range(3):
+        p[a] += r[a, 0] * t[0, 3] + r[a, 1] * t[1, 3] + r[a, 2] * t[2, 3]
+    for a in range(3):
+        for b in range(3):
+            tmp[a, b] = r[a, 0] * t[0, b] + r[a, 1] * t[1, b] + r[a, 2] * t[2, b]
+    r[:, :] = tmp

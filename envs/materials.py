@@ -1,0 +1,240 @@
+"""Materials and human-body surrogates: nominal parameters, spreads, and per-episode specimens.
+
+The numbers are the recommended defaults of ``shared/PHYSICS.md`` section 6 (contact laws) and
+section 1 (ISO/TS 15066 Annex A body model). Each episode draws a *specimen*: stiffness
+log-uniformly over the material's spread, restitution uniformly over its range, so that 20
+repetitions of one scenario are 20 different pieces of foam, not one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.contact import HuntCrossley
+
+__all__ = [
+    "BODY_REGIONS",
+    "MATERIALS",
+    "MATERIAL_NAMES",
+    "BodyRegion",
+    "Material",
+    "Specimen",
+    "check_material",
+    "sample_specimen",
+]
+
+
+@dataclass(frozen=True, kw_only=True)
+class BodyRegion:
+    """ISO/TS 15066 Annex A body region and the PRMS-like surrogate that emulates it.
+
+    The surrogate is a pad (Hunt-Crossley) on a light face plate, a spring ``stiffness_n_per_m`` to
+    the region's effective mass ``mass_kg``, and a soft support that returns that mass to rest.
+    """
+
+    stiffness_n_per_m: float  # ISO/TS 15066 Table A.3 k_eff
+    mass_kg: float  # ISO/TS 15066 Table A.3 m_H
+    quasi_static_limit_n: float  # ISO/TS 15066 Table A.2
+    transient_limit_n: float  # ISO/TS 15066 Table A.2, 2 x quasi-static
+    face_mass_kg: float = 0.03  # PRMS-like impact head, light so the ISO spring dominates [R]
+    spring_damping_ratio: float = 0.05  # spring mechanism, light damping [R]
+    support_freq_hz: float = 1.0  # soft return of the body mass [R]
+    support_damping_ratio: float = 0.7  # [R]
+
+    def __post_init__(self) -> None:
+        for name in ("stiffness_n_per_m", "mass_kg", "face_mass_kg", "support_freq_hz"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Material:
+    """A target material: nominal contact law, its spread, friction and look.
+
+    Attributes:
+        name: material name as used in ``gym.make(..., material=name)``.
+        exponent: Hunt-Crossley exponent n.
+        stiffness: nominal k in N/m^n.
+        stiffness_factor_range: (low, high) multipliers on k for the specimen spread.
+        restitution: nominal coefficient of restitution against the steel sphere.
+        restitution_range: (low, high) range of the specimen's restitution.
+        friction: Coulomb friction coefficient of the steel sphere on the surface [R].
+        rgba: colour of the rendered target.
+        body: the ISO body region for human surrogates, else None; ``exponent``, ``stiffness`` and
+            ``restitution`` are then the surrogate's damping pad.
+    """
+
+    name: str
+    exponent: float
+    stiffness: float
+    stiffness_factor_range: tuple[float, float]
+    restitution: float
+    restitution_range: tuple[float, float]
+    friction: float
+    rgba: tuple[float, float, float, float]
+    body: BodyRegion | None = None
+
+    def __post_init__(self) -> None:
+        lo, hi = self.stiffness_factor_range
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError(f"stiffness_factor_range must bracket 1, got {self.stiffness_factor_range!r}")
+        lo, hi = self.restitution_range
+        if not 0.0 < lo <= self.restitution <= hi <= 1.0:
+            raise ValueError(f"restitution {self.restitution} must lie in restitution_range {self.restitution_range!r}")
+
+    @property
+    def is_body(self) -> bool:
+        """True for the PRMS-like human-body surrogates."""
+        return self.body is not None
+
+    @property
+    def nominal_contact(self) -> HuntCrossley:
+        """The nominal contact law (the pad's, for a body surrogate)."""
+        return HuntCrossley(stiffness=self.stiffness, exponent=self.exponent, restitution=self.restitution)
+
+
+# Shore 70A damping pad of the PRMS-like surrogates: PHYSICS.md 1.4, k_pad 1-5e7 N/m^1.5, e 0.3-0.6 [R];
+# the upper half of the stiffness range keeps the pad well stiffer than the ISO spring.
+_PAD = {
+    "exponent": 1.5,
+    "stiffness": 4.0e7,
+    "stiffness_factor_range": (0.75, 1.25),
+    "restitution": 0.45,
+    "restitution_range": (0.3, 0.6),
+    "friction": 0.6,
+}
+
+MATERIALS: dict[str, Material] = {
+    # PHYSICS.md 6: PU foam block 50 mm, Winkler n = 2, k 3e4-2.4e5, e 0.2-0.5.
+    "foam": Material(
+        name="foam",
+        exponent=2.0,
+        stiffness=7.85e4,
+        stiffness_factor_range=(0.38, 3.0),
+        restitution=0.35,
+        restitution_range=(0.2, 0.5),
+        friction=0.6,
+        rgba=(0.95, 0.85, 0.3, 1.0),
+    ),
+    # PHYSICS.md 6: corrugated box panel, linear panel bending, k 2.5e3-5e4, e 0.15-0.40.
+    "cardboard": Material(
+        name="cardboard",
+        exponent=1.0,
+        stiffness=1.0e4,
+        stiffness_factor_range=(0.3, 3.0),
+        restitution=0.30,
+        restitution_range=(0.15, 0.40),
+        friction=0.5,
+        rgba=(0.72, 0.55, 0.35, 1.0),
+    ),
+    # PHYSICS.md 6: beech plank face, Hertz n = 1.5, k x0.5-2, e 0.45-0.70.
+    "wood": Material(
+        name="wood",
+        exponent=1.5,
+        stiffness=3.6e8,
+        stiffness_factor_range=(0.5, 2.0),
+        restitution=0.60,
+        restitution_range=(0.45, 0.70),
+        friction=0.4,
+        rgba=(0.6, 0.4, 0.2, 1.0),
+    ),
+    # PHYSICS.md 6: steel plate, Hertz n = 1.5, k = 2.4e10 x0.5-2, e 0.80-0.95.
+    "metal": Material(
+        name="metal",
+        exponent=1.5,
+        stiffness=2.4e10,
+        stiffness_factor_range=(0.5, 2.0),
+        restitution=0.90,
+        restitution_range=(0.80, 0.95),
+        friction=0.4,
+        rgba=(0.7, 0.72, 0.75, 1.0),
+    ),
+    # PHYSICS.md 6: PP thin box wall (2 mm), wall bending, linear, k = 6e3 x0.3-3, e 0.4-0.7.
+    "plastic": Material(
+        name="plastic",
+        exponent=1.0,
+        stiffness=6.0e3,
+        stiffness_factor_range=(0.3, 3.0),
+        restitution=0.60,
+        restitution_range=(0.40, 0.70),
+        friction=0.35,
+        rgba=(0.2, 0.45, 0.85, 1.0),
+    ),
+    # ISO/TS 15066 Table A.2 / A.3: hands and fingers.
+    "hand": Material(
+        name="hand",
+        **_PAD,
+        rgba=(0.9, 0.2, 0.2, 1.0),
+        body=BodyRegion(stiffness_n_per_m=75e3, mass_kg=0.6, quasi_static_limit_n=140.0, transient_limit_n=280.0),
+    ),
+    # ISO/TS 15066 Table A.2 / A.3: lower arms and wrist joints.
+    "lower_arm": Material(
+        name="lower_arm",
+        **_PAD,
+        rgba=(0.85, 0.3, 0.3, 1.0),
+        body=BodyRegion(stiffness_n_per_m=40e3, mass_kg=2.0, quasi_static_limit_n=160.0, transient_limit_n=320.0),
+    ),
+    # ISO/TS 15066 Table A.2 / A.3: upper arms and elbow joints.
+    "upper_arm": Material(
+        name="upper_arm",
+        **_PAD,
+        rgba=(0.8, 0.35, 0.4, 1.0),
+        body=BodyRegion(stiffness_n_per_m=30e3, mass_kg=3.0, quasi_static_limit_n=150.0, transient_limit_n=300.0),
+    ),
+}
+
+MATERIAL_NAMES: tuple[str, ...] = tuple(MATERIALS)
+BODY_REGIONS: tuple[str, ...] = tuple(name for name, m in MATERIALS.items() if m.is_body)
+
+
+def check_material(name: str, *, allow_none: bool = True) -> str:
+    """Return ``name`` if it names a material (or "none"), else raise a ValueError naming the choices."""
+    allowed = (("none",) if allow_none else ()) + MATERIAL_NAMES
+    if not isinstance(name, str) or name not in allowed:
+        raise ValueError(f"unknown material {name!r}; allowed: {', '.join(allowed)}")
+    return name
+
+
+@dataclass(frozen=True, kw_only=True)
+class Specimen:
+    """One drawn specimen of a material: the parameters an episode actually uses.
+
+    Attributes:
+        material: the material it was drawn from.
+        contact: the contact law (pad law for body surrogates).
+        body_stiffness_n_per_m: surrogate spring, for body surrogates (else None).
+        body_mass_kg: surrogate effective mass, for body surrogates (else None).
+    """
+
+    material: Material
+    contact: HuntCrossley
+    body_stiffness_n_per_m: float | None = None
+    body_mass_kg: float | None = None
+
+
+def sample_specimen(material: Material, rng: np.random.Generator | None) -> Specimen:
+    """Draw a specimen; ``rng=None`` gives the nominal one.
+
+    Body surrogates keep the ISO spring and mass within +-5 % (spring-set tolerance [R]); their pad
+    varies like a material.
+    """
+    if rng is None:
+        k_factor, e = 1.0, material.restitution
+        body_k_factor = body_m_factor = 1.0
+    else:
+        lo, hi = material.stiffness_factor_range
+        k_factor = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        e = float(rng.uniform(*material.restitution_range))
+        body_k_factor, body_m_factor = rng.uniform(0.95, 1.05, size=2)
+    contact = HuntCrossley(stiffness=material.stiffness * k_factor, exponent=material.exponent, restitution=e)
+    if material.body is None:
+        return Specimen(material=material, contact=contact)
+    return Specimen(
+        material=material,
+        contact=contact,
+        body_stiffness_n_per_m=float(material.body.stiffness_n_per_m * body_k_factor),
+        body_mass_kg=float(material.body.mass_kg * body_m_factor),
+    )

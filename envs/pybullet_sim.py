@@ -1,0 +1,198 @@
+"""The PyBullet facade: one client per env, bodies by name, no global ``p.*`` calls elsewhere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+from numpy.typing import NDArray
+from pybullet_utils.bullet_client import BulletClient
+
+__all__ = ["Simulation"]
+
+
+class Simulation:
+    """A PyBullet world stepped at a fixed ``dt``.
+
+    Args:
+        dt_s: world time step, s.
+        render_mode: None, "human" (GUI client) or "rgb_array" (DIRECT client, TinyRenderer).
+        render_size: (width, height) of rgb_array frames.
+    """
+
+    def __init__(
+        self, *, dt_s: float, render_mode: str | None = None, render_size: tuple[int, int] = (480, 360)
+    ) -> None:
+        self.dt_s = dt_s
+        self.render_mode = render_mode
+        self.render_size = render_size
+        mode = p.GUI if render_mode == "human" else p.DIRECT
+        self.client = BulletClient(connection_mode=mode)
+        if render_mode == "human":
+            self.client.configureDebugVisualizer(self.client.COV_ENABLE_GUI, 0)
+        self.client.setAdditionalSearchPath(pybullet_data.getDataPath())
+        self.client.setTimeStep(dt_s)
+        self.client.setGravity(0.0, 0.0, -9.81)
+        self.client.setPhysicsEngineParameter(deterministicOverlappingPairs=1)
+        self._bodies: dict[str, int] = {}
+        self._joint_index: dict[str, dict[str, int]] = {}
+        self._link_index: dict[str, dict[str, int]] = {}
+        self._closed = False
+        # The hot-path calls go straight to pybullet: BulletClient's per-call wrapper costs ~3 us.
+        self._cid = self.client._client
+
+    # ------------------------------------------------------------------ bodies
+    def body(self, name: str) -> int:
+        """PyBullet id of body ``name`` (ids stay inside this facade and its callers in envs)."""
+        return self._bodies[name]
+
+    def has_body(self, name: str) -> bool:
+        """Whether a body called ``name`` exists."""
+        return name in self._bodies
+
+    def load_robot(self, name: str, urdf_file: str) -> None:
+        """Load a fixed-base robot; PyBullet's link damping and default joint motors are switched off."""
+        c = self.client
+        body = c.loadURDF(urdf_file, useFixedBase=True, flags=c.URDF_USE_INERTIA_FROM_FILE)
+        self._bodies[name] = body
+        joints, links = {}, {}
+        for j in range(c.getNumJoints(body)):
+            info = c.getJointInfo(body, j)
+            joints[info[1].decode()] = j
+            links[info[12].decode()] = j
+            c.changeDynamics(body, j, linearDamping=0.0, angularDamping=0.0, jointDamping=0.0)
+        self._joint_index[name] = joints
+        self._link_index[name] = links
+
+    def load_plane(self, name: str = "plane") -> None:
+        """The floor, for the picture only: it collides with nothing (the robots are fixed-base, and a
+        base resting on a colliding floor would cost a contact every step)."""
+        body = self.client.loadURDF("plane.urdf")
+        self.client.setCollisionFilterGroupMask(body, -1, 0, 0)
+        self._bodies[name] = body
+
+    def create_box(
+        self,
+        name: str,
+        *,
+        half_extents_m: tuple[float, float, float],
+        position_m: NDArray[np.float64] | tuple[float, ...],
+        rgba: tuple[float, float, float, float],
+        collide: bool = True,
+    ) -> None:
+        """A static box."""
+        c = self.client
+        vis = c.createVisualShape(c.GEOM_BOX, halfExtents=half_extents_m, rgbaColor=rgba)
+        col = c.createCollisionShape(c.GEOM_BOX, halfExtents=half_extents_m) if collide else -1
+        self._bodies[name] = c.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis, basePosition=list(position_m)
+        )
+
+    def remove_body(self, name: str) -> None:
+        """Remove body ``name`` if it exists."""
+        if name in self._bodies:
+            self.client.removeBody(self._bodies.pop(name))
+            self._joint_index.pop(name, None)
+            self._link_index.pop(name, None)
+
+    def set_base_position(self, name: str, position_m: NDArray[np.float64]) -> None:
+        """Move a static body (used to draw a moving target face)."""
+        self.client.resetBasePositionAndOrientation(self._bodies[name], list(position_m), [0.0, 0.0, 0.0, 1.0])
+
+    def joint_indices(self, body: str, joint_names: tuple[str, ...]) -> list[int]:
+        """Indices of the named joints of ``body``; a ValueError names any missing one."""
+        index = self._joint_index[body]
+        missing = [j for j in joint_names if j not in index]
+        if missing:
+            raise ValueError(f"joints {missing} not in body {body!r}; it has {sorted(index)}")
+        return [index[j] for j in joint_names]
+
+    def joint_io(self, body: str, indices: list[int]):
+        """Fast bound calls for the 1 kHz loop: ``(set_torques(tau), step(), states() -> (q, dq))``."""
+        b, cid, idx, mode = self._bodies[body], self._cid, list(indices), p.TORQUE_CONTROL
+        set_array, get_states, step = p.setJointMotorControlArray, p.getJointStates, p.stepSimulation
+
+        def set_torques(tau: NDArray[np.float64]) -> None:
+            set_array(b, idx, mode, forces=tau.tolist(), physicsClientId=cid)
+
+        def step_once() -> None:
+            step(physicsClientId=cid)
+
+        def states() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+            st = get_states(b, idx, physicsClientId=cid)
+            return np.array([x[0] for x in st]), np.array([x[1] for x in st])
+
+        return set_torques, step_once, states
+
+    def link_index(self, body: str, link: str) -> int:
+        """Index of link ``link`` of ``body``."""
+        return self._link_index[body][link]
+
+    def disable_collision(self, body_a: str, link_a: str, body_b: str) -> None:
+        """No PyBullet contact between a link of ``body_a`` and every part of ``body_b``."""
+        self.client.setCollisionFilterPair(
+            self._bodies[body_a], self._bodies[body_b], self.link_index(body_a, link_a), -1, 0
+        )
+
+    # ------------------------------------------------------------------ state and control
+    def reset_joints(self, body: str, indices: list[int], q: NDArray[np.float64]) -> None:
+        """Set joint positions (zero velocity) and free the joints from PyBullet's default motors."""
+        c, b = self.client, self._bodies[body]
+        for j, qj in zip(indices, q, strict=True):
+            c.resetJointState(b, j, float(qj), 0.0)
+        c.setJointMotorControlArray(b, indices, c.VELOCITY_CONTROL, forces=[0.0] * len(indices))
+
+    def joint_states(self, body: str, indices: list[int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(q, dq)`` of the given joints."""
+        states = p.getJointStates(self._bodies[body], indices, physicsClientId=self._cid)
+        return np.array([s[0] for s in states]), np.array([s[1] for s in states])
+
+    def set_torques(self, body: str, indices: list[int], tau: NDArray[np.float64]) -> None:
+        """Torque command for the next step."""
+        p.setJointMotorControlArray(
+            self._bodies[body], indices, p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=self._cid
+        )
+
+    def apply_force(self, body: str, link: int, force_n: NDArray[np.float64], position_m: NDArray[np.float64]) -> None:
+        """External force (world frame, at a world point) for the next step only."""
+        p.applyExternalForce(
+            self._bodies[body], link, force_n.tolist(), position_m.tolist(), p.WORLD_FRAME, physicsClientId=self._cid
+        )
+
+    def step(self) -> None:
+        """One world step of ``dt_s``."""
+        p.stepSimulation(physicsClientId=self._cid)
+
+    # ------------------------------------------------------------------ render and lifetime
+    def render(
+        self, *, target_m: NDArray[np.float64], distance_m: float = 1.4, yaw_deg: float = 50.0, pitch_deg: float = -25.0
+    ) -> NDArray[np.uint8]:
+        """An RGB frame (height, width, 3) from the TinyRenderer."""
+        c = self.client
+        width, height = self.render_size
+        view = c.computeViewMatrixFromYawPitchRoll(
+            cameraTargetPosition=list(target_m),
+            distance=distance_m,
+            yaw=yaw_deg,
+            pitch=pitch_deg,
+            roll=0.0,
+            upAxisIndex=2,
+        )
+        proj = c.computeProjectionMatrixFOV(fov=45.0, aspect=width / height, nearVal=0.05, farVal=10.0)
+        img = c.getCameraImage(width, height, viewMatrix=view, projectionMatrix=proj, renderer=c.ER_TINY_RENDERER)
+        return np.asarray(img[2], dtype=np.uint8).reshape(height, width, 4)[:, :, :3].copy()
+
+    def close(self) -> None:
+        """Disconnect; calling it again does nothing."""
+        if not self._closed:
+            self._closed = True
+            try:
+                self.client.disconnect()
+            except p.error:
+                pass
+
+    def __del__(self) -> None:  # pragma: no cover - interpreter shutdown order varies
+        try:
+            self.close()
+        except Exception:
+            pass

@@ -1,0 +1,611 @@
+"""The instrumented world: a torque-controlled arm in PyBullet, one target, and what the sensors feel.
+
+Multi-rate co-simulation (DESIGN.md):
+
+* PyBullet integrates the arm at 1 kHz under the controller's torques.
+* The instrumented tool-target pair is excluded from PyBullet's collision and resolved by the
+  impact subsystem (``envs.impact``) on 25 us bins, sub-stepped to microseconds in hard contacts;
+  its impulse over each step is handed back to PyBullet as a force at the sphere centre, with
+  Coulomb friction along the surface.
+* The IMU feels the rigid-body specific force of its frame (PyBullet, interpolated onto the bins),
+  the tool's high-rate motion in the contact, the arm's elastic-joint modes and the flange's local
+  modes excited by the contact force (``envs.modes``), and the drives' vibration
+  (``envs.drive_vibration``); the sensor chain (``envs.sensors``) turns that into samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from envs.controller import CartesianVelocityController, ControllerSpec
+from envs.drive_vibration import DriveVibration, DriveVibrationSpec, _tones
+from envs.dynamics import RobotDynamics
+from envs.impact import ImpactSubsystem, TargetDynamics, ToolMount
+from envs.kinematics import SerialChain, _chain_fk
+from envs.materials import Material, Specimen
+from envs.modes import ModalBank, elastic_joint_modes
+from envs.pybullet_sim import Simulation
+from envs.robots import RobotSpec, tool_down_rotation, urdf_path
+from envs.scenario import ProtocolPlan
+from envs.sensors import G0, ImuSpec, JointSensors, JointSensorSpec, MemsChannels, _fused_block, _joint_readings
+
+__all__ = ["BIN_DT_S", "EE_SPEED_RANGE_MPS", "WORLD_DT_S", "ImpactWorld", "StructureSpec", "WorldStep"]
+
+WORLD_DT_S = 1e-3  # PyBullet step (DESIGN.md: 1 kHz)
+BIN_DT_S = 25e-6  # fine grid of the impact subsystem and the sensor input, 40 kHz
+_BINS = round(WORLD_DT_S / BIN_DT_S)
+_GRAVITY = np.array([0.0, 0.0, -9.81])
+_EYE3 = np.eye(3)
+EE_SPEED_RANGE_MPS = 5.0  # the reported tool speed saturates here (far above any protocol speed)
+
+
+@dataclass(frozen=True, kw_only=True)
+class StructureSpec:
+    """Structural dynamics seen by the sensors.
+
+    Attributes:
+        joint_damping_ratio: damping ratio of the elastic-joint modes [R].
+        joint_modes_max_hz: elastic-joint modes above this are dropped (beyond the joint model) [R].
+        mount: the tool's local mass is computed from the URDF; this sets its mount mode.
+        local_freqs_hz: flange/tool local modes felt by the IMU (PHYSICS.md 3: several 100 Hz-kHz) [R].
+        local_modal_mass_kg: modal mass of each local mode (larger: weaker) [R].
+        local_damping_ratio: damping ratio of the local modes [R].
+        frequency_spread: per-episode relative spread of every structural frequency.
+    """
+
+    joint_damping_ratio: float = 0.05
+    joint_modes_max_hz: float = 400.0
+    mount_freq_hz: float = 500.0
+    mount_damping_ratio: float = 0.04
+    local_freqs_hz: tuple[float, ...] = (1150.0, 2350.0)
+    local_modal_mass_kg: tuple[float, ...] = (2.0, 4.0)
+    local_damping_ratio: float = 0.02
+    frequency_spread: float = 0.05
+
+
+@dataclass
+class WorldStep:
+    """What one control step produced (true values are ground truth; the rest is measured)."""
+
+    imu_acc: NDArray[np.float64]
+    imu_gyro: NDArray[np.float64]
+    joint_pos: NDArray[np.float64]
+    joint_vel: NDArray[np.float64]
+    joint_torque: NDArray[np.float64]
+    ee_pos: NDArray[np.float64]
+    ee_vel: NDArray[np.float64]
+    contact_force_n: NDArray[np.float64]
+    in_contact: bool
+    first_contact_s: float  # time of the first force in this step, NaN if none
+
+
+class ImpactWorld:
+    """One arm with its tool and sensors, and at most one instrumented target.
+
+    Args:
+        robot: the robot spec.
+        control_dt_s: control period (a whole number of 1 ms world steps).
+        render_mode: None, "human" or "rgb_array".
+        imu: the flange IMU spec.
+        joint_sensors: the joint sensor spec.
+        structure: structural dynamics.
+        drive: drive-vibration spec (its gear ratio is the robot's).
+    """
+
+    def __init__(
+        self,
+        robot: RobotSpec,
+        *,
+        control_dt_s: float,
+        render_mode: str | None = None,
+        imu: ImuSpec | None = None,
+        joint_sensors: JointSensorSpec | None = None,
+        structure: StructureSpec | None = None,
+    ) -> None:
+        self.robot = robot
+        self.n_world = round(control_dt_s / WORLD_DT_S)
+        self.control_dt_s = self.n_world * WORLD_DT_S
+        self.imu_spec = imu or ImuSpec()
+        self.structure = structure or StructureSpec()
+        urdf_text, urdf_file = urdf_path(robot)
+        self.dyn = RobotDynamics(urdf_text, robot.joint_names, ("tool_sphere", "imu_link"))
+        self.chain = SerialChain(urdf_text, robot.joint_names, ("imu_link", "tool_sphere"))
+        self._frame_pos = np.zeros((2, 3))
+        self._frame_rot = np.zeros((2, 3, 3))
+        self._frame_jac = np.zeros((2, 6, robot.dof))
+        # Views: the IMU frame (index 0) and the sphere centre (index 1).
+        self._imu_pos, self._imu_rot, self._jac_imu = self._frame_pos[0], self._frame_rot[0], self._frame_jac[0]
+        self._tool_pos, self._jac_tool = self._frame_pos[1], self._frame_jac[1]
+        self._tool_vel = np.zeros(3)
+        self.sim = Simulation(dt_s=WORLD_DT_S, render_mode=render_mode)
+        self.sim.load_plane()
+        self.sim.load_robot("robot", urdf_file)
+        self._joints = self.sim.joint_indices("robot", robot.joint_names)
+        self._set_torques, self._pyb_step, self._joint_states = self.sim.joint_io("robot", self._joints)
+        self._sphere_link = self.sim.link_index("robot", "tool_sphere")
+        self.controller = CartesianVelocityController(
+            self.dyn,
+            ControllerSpec(stiffness_nm_per_rad=robot.stiffness_nm_per_rad, effort_limits_nm=robot.effort_limits_nm),
+            frame="tool_sphere",
+            dt_s=WORLD_DT_S,
+        )
+        self.tool_mass_kg = robot.tool.sphere_mass_kg + robot.tool.imu_mass_kg
+        spec = self.imu_spec
+        acc_fs, gyro_fs = spec.accel_range_g * G0, math.radians(spec.gyro_range_dps)
+        self.imu = MemsChannels(
+            bin_dt_s=BIN_DT_S,
+            sample_rate_hz=spec.sample_rate_hz,
+            aaf_cutoff_hz=spec.aaf_cutoff_hz,
+            full_scale=np.array([acc_fs] * 3 + [gyro_fs] * 3),
+            lsb=np.array([spec.accel_lsb_mps2] * 3 + [spec.gyro_lsb_radps] * 3),
+            noise_density=spec.noise_scale
+            * np.array(
+                [spec.accel_noise_density_ug_per_sqrt_hz * 1e-6 * G0] * 3
+                + [math.radians(spec.gyro_noise_density_mdps_per_sqrt_hz * 1e-3)] * 3
+            ),
+            block_bins=_BINS,
+        )
+        self.joint_sensor_spec = joint_sensors or JointSensorSpec()
+        self.joint_sensors = JointSensors(self.joint_sensor_spec, robot.dof)
+        self.drive = DriveVibration(
+            DriveVibrationSpec(gear_ratio=robot.gear_ratio), robot.dof, bin_dt_s=BIN_DT_S, block_bins=_BINS
+        )
+        self._extra_noise = np.zeros(6)
+        self._imu_true = np.zeros((_BINS * self.n_world, 6))
+        self._samples_per_block = round(self.imu_spec.sample_rate_hz * WORLD_DT_S) if self.imu.fixed_picks else 0
+        self._forces = np.zeros(_BINS * self.n_world)
+        self.material: Material | None = None
+        self.plan: ProtocolPlan | None = None
+        self.impact: ImpactSubsystem | None = None
+        self._target_bodies: list[str] = []
+        self._freq_scale = 1.0
+        self._mount_freq = self.structure.mount_freq_hz
+        self.time_s = 0.0
+
+    # ------------------------------------------------------------------ set-up
+    def set_target(self, specimen: Specimen | None, plan: ProtocolPlan) -> None:
+        """Place the target of ``specimen`` (None: no target) for ``plan``."""
+        for name in self._target_bodies:
+            self.sim.remove_body(name)
+        self._target_bodies = []
+        self.plan = plan
+        self._surface = (
+            tuple(plan.normal.tolist()),
+            tuple(plan.surface_point_m.tolist()),
+            self.robot.tool.sphere_radius_m,
+        )
+        self._surface_normal = np.array(plan.normal, dtype=float)
+        self.material = specimen.material if specimen else None
+        self.impact = None
+        if specimen is None:
+            return
+        mat = specimen.material
+        top = plan.surface_point_m
+        if mat.body is None:
+            thick = 0.05 if mat.name == "foam" else 0.02
+            self.sim.create_box(
+                "target",
+                half_extents_m=(0.15, 0.15, thick / 2),
+                position_m=top - np.array([0.0, 0.0, thick / 2]),
+                rgba=mat.rgba,
+            )
+            self._target_bodies.append("target")
+            target = TargetDynamics()
+        else:
+            body = mat.body
+            self.sim.create_box(
+                "target", half_extents_m=(0.04, 0.04, 0.01), position_m=top - np.array([0, 0, 0.01]), rgba=mat.rgba
+            )
+            stand_h = max(top[2] - 0.02, 0.01)
+            self.sim.create_box(
+                "target_stand",
+                half_extents_m=(0.03, 0.03, stand_h / 2),
+                position_m=np.array([top[0], top[1], stand_h / 2]),
+                rgba=(0.3, 0.3, 0.3, 1.0),
+            )
+            self._target_bodies += ["target", "target_stand"]
+            target = TargetDynamics.surrogate(
+                stiffness_n_per_m=specimen.body_stiffness_n_per_m,
+                mass_kg=specimen.body_mass_kg,
+                face_mass_kg=body.face_mass_kg,
+                spring_damping_ratio=body.spring_damping_ratio,
+                support_freq_hz=body.support_freq_hz,
+                support_damping_ratio=body.support_damping_ratio,
+            )
+        for name in self._target_bodies:
+            self.sim.disable_collision("robot", "tool_sphere", name)
+        self.impact = ImpactSubsystem(
+            contact=specimen.contact,
+            target=target,
+            mount=ToolMount(
+                tool_mass_kg=self.tool_mass_kg,
+                mount_freq_hz=self._mount_freq,
+                mount_damping_ratio=self.structure.mount_damping_ratio,
+            ),
+            bin_dt_s=BIN_DT_S,
+        )
+
+    def start_configuration(self, position_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Joint configuration with the sphere centre at ``position_m`` and the tool pointing down.
+
+        Raises:
+            ValueError: the pose is out of reach.
+        """
+        q, err = self.dyn.inverse_kinematics(
+            "tool_sphere", position_m, tool_down_rotation(self.robot.tool_yaw_rad), np.array(self.robot.seed_q)
+        )
+        if err > 1e-4:
+            raise ValueError(
+                f"start pose {np.round(position_m, 4).tolist()} is out of reach of {self.robot.name} "
+                f"(residual {err:.2e})"
+            )
+        return q
+
+    def reset(self, q0: NDArray[np.float64], rng: np.random.Generator) -> WorldStep:
+        """Put the arm at rest at ``q0`` and every dynamic state at rest; return the first readings."""
+        spread = self.structure.frequency_spread
+        self._freq_scale = float(np.exp(rng.uniform(-spread, spread)))
+        self._mount_freq = self.structure.mount_freq_hz * self._freq_scale
+        if self.impact is not None:
+            self.impact.mount = ToolMount(
+                tool_mass_kg=self.tool_mass_kg,
+                mount_freq_hz=self._mount_freq,
+                mount_damping_ratio=self.structure.mount_damping_ratio,
+            )
+        self.sim.reset_joints("robot", self._joints, q0)
+        self.controller.reset(q0)
+        self.joint_sensors.reset(rng)
+        self.drive.reset(rng)
+        self.time_s = 0.0
+        self._q, self._dq = self.sim.joint_states("robot", self._joints)
+        self._tau = self.dyn.gravity(self._q)
+        self._joint_modes: ModalBank | None = None
+        d = rng.standard_normal((len(self.structure.local_freqs_hz), 3))
+        self._local_dirs = d / np.linalg.norm(d, axis=1, keepdims=True)
+        self._local_modes = ModalBank(
+            np.array(self.structure.local_freqs_hz) * self._freq_scale,
+            self.structure.local_damping_ratio,
+            bin_dt_s=BIN_DT_S,
+        )
+        self._no_force = np.zeros(_BINS)
+        self._no_rate = np.zeros((3, len(self.structure.local_freqs_hz)))
+        self._local_gain = 1.0 / np.array(self.structure.local_modal_mass_kg)
+        self._local_active = False
+        self._ring_torque = np.zeros(self.robot.dof)
+        # Kinematic state: IMU velocity before the step (in place), the last bin's IMU input.
+        self._update_kinematics()
+        self._imu_vel_before = self._jac_imu[:3] @ self._dq
+        self._imu_prev = np.concatenate(((-_GRAVITY) @ self._imu_rot, np.zeros(3)))
+        ch, dv = self.chain, self.drive
+        self._rigid_args = (
+            ch.pre,
+            ch.axes,
+            ch.tails,
+            self._frame_pos,
+            self._frame_rot,
+            self._frame_jac,
+            dv.phase,
+            dv.freq_per_radps,
+            dv.amp_per_radps,
+            dv.directions,
+            WORLD_DT_S,
+            self._imu_vel_before,
+            self._imu_prev,
+        )
+        self.imu.reset(initial=self._imu_prev)
+        if self.impact is not None:
+            self.impact.reset(s_arm_m=self._indentation()[0])
+        self._imu_true[:] = self._imu_prev
+        self._forces[:] = 0.0
+        self._forces_dirty = False
+        return self._readings(False, math.nan, rng)
+
+    # ------------------------------------------------------------------ stepping
+    def _update_kinematics(self) -> None:
+        """Frames and Jacobians at the current joint state (compiled chain on the same URDF)."""
+        ch = self.chain
+        _chain_fk(self._q, ch.pre, ch.axes, ch.tails, self._frame_pos, self._frame_rot, self._frame_jac)
+        self._tool_vel = self._jac_tool[:3] @ self._dq
+
+    def _indentation(self) -> tuple[float, float]:
+        """Indentation of the undeformed surface (m, > 0 in contact) and its rate, on the normal."""
+        (nx, ny, nz), (cx, cy, cz), radius = self._surface
+        px, py, pz = self._tool_pos.tolist()
+        vx, vy, vz = self._tool_vel.tolist()
+        return radius - (nx * (px - cx) + ny * (py - cy) + nz * (pz - cz)), -(nx * vx + ny * vy + nz * vz)
+
+    def step(self, twist: NDArray[np.float64], rng: np.random.Generator) -> WorldStep:
+        """One control step under the commanded tool twist ``[v, w]`` (base frame, m/s and rad/s)."""
+        in_contact = False
+        first = math.nan
+        wrote = False
+        for k in range(self.n_world):
+            sl = slice(k * _BINS, (k + 1) * _BINS)
+            f_bins, in_contact = self._world_step(twist, self._imu_true[sl])
+            if f_bins is not None:
+                self._forces[sl] = f_bins
+                wrote = True
+                hit = np.flatnonzero(f_bins > 0.0)
+                if hit.size and math.isnan(first):
+                    first = self.time_s - WORLD_DT_S + hit[0] * BIN_DT_S
+            elif self._forces_dirty:
+                self._forces[sl] = 0.0
+        self._forces_dirty = wrote  # the force buffer holds this step's subsystem output
+        return self._readings(in_contact, first, rng)
+
+    def _world_step(
+        self, twist: NDArray[np.float64], imu_out: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64] | None, bool]:
+        """One 1 ms world step; writes the IMU's true input on this step's bins into ``imu_out``."""
+        q, dq = self._q, self._dq
+        tau = self.controller.torque(q, dq, twist, self._jac_tool)
+        f_bins = acc_bins = None
+        in_contact = False
+        jac_tool = self._jac_tool[:3]
+        if self.impact is not None:
+            s, v = self._indentation()
+            if s > -0.01 or self.impact.state.in_contact or not self.impact.quiescent():  # else: free flight
+                n = self.plan.normal
+                # Reflected mass along the normal and the free acceleration along it (ABA, no contact).
+                jn = n @ jac_tool
+                reflected = 1.0 / float(jn @ self.dyn.solve_mass(q, jn))
+                free_acc = -float(jn @ self.dyn.free_acceleration(q, dq, tau))
+                out = self.impact.step(
+                    n_bins=_BINS, s_arm_m=s, v_arm_mps=v, reflected_mass_kg=reflected, free_acc_mps2=free_acc
+                )
+                f_bins, acc_bins, in_contact = out.force_n, out.tool_acc_mps2, out.in_contact
+                if out.impulse_ns > 0.0:
+                    mean_f = out.impulse_ns / WORLD_DT_S
+                    v_tool = self._tool_vel
+                    v_tan = v_tool - (n @ v_tool) * n
+                    friction = -self.material.friction * mean_f * v_tan / math.sqrt(float(v_tan @ v_tan) + 1e-6)
+                    self.sim.apply_force("robot", self._sphere_link, mean_f * n + friction, self._tool_pos)
+        self._set_torques(tau)
+        self._pyb_step()
+        self.time_s += WORLD_DT_S
+        self._tau = tau
+        self._q, self._dq = q, dq = self._joint_states()
+        # Kinematics at the new state and the rigid-body IMU input on the bins, in one compiled call.
+        _sense_rigid(q, dq, *self._rigid_args, imu_out, self._tool_vel)
+        if f_bins is not None:
+            # The tool's own high-rate motion in the contact; PyBullet already has its step mean.
+            _add_axis_motion(acc_bins, self._surface_normal, self._imu_rot, imu_out)
+        if f_bins is not None or self._joint_modes is not None or self._local_active:
+            self._structural(f_bins, jac_tool, self._imu_rot, imu_out)
+        return f_bins, in_contact
+
+    def _structural(
+        self,
+        f_bins: NDArray[np.float64] | None,
+        jac_tool: NDArray[np.float64] | None,
+        rot: NDArray[np.float64],
+        imu_out: NDArray[np.float64],
+    ) -> None:
+        """Add the elastic-joint and local modes' motion to the IMU input ``imu_out`` (sensor frame).
+
+        A bank starts with a contact and stops once no force drives it and what it adds to the
+        sensor is below 1e-4 m/s^2 (about 1/300 of the accelerometer's noise).
+        """
+        hit = f_bins is not None and bool(f_bins.any())
+        force = self._no_force if f_bins is None else f_bins
+        bank = self._joint_modes
+        if hit and bank is None:
+            # A contact starts: the modes of this configuration (modal paper, eqs. 5-7).
+            freqs, phi = elastic_joint_modes(
+                self.dyn.mass_matrix(self._q), np.asarray(self.robot.joint_elasticity_nm_per_rad)
+            )
+            keep = freqs < self.structure.joint_modes_max_hz
+            self._phi = phi[:, keep]
+            bank = self._joint_modes = ModalBank(
+                freqs[keep] * self._freq_scale, self.structure.joint_damping_ratio, bin_dt_s=BIN_DT_S
+            )
+            self._modal_in = self._phi.T @ (jac_tool.T @ self.plan.normal)  # modal force per newton of contact
+            self._modal_lin = self._jac_imu[:3] @ self._phi  # (3, m), world
+            self._modal_ang = self._jac_imu[3:] @ self._phi
+            self._modal_tau = np.asarray(self.robot.joint_elasticity_nm_per_rad)[:, None] * self._phi
+        if bank is not None:
+            added = bank.step_into_sensor(force, self._modal_in, self._modal_lin, self._modal_ang, rot, imu_out)
+            # Link-side torque sensors feel the transmission's ringing, not its static share.
+            self._ring_torque = self._modal_tau @ (bank.state[:, 0] - self._modal_in * force[-1] / bank.omega2)
+            if not hit and added < 1e-4:
+                self._joint_modes = None
+                self._ring_torque = np.zeros(self.robot.dof)
+        if hit or self._local_active:
+            # Local modes act along fixed directions of the sensor frame: identity rotation.
+            added = self._local_modes.step_into_sensor(
+                force, self._local_gain, self._local_dirs.T, self._no_rate, _EYE3, imu_out
+            )
+            self._local_active = hit or added >= 1e-4
+
+    def _readings(self, in_contact: bool, first: float, rng: np.random.Generator) -> WorldStep:
+        """Sensor readings of the step just taken, from the IMU input and forces on its bins."""
+        tau_link = self._tau + self._ring_torque if self._joint_modes is not None else self._tau
+        if self.n_world == 1 and self.imu.fixed_picks:
+            packed = _fast_readings(
+                self._imu_true,
+                *self.imu.compiled_args(rng),
+                self.drive.spec.broadband_mps2_per_radps,
+                self._q,
+                self._dq,
+                tau_link,
+                *self.joint_sensors.compiled_args(rng),
+                self._tool_pos,
+                self._tool_vel,
+            )
+            # One float32 buffer per step (no aliasing between steps), viewed as the readings.
+            n_samples, k, dof = self._samples_per_block, self._samples_per_block * 3, self.robot.dof
+            acc, gyro = packed[:k].reshape(n_samples, 3), packed[k : 2 * k].reshape(n_samples, 3)
+            j = 2 * k
+            q_m, dq_m, tau_m = packed[j : j + dof], packed[j + dof : j + 2 * dof], packed[j + 2 * dof : j + 3 * dof]
+            ee_pos, ee_vel = packed[j + 3 * dof : j + 3 * dof + 3], packed[j + 3 * dof + 3 :]
+        else:
+            extra = self._extra_noise
+            extra[:3] = self.drive.broadband_rms(self._dq)  # isotropic white: the same in the sensor frame
+            samples = np.vstack(
+                [self.imu.process(self._imu_true[k * _BINS : (k + 1) * _BINS], rng, extra) for k in range(self.n_world)]
+            ).astype(np.float32)
+            acc, gyro = samples[:, :3], samples[:, 3:]
+            q_m, dq_m, tau_m = (
+                x.astype(np.float32) for x in self.joint_sensors.measure(self._q, self._dq, tau_link, rng)
+            )
+            ee_pos = self._tool_pos.astype(np.float32)
+            ee_vel = np.clip(self._tool_vel, -EE_SPEED_RANGE_MPS, EE_SPEED_RANGE_MPS).astype(np.float32)
+            n_samples = samples.shape[0]
+        axes = self.imu_spec.axes
+        if axes != "xyz":
+            acc = acc[:, "xyz".index(axes) : "xyz".index(axes) + 1]
+        touched = self._forces_dirty
+        return WorldStep(
+            imu_acc=acc,
+            imu_gyro=gyro,
+            joint_pos=q_m,
+            joint_vel=dq_m,
+            joint_torque=tau_m,
+            ee_pos=ee_pos,
+            ee_vel=ee_vel,
+            contact_force_n=_resample(self._forces, n_samples) if touched else np.zeros(n_samples),
+            in_contact=in_contact,
+            first_contact_s=first,
+        )
+
+    # ------------------------------------------------------------------ output and lifetime
+    def render(self) -> NDArray[np.uint8]:
+        """An RGB frame looking at the impact location."""
+        target = self.plan.surface_point_m if self.plan is not None else np.array([0.5, 0.0, 0.3])
+        return self.sim.render(target_m=target)
+
+    def close(self) -> None:
+        """Release PyBullet (idempotent)."""
+        self.sim.close()
+
+
+def _resample(forces: NDArray[np.float64], count: int) -> NDArray[np.float64]:
+    """Bin forces averaged onto ``count`` equal sample intervals (the IMU's samples of this step)."""
+    if count == 0:
+        return np.empty(0)
+    if forces.size % count == 0:
+        return forces.reshape(count, -1).mean(axis=1)
+    edges = np.linspace(0, forces.size, count + 1).round().astype(int)
+    return np.add.reduceat(forces, edges[:-1]) / np.diff(edges)
+
+
+@njit(cache=True)
+def _sense_rigid(
+    q,
+    dq,
+    pre,
+    axes,
+    tails,
+    frame_pos,
+    frame_rot,
+    frame_jac,
+    tone_phase,
+    tone_freq,
+    tone_amp,
+    tone_dirs,
+    dt,
+    vel_before,
+    prev,
+    out,
+    tool_vel,
+):  # pragma: no cover - compiled
+    """Kinematics at ``(q, dq)`` and the rigid-body IMU input on the bins, sensor frame.
+
+    Frame 0 is the IMU, frame 1 the sphere centre. The step's end values are the mean acceleration
+    over the step (velocity difference, world) plus the drive tones minus gravity, and the angular
+    rate, rotated into the sensor frame; the bins ramp linearly from ``prev`` (the last step's end)
+    to them. ``vel_before``, ``prev``, the tone phases and ``tool_vel`` are updated in place.
+    """
+    _chain_fk(q, pre, axes, tails, frame_pos, frame_rot, frame_jac)
+    tones = np.empty(3)
+    _tones(tone_phase, tone_freq, tone_amp, tone_dirs, dq, dt, tones)
+    twist = frame_jac[0] @ dq
+    tool_vel[:] = frame_jac[1, :3] @ dq
+    rot = frame_rot[0]
+    acc = np.empty(3)
+    for i in range(3):
+        acc[i] = (twist[i] - vel_before[i]) / dt + tones[i]
+        vel_before[i] = twist[i]
+    acc[2] += 9.81
+    end = np.empty(6)
+    for c in range(3):
+        end[c] = acc[0] * rot[0, c] + acc[1] * rot[1, c] + acc[2] * rot[2, c]
+        end[3 + c] = twist[3] * rot[0, c] + twist[4] * rot[1, c] + twist[5] * rot[2, c]
+    n = out.shape[0]
+    for k in range(n):
+        w = (k + 1.0) / n
+        for c in range(6):
+            out[k, c] = prev[c] + (end[c] - prev[c]) * w
+    prev[:] = end
+
+
+@njit(cache=True)
+def _fast_readings(
+    imu_true,
+    fused,
+    state,
+    noise,
+    noise_sigma,
+    full_scale,
+    lsb,
+    broadband_per_radps,
+    q,
+    dq,
+    tau,
+    bias,
+    jnoise,
+    resolution,
+    vel_noise,
+    torque_noise,
+    vel_range,
+    torque_range,
+    tool_pos,
+    tool_vel,
+):  # pragma: no cover - compiled
+    """One block of IMU samples and the joint readings, as float32, in one call (the 1 kHz fast path).
+
+    The drives' broadband vibration is white and isotropic, so it joins the accelerometer noise in
+    the sensor frame, with an RMS proportional to the summed joint speed.
+    """
+    extra = np.zeros(6)
+    extra[:3] = broadband_per_radps * np.abs(dq).sum()
+    n_out = fused.shape[0] - 2
+    samples = np.empty((n_out, 6))
+    _fused_block(fused, state, imu_true, noise, noise_sigma, extra, full_scale, lsb, samples)
+    joints = np.empty((3, q.size))
+    _joint_readings(q, dq, tau, bias, jnoise, resolution, vel_noise, torque_noise, vel_range, torque_range, joints)
+    dof = q.size
+    out = np.empty(n_out * 6 + 3 * dof + 6, np.float32)  # acc | gyro | q | dq | tau | ee_pos | ee_vel
+    for r in range(n_out):
+        for c in range(3):
+            out[r * 3 + c] = samples[r, c]
+            out[n_out * 3 + r * 3 + c] = samples[r, 3 + c]
+    j = n_out * 6
+    for row in range(3):
+        for i in range(dof):
+            out[j + row * dof + i] = joints[row, i]
+    j += 3 * dof
+    for c in range(3):
+        out[j + c] = tool_pos[c]
+        out[j + 3 + c] = min(max(tool_vel[c], -EE_SPEED_RANGE_MPS), EE_SPEED_RANGE_MPS)
+    return out
+
+
+@njit(cache=True)
+def _add_axis_motion(acc_bins, normal, rot, out):  # pragma: no cover - compiled
+    """Add the tool's high-rate motion along the approach axis (its deviation from the step mean).
+
+    ``acc_bins`` is the tool's acceleration into the surface (along ``-normal``) per bin; PyBullet
+    already carries its mean over the step, so only the deviation is added, in the sensor frame.
+    """
+    mean = acc_bins.mean()
+    n_s = rot.T @ normal
+    for k in range(acc_bins.size):
+        d = acc_bins[k] - mean
+        for c in range(3):
+            out[k, c] -= d * n_s[c]

@@ -1,0 +1,1 @@
+"""impactgym reaction: placeholder package; its contents arrive with their issues."""

@@ -83,7 +83,7 @@ def power_law_contact_time(mass_kg: float, stiffness: float, exponent: float, sp
     1.0
     """
     p = 1.0 / (exponent + 1.0)
-    integral = math.sqrt(math.pi) * gamma(1.0 + p) / gamma(0.5 + p)
+    integral = math.sqrt(math.pi) * float(gamma(1.0 + p) / gamma(0.5 + p))
     return 2.0 * power_law_max_indentation(mass_kg, stiffness, exponent, speed_mps) / speed_mps * integral
 
 

@@ -44,15 +44,20 @@ class ImpactProtocolEnv(gym.Env):
         azimuth_deg: heading of the path in the base x-y plane (0: +x).
         location_offset_m: shift of the impact point, m.
         specimen_spread: draw a specimen per episode (False: the nominal material every time).
+        flatten_imu: report the IMU blocks as (3K,) vectors instead of (K, 3).
         episode_s: episode length; None: at least 3 s and long enough for the protocol.
         render_mode: None, "human" or "rgb_array".
 
     Observation (float32, SI units): ``imu_acc`` (K, 3) specific force in the sensor frame,
     ``imu_gyro`` (K, 3), ``joint_pos``, ``joint_vel``, ``joint_torque`` (link side), ``ee_pos`` and
-    ``ee_vel`` (sphere centre, base frame); K = IMU samples per control step.
+    ``ee_vel`` (sphere centre, base frame); K = IMU samples per control step. With
+    ``flatten_imu=True`` the IMU blocks are (3K,) vectors, sample-major (SB3's policies take 1-D
+    vectors, and its checker flags other shapes).
 
     Info: ``time_s``, ``material``, ``contact_force_n`` (K), ``in_contact``, ``onset_time_s``,
-    ``peak_force_n``, and for body surrogates ``iso_limit_n``.
+    ``peak_force_n``, and for body surrogates ``iso_limit_n``. ``onset_time_s`` is ``inf`` until
+    the first contact (DESIGN.md says NaN; but Gymnasium's ``check_env`` compares infos with ``==``,
+    which no NaN passes, so "not yet" is the time that never comes: test with ``math.isinf``).
 
     Reward: minus the step's peak contact force in kN (the protocol is for data, not for a task).
     """
@@ -70,6 +75,7 @@ class ImpactProtocolEnv(gym.Env):
         azimuth_deg: float = 0.0,
         location_offset_m: tuple[float, float, float] | list[float] = (0.0, 0.0, 0.0),
         specimen_spread: bool = True,
+        flatten_imu: bool = False,
         episode_s: float | None = None,
         render_mode: str | None = None,
     ) -> None:
@@ -91,6 +97,7 @@ class ImpactProtocolEnv(gym.Env):
             raise ValueError(f"episode_s must be None or in (0, 60] s, got {episode_s!r}")
         self.control_dt_s = steps * WORLD_DT_S
         self.specimen_spread = bool(specimen_spread)
+        self.flatten_imu = bool(flatten_imu)
         self.episode_s = episode_s
         self.render_mode = render_mode
         self.imu_spec = ImuSpec()
@@ -101,14 +108,15 @@ class ImpactProtocolEnv(gym.Env):
         self.specimen = None
         self.episode_scenario = self.scenario
         k = round(self.imu_spec.sample_rate_hz * self.control_dt_s)
+        imu_shape = (3 * k,) if self.flatten_imu else (k, 3)
         dof = check_robot(robot).dof
         acc_hi = self.imu_spec.accel_range_g * G0
         gyro_hi = math.radians(self.imu_spec.gyro_range_dps)
         box = lambda lo, hi, shape: spaces.Box(np.float32(lo), np.float32(hi), shape=shape, dtype=np.float32)
         self.observation_space = spaces.Dict(
             {
-                "imu_acc": box(-acc_hi, acc_hi, (k, 3)),
-                "imu_gyro": box(-gyro_hi, gyro_hi, (k, 3)),
+                "imu_acc": box(-acc_hi, acc_hi, imu_shape),
+                "imu_gyro": box(-gyro_hi, gyro_hi, imu_shape),
                 "joint_pos": box(-2 * math.pi, 2 * math.pi, (dof,)),
                 "joint_vel": box(-joints.velocity_range_radps, joints.velocity_range_radps, (dof,)),
                 "joint_torque": box(-joints.torque_range_nm, joints.torque_range_nm, (dof,)),
@@ -173,7 +181,7 @@ class ImpactProtocolEnv(gym.Env):
         world.set_target(self.specimen, self.plan)
         q0 = world.start_configuration(self.plan.start_m)
         self._duration_s = self.episode_s or max(MIN_EPISODE_S, self.plan.duration_s + 0.3)
-        self._onset = math.nan
+        self._onset = math.inf
         self._peak = 0.0
         reading = world.reset(q0, self.np_random)
         return self._obs(reading), self._info(reading)
@@ -197,7 +205,7 @@ class ImpactProtocolEnv(gym.Env):
         reading = world.step(twist, self.np_random)
         step_peak = 0.0
         if not math.isnan(reading.first_contact_s) or reading.in_contact or self._peak > 0.0:
-            if math.isnan(self._onset) and not math.isnan(reading.first_contact_s):
+            if math.isinf(self._onset) and not math.isnan(reading.first_contact_s):
                 self._onset = reading.first_contact_s
             step_peak = float(reading.contact_force_n.max()) if reading.contact_force_n.size else 0.0
             self._peak = max(self._peak, step_peak)
@@ -233,8 +241,8 @@ class ImpactProtocolEnv(gym.Env):
     def _obs(self, r) -> dict[str, NDArray[np.float32]]:
         # The world's readings are float32 and within their sensors' ranges already.
         return {
-            "imu_acc": r.imu_acc,
-            "imu_gyro": r.imu_gyro,
+            "imu_acc": r.imu_acc.reshape(-1) if self.flatten_imu else r.imu_acc,
+            "imu_gyro": r.imu_gyro.reshape(-1) if self.flatten_imu else r.imu_gyro,
             "joint_pos": r.joint_pos,
             "joint_vel": r.joint_vel,
             "joint_torque": r.joint_torque,

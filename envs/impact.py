@@ -165,7 +165,6 @@ class _State:
     v_body: float = 0.0
     in_contact: bool = False
     alpha: float = 0.0
-    offset: float = 0.0  # subsystem arm position minus the world's, decayed out of contact
     contact_age_s: float = 0.0  # time since the current contact began
     impact_time_s: float = 0.0  # contact time expected for the current contact's impact
 
@@ -198,8 +197,6 @@ class ImpactSubsystem:
         self.bin_dt_s = bin_dt_s
         self.substeps_per_contact = substeps_per_contact
         self._c = contact.damping_c
-        self._offset_tau_s = 0.02
-        self._track_tau_s = 0.01
         self.state = _State()
 
     def reset(self, *, s_arm_m: float = -1.0, v_arm_mps: float = 0.0) -> None:
@@ -253,17 +250,10 @@ class ImpactSubsystem:
         st = self.state
         dt_step = n_bins * self.bin_dt_s
         if not st.in_contact:
-            # Follow the world; a leftover offset from the last contact decays instead of jumping.
-            st.offset *= math.exp(-dt_step / self._offset_tau_s)
-            st.s_arm = s_arm_m + st.offset
+            # Out of contact the world's arm is the arm; in contact the subsystem's own state is, and
+            # the world is moved onto it after each step (ImpactWorld), so the two never drift apart.
+            st.s_arm = s_arm_m
             st.v_arm = v_arm_mps
-        else:
-            # In contact the subsystem keeps its own arm state (a sub-millisecond impact is resolved
-            # here, not in the 1 ms world) but is pulled towards the world over ``_track_tau_s``, so a
-            # contact that lasts seconds follows the world's arm instead of drifting from it.
-            gain = 1.0 - math.exp(-dt_step / self._track_tau_s)
-            st.s_arm += gain * (s_arm_m - st.s_arm)
-            st.v_arm += gain * (v_arm_mps - st.v_arm)
         m_t, m_a, k_w, c_w = self._mount_constants(reflected_mass_kg)
         tgt = self.target
         rigid_tool = math.isinf(m_a)
@@ -343,9 +333,6 @@ class ImpactSubsystem:
         s_a, u, w_f = st.s_arm, st.u, st.w_face
         st.contact_age_s = st.contact_age_s + dt_step if in_c and st.in_contact else 0.0
         st.in_contact, st.alpha = in_c, alpha
-        # Remember how far the subsystem's arm has drifted from the world's during the contact.
-        world_s_end = s_arm_m + v_arm_mps * dt_step
-        st.offset = st.s_arm - world_s_end if in_c or impulse > 0.0 else st.offset
         return ImpactStep(
             force_n=force, tool_acc_mps2=acc, impulse_ns=impulse, in_contact=in_c, indentation_m=s_a + u - w_f
         )
@@ -399,7 +386,6 @@ def simulate_impact(
     while t < max_time_s:
         # Keep the subsystem on its own trajectory: in free flight the "world" is the subsystem.
         out = sub.step(n_bins=chunk, s_arm_m=st.s_arm, v_arm_mps=st.v_arm, reflected_mass_kg=mass_kg, free_acc_mps2=0.0)
-        st.offset = 0.0
         forces.append(out.force_n)
         t += chunk * bin_dt_s
         started = started or out.impulse_ns > 0.0

@@ -370,6 +370,8 @@ class ImpactWorld:
         self.time_s += WORLD_DT_S
         self._tau = tau
         self._q, self._dq = q, dq = self._joint_states()
+        if f_bins is not None and (in_contact or self.impact.state.in_contact or out.impulse_ns > 0.0):
+            self._q, self._dq = q, dq = self._follow_subsystem(q, dq)
         # Kinematics at the new state and the rigid-body IMU input on the bins, in one compiled call.
         _sense_rigid(q, dq, *self._rigid_args, imu_out, self._tool_vel)
         if f_bins is not None:
@@ -378,6 +380,34 @@ class ImpactWorld:
         if f_bins is not None or self._joint_modes is not None or self._local_active:
             self._structural(f_bins, jac_tool, self._imu_rot, imu_out)
         return f_bins, in_contact
+
+    def _follow_subsystem(
+        self, q: NDArray[np.float64], dq: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Move the world's arm onto the impact subsystem's along the contact normal.
+
+        PyBullet feels a contact only as the step's mean force, so in a stiff contact its arm ends a
+        step tens of micrometres off the trajectory the sub-stepped subsystem resolved (a metal
+        indentation is a few micrometres). The subsystem is the authority on the normal: the world's
+        joint state is corrected by the mass-weighted least change that puts the tool at the
+        subsystem's position and normal velocity (an impulse, for the velocity).
+        """
+        ch = self.chain
+        _chain_fk(q, ch.pre, ch.axes, ch.tails, self._frame_pos, self._frame_rot, self._frame_jac)
+        self._tool_vel = self._jac_tool[:3] @ dq
+        s_world, v_world = self._indentation()
+        st = self.impact.state
+        ds, dv = st.s_arm - s_world, st.v_arm - v_world
+        # Correct only what matters to the contact: 2 % of the indentation, 2 % of the speed.
+        if abs(ds) < 1e-7 + 0.02 * abs(st.s_arm + st.u - st.w_face) and abs(dv) < 1e-5 + 0.02 * abs(st.v_arm):
+            return q, dq
+        # s grows along -n: the tool must move by -ds along n, its normal velocity by -dv.
+        jn = self._surface_normal @ self._jac_tool[:3]
+        w = self.dyn.solve_mass(q, jn)
+        scale = 1.0 / float(jn @ w)
+        q_new, dq_new = q - w * (ds * scale), dq - w * (dv * scale)
+        self.sim.reset_joints("robot", self._joints, q_new, dq_new)
+        return q_new, dq_new
 
     def _structural(
         self,

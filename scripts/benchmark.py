@@ -1,0 +1,146 @@
+"""Benchmarks: the figures the project claims, measured on this machine.
+
+    python -m scripts.benchmark [--json] [--episodes 3] [--sections rtf,materials]
+
+* ``rtf_impact_protocol``: simulated seconds per wall second of ImpactGym/ImpactProtocol-v0 with
+  the Panda under the protocol controller (default scenario: foam, C2, 90 deg, 0.25 m/s), the
+  median of ``--episodes`` episodes, in this process pinned to one core. Each episode's figure is
+  listed, and so is the same figure for every material.
+* ``materials``: for each material at 0.25 m/s, 90 deg, C2 (nominal specimen): the first impact's
+  contact duration and peak force, and the dominant frequency of the IMU response, next to the
+  PHYSICS.md section 6 values (t_c and F_peak at m_eff = 2 kg; the robot's own reflected mass and
+  the tool mount make the simulated figures differ, which is the point of listing both).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from typing import Any
+
+import gymnasium as gym
+
+import envs
+from envs.materials import MATERIAL_NAMES
+from scripts.impact_report import measure_impact
+
+__all__ = ["main"]
+
+# PHYSICS.md section 6, "RECOMMENDED DEFAULT TABLE": t_c (ms) and F_peak at 0.25 m/s (N), m_eff = 2 kg.
+PHYSICS_TABLE = {
+    "foam": (210.0, 13.0),
+    "cardboard": (53.0, 46.0),
+    "wood": (2.3, 790.0),
+    "metal": (0.40, 4400.0),
+    "plastic": (59.0, 27.0),
+    "hand": (7.8, 46.0),
+    "lower_arm": (15.7, 50.0),
+    "upper_arm": (19.9, 47.0),
+}
+
+
+def _pin_to_one_core() -> int | None:
+    """Run on one core (the first allowed one); return it, or None where affinity is unsupported."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})
+    return core
+
+
+def _machine() -> dict[str, Any]:
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {
+        "cpu": cpu,
+        "cores_visible": os.cpu_count(),
+        "python": platform.python_version(),
+        "impactgym": envs.__version__,
+    }
+
+
+def bench_rtf(episodes: int) -> dict[str, Any]:
+    """Real-time factor of the default scenario over ``episodes`` episodes, and per material."""
+    with gym.make("ImpactGym/ImpactProtocol-v0", robot="panda") as env:
+        measure_impact(env, seed=10_000)  # warm-up: numba's compiled kernels load (or compile) once
+        default = [measure_impact(env, seed=s).real_time_factor for s in range(episodes)]
+        per_material = {
+            m: measure_impact(env, seed=0, options={"material": m}).real_time_factor for m in ("none", *MATERIAL_NAMES)
+        }
+    return {
+        "rtf_impact_protocol": statistics.median(default),
+        "rtf_episodes": default,
+        "rtf_per_material": per_material,
+    }
+
+
+def bench_materials() -> dict[str, Any]:
+    """First-impact figures per material at 0.25 m/s, 90 deg, C2, nominal specimens."""
+    out = {}
+    with gym.make(
+        "ImpactGym/ImpactProtocol-v0",
+        robot="panda",
+        speed_mps=0.25,
+        direction_deg=90.0,
+        location="C2",
+        specimen_spread=False,
+    ) as env:
+        for material in MATERIAL_NAMES:
+            m = measure_impact(env, seed=0, options={"material": material})
+            t_c, f = PHYSICS_TABLE[material]
+            out[material] = {
+                "contact_duration_s": m.contact_duration_s,
+                "peak_force_n": m.peak_force_n,
+                "episode_peak_force_n": m.episode_peak_force_n,
+                "dominant_freq_hz": m.dominant_freq_hz,
+                "physics_md_contact_duration_s": t_c * 1e-3,
+                "physics_md_peak_force_n": f,
+            }
+    return {"materials": out}
+
+
+SECTIONS = {"rtf": bench_rtf, "materials": bench_materials}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point; returns the exit status."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--episodes", type=int, default=3, help="episodes for the real-time factor (>= 1)")
+    parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated, of {', '.join(SECTIONS)}")
+    args = parser.parse_args(argv)
+    sections = [s for s in args.sections.split(",") if s]
+    unknown = sorted(set(sections) - set(SECTIONS))
+    if unknown:
+        parser.error(f"unknown sections {unknown}; allowed: {', '.join(SECTIONS)}")
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    result: dict[str, Any] = {"machine": _machine(), "pinned_core": _pin_to_one_core()}
+    start = time.perf_counter()
+    try:
+        for name in sections:
+            result.update(SECTIONS[name](args.episodes) if name == "rtf" else SECTIONS[name]())
+    finally:
+        if allowed is not None:
+            os.sched_setaffinity(0, allowed)
+    result["benchmark_wall_s"] = time.perf_counter() - start
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for key, value in result.items():
+            print(f"{key}: {json.dumps(value)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -130,14 +130,54 @@ class CartesianVelocityController:
 def _impedance(
     jac, twist, q, dq, nle, posture, q_ref, k, d, max_error, effort, lam2, gain, dt, tau
 ):  # pragma: no cover - compiled
-    """Damped least squares with a posture task, reference update (in place), impedance torques."""
-    dq_null = gain * (posture - q_ref)
-    a = jac @ jac.T + lam2 * np.eye(6)
-    y = np.linalg.solve(a, twist - jac @ dq_null)
-    dq_ref = dq_null + jac.T @ y
-    for i in range(q.size):
-        r = q_ref[i] + dq_ref[i] * dt
-        q_ref[i] = min(max(r, q[i] - max_error[i]), q[i] + max_error[i])
-    t = k * (q_ref - q) + d @ (dq_ref - dq) + nle
-    for i in range(q.size):
-        tau[i] = min(max(t[i], -effort[i]), effort[i])
+    """Damped least squares with a posture task, reference update (in place), impedance torques.
+
+    The 6 x 6 system ``(J J^T + l^2 I) y = twist - J dq_null`` is solved by an in-place Cholesky
+    factorisation (it is symmetric positive definite), without temporaries: this runs every ms.
+    """
+    n = q.size
+    dq_null = np.empty(n)
+    for i in range(n):
+        dq_null[i] = gain * (posture[i] - q_ref[i])
+    a = np.empty((6, 6))
+    y = np.empty(6)
+    for r in range(6):
+        acc = twist[r]
+        for j in range(n):
+            acc -= jac[r, j] * dq_null[j]
+        y[r] = acc
+        for c in range(r + 1):
+            v = 0.0
+            for j in range(n):
+                v += jac[r, j] * jac[c, j]
+            a[r, c] = v
+        a[r, r] += lam2
+    for r in range(6):  # Cholesky, lower triangle in place
+        for c in range(r + 1):
+            v = a[r, c]
+            for m in range(c):
+                v -= a[r, m] * a[c, m]
+            a[r, c] = np.sqrt(v) if r == c else v / a[c, c]
+    for r in range(6):  # forward substitution
+        v = y[r]
+        for m in range(r):
+            v -= a[r, m] * y[m]
+        y[r] = v / a[r, r]
+    for r in range(5, -1, -1):  # back substitution
+        v = y[r]
+        for m in range(r + 1, 6):
+            v -= a[m, r] * y[m]
+        y[r] = v / a[r, r]
+    dq_ref = np.empty(n)
+    for j in range(n):
+        v = dq_null[j]
+        for r in range(6):
+            v += jac[r, j] * y[r]
+        dq_ref[j] = v
+        ref = q_ref[j] + v * dt
+        q_ref[j] = min(max(ref, q[j] - max_error[j]), q[j] + max_error[j])
+    for i in range(n):
+        t = k[i] * (q_ref[i] - q[i]) + nle[i]
+        for j in range(n):
+            t += d[i, j] * (dq_ref[j] - dq[j])
+        tau[i] = min(max(t, -effort[i]), effort[i])

@@ -135,15 +135,15 @@ class Simulation:
         )
 
     # ------------------------------------------------------------------ state and control
-    def reset_joints(self, body: str, indices: list[int], q: NDArray[np.float64],
-                     dq: NDArray[np.float64] | None = None) -> None:
+    def reset_joints(
+        self, body: str, indices: list[int], q: NDArray[np.float64], dq: NDArray[np.float64] | None = None
+    ) -> None:
         """Set joint positions and velocities (default zero); PyBullet's default motors stay off."""
         b, cid = self._bodies[body], self._cid
         velocities = [0.0] * len(indices) if dq is None else dq.tolist()
         for j, qj, vj in zip(indices, q.tolist(), velocities, strict=True):
             p.resetJointState(b, j, qj, vj, physicsClientId=cid)
-        p.setJointMotorControlArray(b, indices, p.VELOCITY_CONTROL, forces=[0.0] * len(indices),
-                                    physicsClientId=cid)
+        p.setJointMotorControlArray(b, indices, p.VELOCITY_CONTROL, forces=[0.0] * len(indices), physicsClientId=cid)
 
     def joint_states(self, body: str, indices: list[int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(q, dq)`` of the given joints."""

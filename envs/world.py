@@ -158,6 +158,7 @@ class ImpactWorld:
         self._extra_noise = np.zeros(6)
         self._imu_true = np.zeros((_BINS * self.n_world, 6))
         self._samples_per_block = round(self.imu_spec.sample_rate_hz * WORLD_DT_S) if self.imu.fixed_picks else 0
+        self._fused = self.n_world == 1 and self.imu.fixed_picks  # the compiled 1 kHz path applies
         self._forces = np.zeros(_BINS * self.n_world)
         self.material: Material | None = None
         self.plan: ProtocolPlan | None = None
@@ -324,9 +325,10 @@ class ImpactWorld:
         in_contact = False
         first = math.nan
         wrote = False
+        packed = None
         for k in range(self.n_world):
             sl = slice(k * _BINS, (k + 1) * _BINS)
-            f_bins, in_contact = self._world_step(twist, self._imu_true[sl])
+            f_bins, in_contact, packed = self._world_step(twist, self._imu_true[sl], rng if self._fused else None)
             if f_bins is not None:
                 self._forces[sl] = f_bins
                 wrote = True
@@ -336,12 +338,18 @@ class ImpactWorld:
             elif self._forces_dirty:
                 self._forces[sl] = 0.0
         self._forces_dirty = wrote  # the force buffer holds this step's subsystem output
+        if packed is not None:
+            return self._unpack(packed, in_contact, first)
         return self._readings(in_contact, first, rng)
 
     def _world_step(
-        self, twist: NDArray[np.float64], imu_out: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64] | None, bool]:
-        """One 1 ms world step; writes the IMU's true input on this step's bins into ``imu_out``."""
+        self, twist: NDArray[np.float64], imu_out: NDArray[np.float64], rng: np.random.Generator | None
+    ) -> tuple[NDArray[np.float64] | None, bool, NDArray[np.float32] | None]:
+        """One 1 ms world step; writes the IMU's true input on this step's bins into ``imu_out``.
+
+        With ``rng`` given and nothing but rigid-body motion to sense (no contact, no ringing), the
+        readings are taken in the same compiled call and returned packed (the 1 kHz fast path).
+        """
         q, dq = self._q, self._dq
         tau = self.controller.torque(q, dq, twist, self._jac_tool)
         f_bins = acc_bins = None
@@ -372,6 +380,20 @@ class ImpactWorld:
         self._q, self._dq = q, dq = self._joint_states()
         if f_bins is not None and (in_contact or self.impact.state.in_contact or out.impulse_ns > 0.0):
             self._q, self._dq = q, dq = self._follow_subsystem(q, dq)
+        if rng is not None and f_bins is None and self._joint_modes is None and not self._local_active:
+            packed = _sense_and_read(
+                q,
+                dq,
+                tau,
+                *self._rigid_args,
+                imu_out,
+                self._tool_vel,
+                *self.imu.compiled_args(rng),
+                self.drive.spec.broadband_mps2_per_radps,
+                *self.joint_sensors.compiled_args(rng),
+                self._tool_pos,
+            )
+            return None, False, packed
         # Kinematics at the new state and the rigid-body IMU input on the bins, in one compiled call.
         _sense_rigid(q, dq, *self._rigid_args, imu_out, self._tool_vel)
         if f_bins is not None:
@@ -379,7 +401,7 @@ class ImpactWorld:
             _add_axis_motion(acc_bins, self._surface_normal, self._imu_rot, imu_out)
         if f_bins is not None or self._joint_modes is not None or self._local_active:
             self._structural(f_bins, jac_tool, self._imu_rot, imu_out)
-        return f_bins, in_contact
+        return f_bins, in_contact, None
 
     def _follow_subsystem(
         self, q: NDArray[np.float64], dq: NDArray[np.float64]
@@ -455,7 +477,7 @@ class ImpactWorld:
     def _readings(self, in_contact: bool, first: float, rng: np.random.Generator) -> WorldStep:
         """Sensor readings of the step just taken, from the IMU input and forces on its bins."""
         tau_link = self._tau + self._ring_torque if self._joint_modes is not None else self._tau
-        if self.n_world == 1 and self.imu.fixed_picks:
+        if self._fused:
             packed = _fast_readings(
                 self._imu_true,
                 *self.imu.compiled_args(rng),
@@ -467,13 +489,8 @@ class ImpactWorld:
                 self._tool_pos,
                 self._tool_vel,
             )
-            # One float32 buffer per step (no aliasing between steps), viewed as the readings.
-            n_samples, k, dof = self._samples_per_block, self._samples_per_block * 3, self.robot.dof
-            acc, gyro = packed[:k].reshape(n_samples, 3), packed[k : 2 * k].reshape(n_samples, 3)
-            j = 2 * k
-            q_m, dq_m, tau_m = packed[j : j + dof], packed[j + dof : j + 2 * dof], packed[j + 2 * dof : j + 3 * dof]
-            ee_pos, ee_vel = packed[j + 3 * dof : j + 3 * dof + 3], packed[j + 3 * dof + 3 :]
-        else:
+            return self._unpack(packed, in_contact, first)
+        if True:  # any rate, any number of world steps per control step
             extra = self._extra_noise
             extra[:3] = self.drive.broadband_rms(self._dq)  # isotropic white: the same in the sensor frame
             samples = np.vstack(
@@ -499,6 +516,29 @@ class ImpactWorld:
             ee_pos=ee_pos,
             ee_vel=ee_vel,
             contact_force_n=_resample(self._forces, n_samples) if touched else np.zeros(n_samples),
+            in_contact=in_contact,
+            first_contact_s=first,
+        )
+
+    def _unpack(self, packed: NDArray[np.float32], in_contact: bool, first: float) -> WorldStep:
+        """The readings as views of one float32 buffer per step (so no step aliases another's)."""
+        n, dof = self._samples_per_block, self.robot.dof
+        k = 3 * n
+        j = 2 * k
+        acc = packed[:k].reshape(n, 3)
+        if self.imu_spec.axes != "xyz":
+            acc = acc[:, "xyz".index(self.imu_spec.axes)][:, None]
+        return WorldStep(
+            imu_acc=acc,
+            imu_gyro=packed[k:j].reshape(n, 3),
+            joint_pos=packed[j : j + dof],
+            joint_vel=packed[j + dof : j + 2 * dof],
+            joint_torque=packed[j + 2 * dof : j + 3 * dof],
+            ee_pos=packed[j + 3 * dof : j + 3 * dof + 3],
+            ee_vel=packed[j + 3 * dof + 3 :],
+            contact_force_n=_resample(self._forces, n).astype(np.float32)
+            if self._forces_dirty
+            else np.zeros(n, np.float32),
             in_contact=in_contact,
             first_contact_s=first,
         )
@@ -609,8 +649,15 @@ def _fast_readings(
     _fused_block(fused, state, imu_true, noise, noise_sigma, extra, full_scale, lsb, samples)
     joints = np.empty((3, q.size))
     _joint_readings(q, dq, tau, bias, jnoise, resolution, vel_noise, torque_noise, vel_range, torque_range, joints)
-    dof = q.size
-    out = np.empty(n_out * 6 + 3 * dof + 6, np.float32)  # acc | gyro | q | dq | tau | ee_pos | ee_vel
+    return _pack(samples, joints, tool_pos, tool_vel)
+
+
+@njit(cache=True)
+def _pack(samples, joints, tool_pos, tool_vel):  # pragma: no cover - compiled
+    """acc | gyro | q | dq | tau | ee_pos | ee_vel as one float32 buffer."""
+    n_out = samples.shape[0]
+    dof = joints.shape[1]
+    out = np.empty(n_out * 6 + 3 * dof + 6, np.float32)
     for r in range(n_out):
         for c in range(3):
             out[r * 3 + c] = samples[r, c]
@@ -624,6 +671,86 @@ def _fast_readings(
         out[j + c] = tool_pos[c]
         out[j + 3 + c] = min(max(tool_vel[c], -EE_SPEED_RANGE_MPS), EE_SPEED_RANGE_MPS)
     return out
+
+
+@njit(cache=True)
+def _sense_and_read(
+    q,
+    dq,
+    tau,
+    pre,
+    axes,
+    tails,
+    frame_pos,
+    frame_rot,
+    frame_jac,
+    tone_phase,
+    tone_freq,
+    tone_amp,
+    tone_dirs,
+    dt,
+    vel_before,
+    prev,
+    imu_true,
+    tool_vel,
+    fused,
+    state,
+    noise,
+    noise_sigma,
+    full_scale,
+    lsb,
+    broadband_per_radps,
+    bias,
+    jnoise,
+    resolution,
+    vel_noise,
+    torque_noise,
+    vel_range,
+    torque_range,
+    tool_pos,
+):  # pragma: no cover - compiled
+    """:func:`_sense_rigid` then :func:`_fast_readings`, in one call: the whole free-motion sensing."""
+    _sense_rigid(
+        q,
+        dq,
+        pre,
+        axes,
+        tails,
+        frame_pos,
+        frame_rot,
+        frame_jac,
+        tone_phase,
+        tone_freq,
+        tone_amp,
+        tone_dirs,
+        dt,
+        vel_before,
+        prev,
+        imu_true,
+        tool_vel,
+    )
+    return _fast_readings(
+        imu_true,
+        fused,
+        state,
+        noise,
+        noise_sigma,
+        full_scale,
+        lsb,
+        broadband_per_radps,
+        q,
+        dq,
+        tau,
+        bias,
+        jnoise,
+        resolution,
+        vel_noise,
+        torque_noise,
+        vel_range,
+        torque_range,
+        tool_pos,
+        tool_vel,
+    )
 
 
 @njit(cache=True)

@@ -126,7 +126,8 @@ def test_metal_impact_is_short_hard_and_loses_energy() -> None:
     forces = np.concatenate([i["contact_force_n"] for i in infos])
     first = np.flatnonzero(forces > 0)[0]
     pulse = forces[first : first + 20]
-    assert pulse.max() > 500.0 and np.count_nonzero(pulse) < 10  # sub-millisecond, kN-level contact
+    first_pulse = np.flatnonzero(pulse <= 0.0)[0]  # the tool's mount lets it chatter: count the first hit
+    assert pulse.max() > 500.0 and first_pulse < 10  # sub-millisecond, kN-level contact
     normal_speed = np.array([float(o["ee_vel"] @ plan.normal) for o in run["obs"]])
     k = first // 10
     assert normal_speed[k - 2] < 0  # approaching

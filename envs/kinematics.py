@@ -46,10 +46,11 @@ class SerialChain:
     Args:
         urdf_text: the URDF.
         joint_names: the actuated revolute joints, base to tip.
-        frames: link names fixed (through fixed joints) to the last joint's child.
+        frames: link names, each fixed (through fixed joints) to a link the chain moves: the flange
+            IMU, or an accelerometer near joint 2 as in the modal paper.
 
     Raises:
-        ValueError: the joints do not form one chain, or a frame is not beyond its tip.
+        ValueError: the joints do not form one chain, or a frame is not on a moved link.
     """
 
     def __init__(self, urdf_text: str, joint_names: tuple[str, ...], frames: tuple[str, ...]) -> None:
@@ -85,17 +86,21 @@ class SerialChain:
             a = np.array([float(v) for v in (axis.get("xyz") if axis is not None else "1 0 0").split()])
             self.axes[i] = a / np.linalg.norm(a)
             previous_child = joint.find("child").get("link")
+        # Each frame hangs, through fixed joints, on the child link of one actuated joint.
+        child_of = {by_name[name].find("child").get("link"): i for i, name in enumerate(joint_names)}
         self.tails = np.zeros((len(frames), 4, 4))
+        self.parents = np.zeros(len(frames), dtype=np.int64)
         for k, frame in enumerate(frames):
             t = np.eye(4)
             link = frame
-            while link != previous_child:
+            while link not in child_of:
                 joint = by_child.get(link)
                 if joint is None or joint.get("type") != "fixed":
-                    raise ValueError(f"frame {frame!r} is not fixed beyond the last joint {joint_names[-1]!r}")
+                    raise ValueError(f"frame {frame!r} is not fixed to a link moved by {list(joint_names)}")
                 t = _origin(joint) @ t
                 link = joint.find("parent").get("link")
             self.tails[k] = t
+            self.parents[k] = child_of[link]
         self.frames = tuple(frames)
         self.dof = n
 
@@ -104,17 +109,23 @@ class SerialChain:
         pos = np.empty((len(self.frames), 3))
         rot = np.empty((len(self.frames), 3, 3))
         jac = np.empty((len(self.frames), 6, self.dof))
-        _chain_fk(q, self.pre, self.axes, self.tails, pos, rot, jac)
+        _chain_fk(q, self.pre, self.axes, self.tails, self.parents, pos, rot, jac)
         return pos, rot, jac
 
 
 @njit(cache=True)
-def _chain_fk(q, pre, axes, tails, pos, rot, jac):  # pragma: no cover - compiled
-    """Serial forward kinematics with Jacobians (linear over angular, world-aligned, at each frame)."""
+def _chain_fk(q, pre, axes, tails, parents, pos, rot, jac):  # pragma: no cover - compiled
+    """Serial forward kinematics with Jacobians (linear over angular, world-aligned, at each frame).
+
+    Frame ``k`` is fixed by ``tails[k]`` to the child link of joint ``parents[k]``; only the joints
+    up to that one move it (the other Jacobian columns are zero).
+    """
     n = q.size
     r = np.eye(3)
     p = np.zeros(3)
     tmp = np.empty((3, 3))
+    link_rot = np.empty((n, 3, 3))
+    link_pos = np.empty((n, 3))
     joint_pos = np.empty((n, 3))
     joint_axis = np.empty((n, 3))
     for i in range(n):
@@ -132,15 +143,21 @@ def _chain_fk(q, pre, axes, tails, pos, rot, jac):  # pragma: no cover - compile
         for a in range(3):
             r0, r1, r2 = r[a, 0], r[a, 1], r[a, 2]
             for b in range(3):
-                rot[0, a, b] = r0 * m[0, b] + r1 * m[1, b] + r2 * m[2, b]
-        r[:, :] = rot[0]
+                link_rot[i, a, b] = r0 * m[0, b] + r1 * m[1, b] + r2 * m[2, b]
+        r[:, :] = link_rot[i]
+        link_pos[i] = p
     for k in range(tails.shape[0]):
-        rk = rot[k]
+        j = parents[k]
+        rl, pl, rk = link_rot[j], link_pos[j], rot[k]
         for a in range(3):
-            pos[k, a] = p[a] + r[a, 0] * tails[k, 0, 3] + r[a, 1] * tails[k, 1, 3] + r[a, 2] * tails[k, 2, 3]
+            pos[k, a] = pl[a] + rl[a, 0] * tails[k, 0, 3] + rl[a, 1] * tails[k, 1, 3] + rl[a, 2] * tails[k, 2, 3]
             for b in range(3):
-                rk[a, b] = r[a, 0] * tails[k, 0, b] + r[a, 1] * tails[k, 1, b] + r[a, 2] * tails[k, 2, b]
+                rk[a, b] = rl[a, 0] * tails[k, 0, b] + rl[a, 1] * tails[k, 1, b] + rl[a, 2] * tails[k, 2, b]
         for i in range(n):
+            if i > j:
+                for a in range(6):
+                    jac[k, a, i] = 0.0
+                continue
             ax, ay, az = joint_axis[i, 0], joint_axis[i, 1], joint_axis[i, 2]
             dx, dy, dz = pos[k, 0] - joint_pos[i, 0], pos[k, 1] - joint_pos[i, 1], pos[k, 2] - joint_pos[i, 2]
             jac[k, 0, i] = ay * dz - az * dy

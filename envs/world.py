@@ -287,6 +287,7 @@ class ImpactWorld:
             ch.pre,
             ch.axes,
             ch.tails,
+            ch.parents,
             self._frame_pos,
             self._frame_rot,
             self._frame_jac,
@@ -310,7 +311,7 @@ class ImpactWorld:
     def _update_kinematics(self) -> None:
         """Frames and Jacobians at the current joint state (compiled chain on the same URDF)."""
         ch = self.chain
-        _chain_fk(self._q, ch.pre, ch.axes, ch.tails, self._frame_pos, self._frame_rot, self._frame_jac)
+        _chain_fk(self._q, ch.pre, ch.axes, ch.tails, ch.parents, self._frame_pos, self._frame_rot, self._frame_jac)
         self._tool_vel = self._jac_tool[:3] @ self._dq
 
     def _indentation(self) -> tuple[float, float]:
@@ -415,7 +416,7 @@ class ImpactWorld:
         subsystem's position and normal velocity (an impulse, for the velocity).
         """
         ch = self.chain
-        _chain_fk(q, ch.pre, ch.axes, ch.tails, self._frame_pos, self._frame_rot, self._frame_jac)
+        _chain_fk(q, ch.pre, ch.axes, ch.tails, ch.parents, self._frame_pos, self._frame_rot, self._frame_jac)
         self._tool_vel = self._jac_tool[:3] @ dq
         s_world, v_world = self._indentation()
         st = self.impact.state
@@ -571,6 +572,7 @@ def _sense_rigid(
     pre,
     axes,
     tails,
+    parents,
     frame_pos,
     frame_rot,
     frame_jac,
@@ -591,7 +593,7 @@ def _sense_rigid(
     rate, rotated into the sensor frame; the bins ramp linearly from ``prev`` (the last step's end)
     to them. ``vel_before``, ``prev``, the tone phases and ``tool_vel`` are updated in place.
     """
-    _chain_fk(q, pre, axes, tails, frame_pos, frame_rot, frame_jac)
+    _chain_fk(q, pre, axes, tails, parents, frame_pos, frame_rot, frame_jac)
     tones = np.empty(3)
     _tones(tone_phase, tone_freq, tone_amp, tone_dirs, dq, dt, tones)
     twist = frame_jac[0] @ dq
@@ -681,6 +683,7 @@ def _sense_and_read(
     pre,
     axes,
     tails,
+    parents,
     frame_pos,
     frame_rot,
     frame_jac,
@@ -716,6 +719,7 @@ def _sense_and_read(
         pre,
         axes,
         tails,
+        parents,
         frame_pos,
         frame_rot,
         frame_jac,

@@ -14,13 +14,16 @@ from envs.robots import ROBOTS, build_urdf, check_robot, mesh_inertia, tool_down
 def test_compiled_kinematics_equal_pinocchio(name: str) -> None:
     spec = ROBOTS[name]
     text, _ = urdf_path(spec)
-    dyn = RobotDynamics(text, spec.joint_names, ("imu_link", "tool_sphere"))
-    chain = SerialChain(text, spec.joint_names, ("imu_link", "tool_sphere"))
+    # The flange frames, and a mid-arm link (where the modal paper puts an accelerometer near joint 2).
+    mid = "panda_link3" if name == "panda" else "lbr_iiwa_link_3"
+    frames = ("imu_link", "tool_sphere", mid)
+    dyn = RobotDynamics(text, spec.joint_names, frames)
+    chain = SerialChain(text, spec.joint_names, frames)
     rng = np.random.default_rng(0)
     for _ in range(10):
         q = rng.uniform(dyn.lower, dyn.upper)
         pos, rot, jac = chain.compute(q)
-        for k, frame in enumerate(("imu_link", "tool_sphere")):
+        for k, frame in enumerate(frames):
             p, r = dyn.placement(q, frame)
             assert np.allclose(pos[k], p, atol=1e-12)
             assert np.allclose(rot[k], r, atol=1e-12)

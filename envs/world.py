@@ -28,7 +28,7 @@ from envs.dynamics import RobotDynamics
 from envs.impact import ImpactSubsystem, TargetDynamics, ToolMount
 from envs.kinematics import SerialChain, _chain_fk
 from envs.materials import Material, Specimen
-from envs.modes import ModalBank, elastic_joint_modes
+from envs.modes import ModalBank, _modal_sensor_block, elastic_joint_modes
 from envs.pybullet_sim import Simulation
 from envs.robots import RobotSpec, tool_down_rotation, urdf_path
 from envs.scenario import ProtocolPlan
@@ -268,6 +268,7 @@ class ImpactWorld:
         self._joint_modes: ModalBank | None = None
         d = rng.standard_normal((len(self.structure.local_freqs_hz), 3))
         self._local_dirs = d / np.linalg.norm(d, axis=1, keepdims=True)
+        self._local_dirs_t = np.ascontiguousarray(self._local_dirs.T)
         self._local_modes = ModalBank(
             np.array(self.structure.local_freqs_hz) * self._freq_scale,
             self.structure.local_damping_ratio,
@@ -275,6 +276,16 @@ class ImpactWorld:
         )
         self._no_force = np.zeros(_BINS)
         self._no_rate = np.zeros((3, len(self.structure.local_freqs_hz)))
+        dof = self.robot.dof
+        self._idle_ring_args = (
+            np.zeros((1, 2, 2)),
+            np.zeros((1, 2)),
+            np.zeros((1, 2)),
+            np.zeros(1),
+            np.zeros((3, 1)),
+            np.zeros((3, 1)),
+            np.zeros((dof, 1)),
+        )
         self._local_gain = 1.0 / np.array(self.structure.local_modal_mass_kg)
         self._local_active = False
         self._ring_torque = np.zeros(self.robot.dof)
@@ -381,6 +392,8 @@ class ImpactWorld:
         self._q, self._dq = q, dq = self._joint_states()
         if f_bins is not None and (in_contact or self.impact.state.in_contact or out.impulse_ns > 0.0):
             self._q, self._dq = q, dq = self._follow_subsystem(q, dq)
+        if rng is not None and f_bins is None and (self._joint_modes is not None or self._local_active):
+            return None, False, self._ring_and_read(q, dq, tau, imu_out, rng)
         if rng is not None and f_bins is None and self._joint_modes is None and not self._local_active:
             packed = _sense_and_read(
                 q,
@@ -453,14 +466,16 @@ class ImpactWorld:
                 self.dyn.mass_matrix(self._q), np.asarray(self.robot.joint_elasticity_nm_per_rad)
             )
             keep = freqs < self.structure.joint_modes_max_hz
-            self._phi = phi[:, keep]
+            self._phi = np.ascontiguousarray(phi[:, keep])  # C order: one compiled signature for the kernels
             bank = self._joint_modes = ModalBank(
                 freqs[keep] * self._freq_scale, self.structure.joint_damping_ratio, bin_dt_s=BIN_DT_S
             )
             self._modal_in = self._phi.T @ (jac_tool.T @ self.plan.normal)  # modal force per newton of contact
             self._modal_lin = self._jac_imu[:3] @ self._phi  # (3, m), world
             self._modal_ang = self._jac_imu[3:] @ self._phi
-            self._modal_tau = np.asarray(self.robot.joint_elasticity_nm_per_rad)[:, None] * self._phi
+            self._modal_tau = np.ascontiguousarray(
+                np.asarray(self.robot.joint_elasticity_nm_per_rad)[:, None] * self._phi
+            )
         if bank is not None:
             added = bank.step_into_sensor(force, self._modal_in, self._modal_lin, self._modal_ang, rot, imu_out)
             # Link-side torque sensors feel the transmission's ringing, not its static share.
@@ -471,9 +486,60 @@ class ImpactWorld:
         if hit or self._local_active:
             # Local modes act along fixed directions of the sensor frame: identity rotation.
             added = self._local_modes.step_into_sensor(
-                force, self._local_gain, self._local_dirs.T, self._no_rate, _EYE3, imu_out
+                force, self._local_gain, self._local_dirs_t, self._no_rate, _EYE3, imu_out
             )
             self._local_active = hit or added >= 1e-4
+
+    def _ring_and_read(
+        self,
+        q: NDArray[np.float64],
+        dq: NDArray[np.float64],
+        tau: NDArray[np.float64],
+        imu_out: NDArray[np.float64],
+        rng: np.random.Generator,
+    ) -> NDArray[np.float32]:
+        """The fast path after a contact: rigid motion plus the modes still ringing, and the readings."""
+        joint, local = self._joint_modes, self._local_modes
+        active = joint is not None
+        if active:
+            ring_args = (
+                joint._ad,
+                joint._bd,
+                joint.state,
+                self._modal_in,
+                self._modal_lin,
+                self._modal_ang,
+                self._modal_tau,
+            )
+        else:
+            ring_args = self._idle_ring_args
+        packed, ring, added_joint, added_local = _ring_and_read(
+            q,
+            dq,
+            tau,
+            *self._rigid_args,
+            imu_out,
+            self._tool_vel,
+            *ring_args,
+            active,
+            local._ad,
+            local._bd,
+            local.state,
+            self._local_gain,
+            self._local_dirs_t,
+            self._local_active,
+            *self.imu.compiled_args(rng),
+            self.drive.spec.broadband_mps2_per_radps,
+            *self.joint_sensors.compiled_args(rng),
+            self._tool_pos,
+        )
+        if active:
+            self._ring_torque = ring
+            if added_joint < 1e-4:
+                self._joint_modes = None
+                self._ring_torque = np.zeros(self.robot.dof)
+        self._local_active = self._local_active and added_local >= 1e-4
+        return packed
 
     def _readings(self, in_contact: bool, first: float, rng: np.random.Generator) -> WorldStep:
         """Sensor readings of the step just taken, from the IMU input and forces on its bins."""
@@ -770,3 +836,126 @@ def _add_axis_motion(acc_bins, normal, rot, out):  # pragma: no cover - compiled
         d = acc_bins[k] - mean
         for c in range(3):
             out[k, c] -= d * n_s[c]
+
+
+@njit(cache=True)
+def _ring_and_read(
+    q,
+    dq,
+    tau,
+    pre,
+    axes,
+    tails,
+    parents,
+    frame_pos,
+    frame_rot,
+    frame_jac,
+    tone_phase,
+    tone_freq,
+    tone_amp,
+    tone_dirs,
+    dt,
+    vel_before,
+    prev,
+    imu_true,
+    tool_vel,
+    j_ad,
+    j_bd,
+    j_state,
+    j_gain,
+    j_lin,
+    j_ang,
+    j_tau,
+    joint_active,
+    l_ad,
+    l_bd,
+    l_state,
+    l_gain,
+    l_dirs,
+    local_active,
+    fused,
+    state,
+    noise,
+    noise_sigma,
+    full_scale,
+    lsb,
+    broadband_per_radps,
+    bias,
+    jnoise,
+    resolution,
+    vel_noise,
+    torque_noise,
+    vel_range,
+    torque_range,
+    tool_pos,
+):  # pragma: no cover - compiled
+    """Free motion while modes still ring: rigid input, the modes (no force), readings; in one call.
+
+    Returns the packed readings, the joint ringing torque, and the largest acceleration each bank added.
+    """
+    _sense_rigid(
+        q,
+        dq,
+        pre,
+        axes,
+        tails,
+        parents,
+        frame_pos,
+        frame_rot,
+        frame_jac,
+        tone_phase,
+        tone_freq,
+        tone_amp,
+        tone_dirs,
+        dt,
+        vel_before,
+        prev,
+        imu_true,
+        tool_vel,
+    )
+    no_force = np.zeros(imu_true.shape[0])
+    rot = frame_rot[0]
+    ring = np.zeros(q.size)
+    added_joint = 0.0
+    if joint_active:
+        added_joint = _modal_sensor_block(
+            j_ad, j_bd, j_state, no_force, j_gain, dt / imu_true.shape[0], j_lin, j_ang, rot, imu_true
+        )
+        ring = j_tau @ np.ascontiguousarray(j_state[:, 0])
+    added_local = 0.0
+    if local_active:
+        added_local = _modal_sensor_block(
+            l_ad,
+            l_bd,
+            l_state,
+            no_force,
+            l_gain,
+            dt / imu_true.shape[0],
+            l_dirs,
+            np.zeros_like(l_dirs),
+            np.eye(3),
+            imu_true,
+        )
+    packed = _fast_readings(
+        imu_true,
+        fused,
+        state,
+        noise,
+        noise_sigma,
+        full_scale,
+        lsb,
+        broadband_per_radps,
+        q,
+        dq,
+        tau + ring,
+        bias,
+        jnoise,
+        resolution,
+        vel_noise,
+        torque_noise,
+        vel_range,
+        torque_range,
+        tool_pos,
+        tool_vel,
+    )
+    return packed, ring, added_joint, added_local

@@ -217,15 +217,46 @@ class ImpactSubsystem:
 
     def quiescent(self) -> bool:
         """Whether the tool's mount mode and the target are at rest (nothing to integrate)."""
+        return self.tool_quiescent() and self.target_quiescent()
+
+    def tool_quiescent(self) -> bool:
+        """Whether the tool's mount mode is at rest."""
         st = self.state
-        return (
-            abs(st.u) < 1e-10
-            and abs(st.du) < 1e-7
-            and abs(st.w_face) < 1e-9
-            and abs(st.v_face) < 1e-7
-            and abs(st.w_body) < 1e-9
-            and abs(st.v_body) < 1e-7
+        return abs(st.u) < 1e-10 and abs(st.du) < 1e-7
+
+    def target_quiescent(self) -> bool:
+        """Whether the target (a surrogate's face and body) is at rest."""
+        st = self.state
+        return abs(st.w_face) < 1e-9 and abs(st.v_face) < 1e-7 and abs(st.w_body) < 1e-9 and abs(st.v_body) < 1e-7
+
+    def relax_target(self, n_bins: int) -> None:
+        """Advance only the target over ``n_bins`` bins, the tool being away (no contact possible)."""
+        st, tgt = self.state, self.target
+        if tgt.is_fixed:
+            return
+        x = np.array([-1.0, 0.0, 0.0, 0.0, st.w_face, st.v_face, st.w_body, st.v_body, 0.0, 0.0])
+        params = np.array(
+            [
+                self.contact.stiffness,
+                self.contact.exponent,
+                self._c,
+                1.0,
+                _INF,
+                0.0,
+                0.0,
+                tgt.face_mass_kg,
+                tgt.link_stiffness_n_per_m,
+                tgt.link_damping_ns_per_m,
+                tgt.body_mass_kg,
+                tgt.support_stiffness_n_per_m,
+                tgt.support_damping_ns_per_m,
+                0.0,
+            ]
         )
+        n_sub = max(1, math.ceil(self.bin_dt_s / (tgt.fastest_period_s() / 60.0)))
+        scratch = np.empty(n_bins)
+        _integrate(x, params, n_sub, self.bin_dt_s / n_sub, self.bin_dt_s, scratch, np.empty(n_bins))
+        st.w_face, st.v_face, st.w_body, st.v_body = x[4:8].tolist()
 
     # ------------------------------------------------------------------ main step
     def step(

@@ -369,7 +369,12 @@ class ImpactWorld:
         jac_tool = self._jac_tool[:3]
         if self.impact is not None:
             s, v = self._indentation()
-            if s > -0.01 or self.impact.state.in_contact or not self.impact.quiescent():  # else: free flight
+            impact = self.impact
+            if not (s > -0.01 or impact.state.in_contact or not impact.tool_quiescent()) and not (
+                impact.target_quiescent()
+            ):
+                impact.relax_target(_BINS)  # the tool is away: only the surrogate settles
+            elif s > -0.01 or impact.state.in_contact or not impact.tool_quiescent():
                 n = self.plan.normal
                 # Reflected mass along the normal and the free acceleration along it (ABA, no contact).
                 jn = n @ jac_tool

@@ -58,6 +58,12 @@ class RobotDynamics:
         mi = pin.computeMinverse(self.model, self.data, q)
         return np.triu(mi) + np.triu(mi, 1).T
 
+    def drift_acceleration(self, q: NDArray[np.float64], dq: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
+        """``Jdot dq``: the linear acceleration (world) of ``frame``'s origin at zero joint acceleration."""
+        pin.forwardKinematics(self.model, self.data, q, dq, np.zeros(self.nv))
+        acc = pin.getFrameClassicalAcceleration(self.model, self.data, self._frame_ids[frame], pin.LOCAL_WORLD_ALIGNED)
+        return acc.linear.copy()
+
     def solve_mass(self, q: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
         """``M(q)^-1 b`` by a Cholesky factorisation of the mass matrix (CRBA)."""
         pin.crba(self.model, self.data, q)

@@ -197,6 +197,7 @@ class ImpactSubsystem:
         self.bin_dt_s = bin_dt_s
         self.substeps_per_contact = substeps_per_contact
         self._c = contact.damping_c
+        self._tool_share = 0.0  # tool mass over reflected mass, from the last step
         self.state = _State()
 
     def reset(self, *, s_arm_m: float = -1.0, v_arm_mps: float = 0.0) -> None:
@@ -214,6 +215,11 @@ class ImpactSubsystem:
         w = 2.0 * math.pi * self.mount.mount_freq_hz
         k_w = mu * w * w
         return m_t, m_a, k_w, 2.0 * self.mount.mount_damping_ratio * math.sqrt(k_w * mu)
+
+    def centre_of_mass(self) -> tuple[float, float]:
+        """Position and velocity on the axis of the robot side's centre of mass (arm and tool)."""
+        st, share = self.state, self._tool_share
+        return st.s_arm + share * st.u, st.v_arm + share * st.du
 
     def quiescent(self) -> bool:
         """Whether the tool's mount mode and the target are at rest (nothing to integrate)."""
@@ -280,12 +286,14 @@ class ImpactSubsystem:
         """
         st = self.state
         dt_step = n_bins * self.bin_dt_s
-        if not st.in_contact:
-            # Out of contact the world's arm is the arm; in contact the subsystem's own state is, and
-            # the world is moved onto it after each step (ImpactWorld), so the two never drift apart.
-            st.s_arm = s_arm_m
-            st.v_arm = v_arm_mps
         m_t, m_a, k_w, c_w = self._mount_constants(reflected_mass_kg)
+        self._tool_share = 0.0 if math.isinf(m_a) else m_t / (m_t + m_a)
+        if not st.in_contact:
+            # The world's rigid arm is the chain's centre of mass (arm plus tool on its mount). Out of
+            # contact the world places it; in contact the subsystem's own state rules, and the world is
+            # moved onto it after each step (ImpactWorld), so the two never drift apart.
+            st.s_arm = s_arm_m - self._tool_share * st.u
+            st.v_arm = v_arm_mps - self._tool_share * st.du
         tgt = self.target
         rigid_tool = math.isinf(m_a)
 

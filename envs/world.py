@@ -316,6 +316,7 @@ class ImpactWorld:
         self._imu_true[:] = self._imu_prev
         self._forces[:] = 0.0
         self._forces_dirty = False
+        self._last_normal_n = 0.0
         return self._readings(False, math.nan, rng)
 
     # ------------------------------------------------------------------ stepping
@@ -376,20 +377,30 @@ class ImpactWorld:
                 impact.relax_target(_BINS)  # the tool is away: only the surrogate settles
             elif s > -0.01 or impact.state.in_contact or not impact.tool_quiescent():
                 n = self.plan.normal
+                # Coulomb friction along the surface (regularised at 1 mm/s), from the last step's mean
+                # normal force: it is applied in this step, so its pull on the normal motion through the
+                # arm's coupled dynamics belongs in the subsystem's free acceleration too.
+                v_tool = self._tool_vel
+                v_tan = v_tool - (n @ v_tool) * n
+                friction = (
+                    -self.material.friction * self._last_normal_n * v_tan / math.sqrt(float(v_tan @ v_tan) + 1e-6)
+                )
                 # Reflected mass along the normal and the free acceleration along it (ABA, no contact).
                 jn = n @ jac_tool
-                reflected = 1.0 / float(jn @ self.dyn.solve_mass(q, jn))
-                free_acc = -float(jn @ self.dyn.free_acceleration(q, dq, tau))
+                m_inv_jn = self.dyn.solve_mass(q, jn)
+                reflected = 1.0 / float(jn @ m_inv_jn)
+                free_acc = -float(
+                    jn @ self.dyn.free_acceleration(q, dq, tau)
+                    + m_inv_jn @ (jac_tool.T @ friction)
+                    + n @ self.dyn.drift_acceleration(q, dq, "tool_sphere")
+                )
                 out = self.impact.step(
                     n_bins=_BINS, s_arm_m=s, v_arm_mps=v, reflected_mass_kg=reflected, free_acc_mps2=free_acc
                 )
                 f_bins, acc_bins, in_contact = out.force_n, out.tool_acc_mps2, out.in_contact
-                if out.impulse_ns > 0.0:
-                    mean_f = out.impulse_ns / WORLD_DT_S
-                    v_tool = self._tool_vel
-                    v_tan = v_tool - (n @ v_tool) * n
-                    friction = -self.material.friction * mean_f * v_tan / math.sqrt(float(v_tan @ v_tan) + 1e-6)
-                    self.sim.apply_force("robot", self._sphere_link, mean_f * n + friction, self._tool_pos)
+                self._last_normal_n = out.impulse_ns / WORLD_DT_S
+                if out.impulse_ns > 0.0 or friction.any():
+                    self.sim.apply_force("robot", self._sphere_link, self._last_normal_n * n + friction, self._tool_pos)
         self._set_torques(tau)
         self._pyb_step()
         self.time_s += WORLD_DT_S
@@ -425,7 +436,7 @@ class ImpactWorld:
     def _follow_subsystem(
         self, q: NDArray[np.float64], dq: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Move the world's arm onto the impact subsystem's along the contact normal.
+        """Move the world's arm onto the impact subsystem's centre of mass along the contact normal.
 
         PyBullet feels a contact only as the step's mean force, so in a stiff contact its arm ends a
         step tens of micrometres off the trajectory the sub-stepped subsystem resolved (a metal
@@ -438,9 +449,11 @@ class ImpactWorld:
         self._tool_vel = self._jac_tool[:3] @ dq
         s_world, v_world = self._indentation()
         st = self.impact.state
-        ds, dv = st.s_arm - s_world, st.v_arm - v_world
-        # Correct only what matters to the contact: 2 % of the indentation, 2 % of the speed.
-        if abs(ds) < 1e-7 + 0.02 * abs(st.s_arm + st.u - st.w_face) and abs(dv) < 1e-5 + 0.02 * abs(st.v_arm):
+        s_cm, v_cm = self.impact.centre_of_mass()
+        ds, dv = s_cm - s_world, v_cm - v_world
+        # Correct only what matters to the contact: 2 % of the indentation, or 1 mm/s (5 %) of speed; a
+        # smaller velocity difference shows up as a position difference on a later step.
+        if abs(ds) < 1e-7 + 0.02 * abs(st.s_arm + st.u - st.w_face) and abs(dv) < 1e-3 + 0.05 * abs(st.v_arm):
             return q, dq
         # s grows along -n: the tool must move by -ds along n, its normal velocity by -dv.
         jn = self._surface_normal @ self._jac_tool[:3]

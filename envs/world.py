@@ -15,6 +15,7 @@ Multi-rate co-simulation (DESIGN.md):
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -68,7 +69,7 @@ class StructureSpec:
     frequency_spread: float = 0.05
 
 
-@dataclass
+@dataclass(slots=True)
 class WorldStep:
     """What one control step produced (true values are ground truth; the rest is measured)."""
 
@@ -159,6 +160,9 @@ class ImpactWorld:
         self._imu_true = np.zeros((_BINS * self.n_world, 6))
         self._samples_per_block = round(self.imu_spec.sample_rate_hz * WORLD_DT_S) if self.imu.fixed_picks else 0
         self._fused = self.n_world == 1 and self.imu.fixed_picks  # the compiled 1 kHz path applies
+        k, dof = 3 * self._samples_per_block, robot.dof
+        bounds = np.cumsum([0, k, k, dof, dof, dof, 3, 3])  # acc | gyro | q | dq | tau | ee_pos | ee_vel
+        self._packed_slices = tuple(slice(int(a), int(b)) for a, b in itertools.pairwise(bounds))
         self._forces = np.zeros(_BINS * self.n_world)
         self.material: Material | None = None
         self.plan: ProtocolPlan | None = None
@@ -607,25 +611,23 @@ class ImpactWorld:
 
     def _unpack(self, packed: NDArray[np.float32], in_contact: bool, first: float) -> WorldStep:
         """The readings as views of one float32 buffer per step (so no step aliases another's)."""
-        n, dof = self._samples_per_block, self.robot.dof
-        k = 3 * n
-        j = 2 * k
-        acc = packed[:k].reshape(n, 3)
+        n = self._samples_per_block
+        acc_sl, gyro_sl, q_sl, dq_sl, tau_sl, pos_sl, vel_sl = self._packed_slices
+        acc = packed[acc_sl].reshape(n, 3)
         if self.imu_spec.axes != "xyz":
             acc = acc[:, "xyz".index(self.imu_spec.axes)][:, None]
+        force = _resample(self._forces, n).astype(np.float32) if self._forces_dirty else np.zeros(n, np.float32)
         return WorldStep(
-            imu_acc=acc,
-            imu_gyro=packed[k:j].reshape(n, 3),
-            joint_pos=packed[j : j + dof],
-            joint_vel=packed[j + dof : j + 2 * dof],
-            joint_torque=packed[j + 2 * dof : j + 3 * dof],
-            ee_pos=packed[j + 3 * dof : j + 3 * dof + 3],
-            ee_vel=packed[j + 3 * dof + 3 :],
-            contact_force_n=_resample(self._forces, n).astype(np.float32)
-            if self._forces_dirty
-            else np.zeros(n, np.float32),
-            in_contact=in_contact,
-            first_contact_s=first,
+            acc,
+            packed[gyro_sl].reshape(n, 3),
+            packed[q_sl],
+            packed[dq_sl],
+            packed[tau_sl],
+            packed[pos_sl],
+            packed[vel_sl],
+            force,
+            in_contact,
+            first,
         )
 
     # ------------------------------------------------------------------ output and lifetime

@@ -1,0 +1,1 @@
+"""impactgym command-line programs: dataset generation, training, evaluation, demo, benchmark."""

@@ -640,6 +640,16 @@ class ImpactDataset:
         for item in self.infos if selection is None else selection:
             yield self.load(item)
 
+    def aligned(
+        self,
+        selection: Iterable[str | ExperimentInfo] | None = None,
+        *,
+        streams: Sequence[str] | None = None,
+    ) -> Iterator[tuple[ExperimentInfo, dict[str, NDArray[Any]]]]:
+        """Yield, per experiment of ``selection`` (default: all), its info and :meth:`Experiment.aligned`."""
+        for experiment in self.experiments(selection):
+            yield experiment.info, experiment.aligned(streams)
+
     def windows(
         self,
         selection: Iterable[str | ExperimentInfo] | None = None,

@@ -131,6 +131,9 @@ def test_aligned_holds_each_joint_row_over_its_imu_block(dataset_path: Path) -> 
         # IMU row 10 k + 9 is at the joint row k's time; the block covers the millisecond before it.
         np.testing.assert_allclose(a["time_s"][9::10], exp.time_s("joint_pos"), atol=1e-12)
         assert a["time_s"][0] == pytest.approx(-0.9e-3)
+        streamed = dict(ds.aligned(ds.select(direction_deg=45), streams=["joint_pos"]))
+        assert [i.name for i in streamed] == ["foam_1", "metal_2"]
+        np.testing.assert_array_equal(streamed[exp.info]["joint_pos"], np.repeat(exp["joint_pos"], K, axis=0))
 
 
 def test_sliding_windows_edges() -> None:

@@ -953,7 +953,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _interrupt)
     try:
         summary = generate(grid, run)
-    except DatasetError as e:
+    except (DatasetError, OSError) as e:  # OSError: the disk is full, the folder is read-only...
         print(f"impactgym-dataset: error: {e}", file=sys.stderr)
         if args.json:
             print(json.dumps({"out": str(run.out), "error": str(e)}))

@@ -53,11 +53,6 @@ class RobotDynamics:
         m = pin.crba(self.model, self.data, q)
         return np.triu(m) + np.triu(m, 1).T
 
-    def inverse_mass_matrix(self, q: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``M(q)^-1``."""
-        mi = pin.computeMinverse(self.model, self.data, q)
-        return np.triu(mi) + np.triu(mi, 1).T
-
     def drift_acceleration(self, q: NDArray[np.float64], dq: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
         """``Jdot dq``: the linear acceleration (world) of ``frame``'s origin at zero joint acceleration."""
         pin.forwardKinematics(self.model, self.data, q, dq, np.zeros(self.nv))
@@ -79,47 +74,6 @@ class RobotDynamics:
     def jacobian(self, q: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
         """6 x nv Jacobian of ``frame`` (linear over angular), world-aligned, at the frame origin."""
         return pin.computeFrameJacobian(self.model, self.data, q, self._frame_ids[frame], pin.LOCAL_WORLD_ALIGNED)
-
-    def kinematics(
-        self, q: NDArray[np.float64], frames: tuple[str, ...]
-    ) -> list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
-        """For each frame: ``(position, rotation (3, 3), Jacobian (6, nv))``, world-aligned.
-
-        One pass (joint Jacobians and frame placements) serves every frame; the frame's twist is
-        ``J @ dq``.
-        """
-        model, data = self.model, self.data
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        out = []
-        for name in frames:
-            fid = self._frame_ids[name]
-            placement = data.oMf[fid]
-            out.append(
-                (
-                    placement.translation,
-                    placement.rotation,
-                    pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED),
-                )
-            )
-        return out
-
-    def frame_motion(
-        self, q: NDArray[np.float64], dq: NDArray[np.float64], frames: tuple[str, ...]
-    ) -> list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]:
-        """For each frame: ``(position, rotation (3, 3), linear velocity, angular velocity)``, world.
-
-        One forward-kinematics pass for all frames; velocities are of the frame origin, world-aligned.
-        """
-        model, data = self.model, self.data
-        pin.forwardKinematics(model, data, q, dq)
-        out = []
-        for name in frames:
-            fid = self._frame_ids[name]
-            placement = pin.updateFramePlacement(model, data, fid)
-            vel = pin.getFrameVelocity(model, data, fid, pin.LOCAL_WORLD_ALIGNED)
-            out.append((placement.translation.copy(), placement.rotation.copy(), vel.linear.copy(), vel.angular.copy()))
-        return out
 
     def placement(self, q: NDArray[np.float64], frame: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(position (3,), rotation (3, 3))`` of ``frame`` in the base frame."""

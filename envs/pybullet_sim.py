@@ -46,10 +46,6 @@ class Simulation:
         """PyBullet id of body ``name`` (ids stay inside this facade and its callers in envs)."""
         return self._bodies[name]
 
-    def has_body(self, name: str) -> bool:
-        """Whether a body called ``name`` exists."""
-        return name in self._bodies
-
     def load_robot(self, name: str, urdf_file: str) -> None:
         """Load a fixed-base robot; PyBullet's link damping and default joint motors are switched off."""
         c = self.client
@@ -94,10 +90,6 @@ class Simulation:
             self.client.removeBody(self._bodies.pop(name))
             self._joint_index.pop(name, None)
             self._link_index.pop(name, None)
-
-    def set_base_position(self, name: str, position_m: NDArray[np.float64]) -> None:
-        """Move a static body (used to draw a moving target face)."""
-        self.client.resetBasePositionAndOrientation(self._bodies[name], list(position_m), [0.0, 0.0, 0.0, 1.0])
 
     def joint_indices(self, body: str, joint_names: tuple[str, ...]) -> list[int]:
         """Indices of the named joints of ``body``; a ValueError names any missing one."""
@@ -150,21 +142,11 @@ class Simulation:
         states = p.getJointStates(self._bodies[body], indices, physicsClientId=self._cid)
         return np.array([s[0] for s in states]), np.array([s[1] for s in states])
 
-    def set_torques(self, body: str, indices: list[int], tau: NDArray[np.float64]) -> None:
-        """Torque command for the next step."""
-        p.setJointMotorControlArray(
-            self._bodies[body], indices, p.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=self._cid
-        )
-
     def apply_force(self, body: str, link: int, force_n: NDArray[np.float64], position_m: NDArray[np.float64]) -> None:
         """External force (world frame, at a world point) for the next step only."""
         p.applyExternalForce(
             self._bodies[body], link, force_n.tolist(), position_m.tolist(), p.WORLD_FRAME, physicsClientId=self._cid
         )
-
-    def step(self) -> None:
-        """One world step of ``dt_s``."""
-        p.stepSimulation(physicsClientId=self._cid)
 
     # ------------------------------------------------------------------ render and lifetime
     def render(

@@ -24,18 +24,9 @@ __all__ = [
     "JointSensorSpec",
     "JointSensors",
     "MemsChannels",
-    "SensorMount",
 ]
 
 G0 = 9.80665  # standard gravity, m/s^2
-
-
-@dataclass(frozen=True, kw_only=True)
-class SensorMount:
-    """Where a sensor sits: a link of the robot and an offset in that link's frame (m)."""
-
-    link: str
-    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -207,7 +207,7 @@ class ImpactProtocolEnv(gym.Env):
         if not math.isnan(reading.first_contact_s) or reading.in_contact or self._peak > 0.0:
             if math.isinf(self._onset) and not math.isnan(reading.first_contact_s):
                 self._onset = reading.first_contact_s
-            step_peak = float(reading.contact_force_n.max()) if reading.contact_force_n.size else 0.0
+            step_peak = reading.peak_force_n
             self._peak = max(self._peak, step_peak)
         truncated = world.time_s >= self._duration_s - 1e-9
         return self._obs(reading), -1e-3 * step_peak, False, truncated, self._info(reading)

@@ -83,6 +83,7 @@ class WorldStep:
     contact_force_n: NDArray[np.float64]
     in_contact: bool
     first_contact_s: float  # time of the first force in this step, NaN if none
+    peak_force_n: float = 0.0  # largest contact force of the step on the 25 us grid (the samples are 100 us means)
 
 
 class ImpactWorld:
@@ -607,6 +608,7 @@ class ImpactWorld:
             contact_force_n=_resample(self._forces, n_samples) if touched else np.zeros(n_samples),
             in_contact=in_contact,
             first_contact_s=first,
+            peak_force_n=float(self._forces.max()) if touched else 0.0,
         )
 
     def _unpack(self, packed: NDArray[np.float32], in_contact: bool, first: float) -> WorldStep:
@@ -616,7 +618,10 @@ class ImpactWorld:
         acc = packed[acc_sl].reshape(n, 3)
         if self.imu_spec.axes != "xyz":
             acc = acc[:, "xyz".index(self.imu_spec.axes)][:, None]
-        force = _resample(self._forces, n).astype(np.float32) if self._forces_dirty else np.zeros(n, np.float32)
+        if self._forces_dirty:
+            force, peak = _resample(self._forces, n).astype(np.float32), float(self._forces.max())
+        else:
+            force, peak = np.zeros(n, np.float32), 0.0
         return WorldStep(
             acc,
             packed[gyro_sl].reshape(n, 3),
@@ -628,6 +633,7 @@ class ImpactWorld:
             force,
             in_contact,
             first,
+            peak,
         )
 
     # ------------------------------------------------------------------ output and lifetime

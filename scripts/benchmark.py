@@ -14,9 +14,14 @@
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread: the env's linear algebra is tiny, and threads only contend (set before numpy loads).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import json
-import os
 import platform
 import statistics
 import sys

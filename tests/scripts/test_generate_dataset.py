@@ -146,7 +146,8 @@ def test_tiny_grid_end_to_end(reference: tuple[Path, dict[str, Any]]) -> None:
             assert info.n_steps == 1000 and info.scenario["material"] == info.material
             if info.collision:
                 assert 0.3 < info.onset_time_s < 1.0 and info.peak_force_n > 0.0
-                assert info.peak_force_n == pytest.approx(float(exp["contact_force_n"].max()), rel=1e-6)
+                # The peak is taken on the 25 us grid; the stored force is its 100 us means.
+                assert info.peak_force_n >= float(exp["contact_force_n"].max()) * (1 - 1e-6)
                 assert info.specimen["stiffness"] > 0
             else:
                 assert math.isnan(info.onset_time_s) and info.peak_force_n == 0.0 and info.specimen is None

@@ -1,11 +1,13 @@
 """Benchmarks: the figures the project claims, measured on this machine.
 
-    python -m scripts.benchmark [--json] [--episodes 3] [--sections rtf,materials]
+    python -m scripts.benchmark [--json] [--episodes 3] [--sections rtf,materials,dataset] [--dataset-full]
 
 * ``rtf_impact_protocol``: simulated seconds per wall second of ImpactGym/ImpactProtocol-v0 with
   the Panda under the protocol controller (default scenario: foam, C2, 90 deg, 0.25 m/s), the
   median of ``--episodes`` episodes, in this process pinned to one core. Each episode's figure is
   listed, and so is the same figure for every material.
+* ``dataset_bytes_per_impact`` (a 16-impact sub-grid) and ``dataset_full_grid_s`` (Table I, 6000
+  impacts, only with ``--dataset-full``): dataset generation with one worker per core.
 * ``materials``: for each material at 0.25 m/s, 90 deg, C2 (nominal specimen): the first impact's
   contact duration and peak force, and the dominant frequency of the IMU response, next to the
   PHYSICS.md section 6 values (t_c and F_peak at m_eff = 2 kg; the robot's own reflected mass and
@@ -113,7 +115,44 @@ def bench_materials() -> dict[str, Any]:
     return {"materials": out}
 
 
-SECTIONS = {"rtf": bench_rtf, "materials": bench_materials}
+def bench_dataset(full: bool) -> dict[str, Any]:
+    """Dataset generation: bytes per impact and time on a sub-grid (all cores); the full grid if asked.
+
+    The sub-grid is every material at C2, 90 deg, 0.2 m/s, 2 repetitions (16 impacts). The full
+    grid is Table I (6000 impacts and the collision-free runs), about 40 minutes on 2 cores here.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from scripts import generate_dataset as gd
+
+    workers = os.cpu_count() or 1
+    out: dict[str, Any] = {"dataset_workers": workers}
+    with tempfile.TemporaryDirectory() as tmp:
+        grid = gd.GridSpec(
+            locations=("C2",), directions_deg=(90.0,), speeds_mps=(0.2,), repetitions=2, no_collision_repetitions=0
+        )
+        sub = gd.generate(grid, gd.RunOptions(out=Path(tmp) / "sub.h5", workers=workers, progress=False))
+        out.update(
+            dataset_bytes_per_impact=sub.dataset_bytes_per_impact,
+            dataset_subgrid_impacts=sub.written,
+            dataset_subgrid_s=sub.seconds,
+        )
+        if full:
+            summary = gd.generate(
+                gd.GridSpec(), gd.RunOptions(out=Path(tmp) / "full.h5", workers=workers, progress=False)
+            )
+            out.update(
+                dataset_full_grid_s=summary.seconds,
+                dataset_full_grid_experiments=summary.written,
+                dataset_full_grid_bytes=summary.bytes,
+            )
+        else:
+            out["dataset_full_grid_s"] = None  # measured only with --dataset-full (it takes tens of minutes)
+    return out
+
+
+SECTIONS = {"rtf": bench_rtf, "materials": bench_materials, "dataset": bench_dataset}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -122,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--episodes", type=int, default=3, help="episodes for the real-time factor (>= 1)")
     parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated, of {', '.join(SECTIONS)}")
+    parser.add_argument("--dataset-full", action="store_true", help="also time the full Table I dataset (long)")
     args = parser.parse_args(argv)
     sections = [s for s in args.sections.split(",") if s]
     unknown = sorted(set(sections) - set(SECTIONS))
@@ -130,14 +170,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1:
         parser.error(f"--episodes must be >= 1, got {args.episodes}")
     allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    result: dict[str, Any] = {"machine": _machine(), "pinned_core": _pin_to_one_core()}
+    result: dict[str, Any] = {"machine": _machine()}
     start = time.perf_counter()
-    try:
-        for name in sections:
-            result.update(SECTIONS[name](args.episodes) if name == "rtf" else SECTIONS[name]())
-    finally:
-        if allowed is not None:
-            os.sched_setaffinity(0, allowed)
+    for name in sections:
+        if name == "dataset":  # worker processes: every core
+            result.update(bench_dataset(args.dataset_full))
+            continue
+        result["pinned_core"] = _pin_to_one_core()  # single-env figures: one core
+        try:
+            result.update(bench_rtf(args.episodes) if name == "rtf" else bench_materials())
+        finally:
+            if allowed is not None:
+                os.sched_setaffinity(0, allowed)
     result["benchmark_wall_s"] = time.perf_counter() - start
     if args.json:
         print(json.dumps(result, indent=2))

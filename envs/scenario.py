@@ -105,9 +105,11 @@ class ProtocolPlan:
         normal: unit surface normal (out of the surface).
         surface_point_m: the impact location on the surface.
         speed_mps: path speed.
-        acceleration_mps2: acceleration to and from the path speed.
+        acceleration_mps2: acceleration to and from the path speed (3 m/s^2: the path speed is
+            reached within 34 mm even at 0.45 m/s, well before the surface).
         static_s: time at rest before the motion.
-        overtravel_m: how far past the touching point the line ends.
+        overtravel_m: how far past the touching point the reference keeps the path speed; it brakes
+            only after that, so the impact always happens at the nominal speed.
         dwell_s: time at the end of the line before returning.
     """
 
@@ -117,7 +119,7 @@ class ProtocolPlan:
     normal: NDArray[np.float64]
     surface_point_m: NDArray[np.float64]
     speed_mps: float
-    acceleration_mps2: float = 1.0
+    acceleration_mps2: float = 3.0
     static_s: float = 0.3
     overtravel_m: float = 0.015
     dwell_s: float = 0.2
@@ -151,8 +153,9 @@ class ProtocolPlan:
 
     @cached_property
     def line_length_m(self) -> float:
-        """Length of the line from the start to its end past the touching point."""
-        return float(np.linalg.norm(self.touch_m - self.start_m)) + self.overtravel_m
+        """Length of the line: standoff, overtravel at full speed, then the braking distance."""
+        brake = self.speed_mps**2 / (2.0 * self.acceleration_mps2)
+        return float(np.linalg.norm(self.touch_m - self.start_m)) + self.overtravel_m + brake
 
     def _leg_duration(self, speed: float) -> float:
         cached = self.__dict__.setdefault("_durations", {})

@@ -222,3 +222,32 @@ def test_render_and_close_twice() -> None:
     assert frame.dtype == np.uint8 and frame.shape == (360, 480, 3) and frame.std() > 1.0
     env.close()
     env.close()
+
+
+@pytest.mark.parametrize(
+    ("speed", "direction", "tolerance"),
+    # Table I speeds within 3 %; at 0.45 m/s the Cartesian tracking lags by a few degrees.
+    [(0.25, 90.0, 0.03), (0.25, 30.0, 0.04), (0.1, 60.0, 0.03), (0.45, 90.0, 0.05), (0.45, 30.0, 0.08)],
+)
+def test_the_tool_hits_at_the_nominal_speed(speed: float, direction: float, tolerance: float) -> None:
+    with gym.make(ENV_ID, material="wood", speed_mps=speed, direction_deg=direction) as env:
+        run = _run(env, seed=0, steps=1500)
+        plan = env.unwrapped.plan
+    forces = np.concatenate([i["contact_force_n"] for i in run["info"]])
+    k = int(np.flatnonzero(forces > 0)[0] // 10)  # the step of the first contact
+    ee_vel = run["obs"][k - 1]["ee_vel"]
+    assert float(-ee_vel @ plan.normal) == pytest.approx(speed * math.sin(math.radians(direction)), rel=tolerance)
+    assert float(np.linalg.norm(ee_vel)) == pytest.approx(speed, rel=0.03)
+
+
+def test_observations_are_not_changed_by_later_steps() -> None:
+    with gym.make(ENV_ID, material="metal") as env:
+        obs, info = env.reset(seed=0)
+        ctrl = envs.ProtocolController(env)
+        kept = []
+        for _ in range(900):
+            obs, _, _, _, info = env.step(ctrl.act(obs, info))
+            kept.append(({k: v.copy() for k, v in obs.items()}, obs, info["contact_force_n"].copy(), info))
+        for copy, original, force, inf in kept:
+            assert all(np.array_equal(copy[k], original[k]) for k in copy)
+            assert np.array_equal(force, inf["contact_force_n"])

@@ -497,26 +497,41 @@ Outcome = tuple[ExperimentTask, ExperimentRecord | BaseException]
 
 
 def _process_results(tasks: Sequence[ExperimentTask], workers: int) -> Iterator[Outcome]:
-    """Run ``tasks`` in spawned worker processes; yield (task, record or exception) in task order."""
+    """Run ``tasks`` in spawned worker processes; yield (task, record or exception) in task order.
+
+    At most two tasks per worker are in flight, so finished records do not pile up in the parent
+    (a full grid's records would take gigabytes).
+    """
     context = multiprocessing.get_context("spawn")  # never fork a PyBullet client
+    window = 2 * max(workers, 1)
+    pending = iter(tasks)
+    in_flight: deque[tuple[ExperimentTask, Any]] = deque()
     with _one_thread_per_worker():
         pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context, initializer=_worker_init)
         try:
-            futures = [pool.submit(_run_in_worker, t) for t in tasks]  # spawns the workers, here
+            for task in pending:  # spawns the workers, here
+                in_flight.append((task, pool.submit(_run_in_worker, task)))
+                if len(in_flight) >= window:
+                    break
         except BaseException:
             pool.shutdown(wait=True, cancel_futures=True)
             raise
     try:
-        for i, (task, future) in enumerate(zip(tasks, futures, strict=True)):
+        while in_flight:
+            task, future = in_flight.popleft()
             try:
-                yield task, future.result()
+                result = future.result()
             except BrokenProcessPool as e:
-                for later, f in zip(tasks[i + 1 :], futures[i + 1 :], strict=True):
+                for later, f in in_flight:
                     if f.done() and not f.cancelled() and f.exception() is None:
                         yield later, f.result()
                 raise _WorkersLost(str(e) or "a worker process died") from e
             except Exception as e:
-                yield task, e
+                result = e
+            nxt = next(pending, None)
+            if nxt is not None:
+                in_flight.append((nxt, pool.submit(_run_in_worker, nxt)))
+            yield task, result
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

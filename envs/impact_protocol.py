@@ -28,7 +28,16 @@ __all__ = ["ImpactProtocolEnv"]
 MAX_LINEAR_SPEED_MPS = 0.5  # action 1.0 on a linear axis
 MAX_ANGULAR_SPEED_RADPS = 1.0  # action 1.0 on an angular axis
 MIN_EPISODE_S = 3.0  # IMU paper Sec. III-B: each experiment lasts about 3 s
-_SCENARIO_OPTIONS = ("robot", "material", "location", "direction_deg", "speed_mps", "azimuth_deg", "location_offset_m")
+_SCENARIO_OPTIONS = (
+    "seed",
+    "robot",
+    "material",
+    "location",
+    "direction_deg",
+    "speed_mps",
+    "azimuth_deg",
+    "location_offset_m",
+)
 
 
 class ImpactProtocolEnv(gym.Env):
@@ -86,14 +95,16 @@ class ImpactProtocolEnv(gym.Env):
             direction_deg=direction_deg,
             speed_mps=speed_mps,
             azimuth_deg=azimuth_deg,
-            location_offset_m=tuple(location_offset_m),
+            location_offset_m=_offset(location_offset_m),
         )
         steps = _check_control_dt(control_dt_s)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"unknown render_mode {render_mode!r}; allowed: None, {', '.join(self.metadata['render_modes'])}"
             )
-        if episode_s is not None and not (isinstance(episode_s, int | float) and 0.0 < episode_s <= 60.0):
+        if episode_s is not None and (
+            isinstance(episode_s, bool) or not (isinstance(episode_s, int | float) and 0.0 < episode_s <= 60.0)
+        ):
             raise ValueError(f"episode_s must be None or in (0, 60] s, got {episode_s!r}")
         self.control_dt_s = steps * WORLD_DT_S
         self.specimen_spread = bool(specimen_spread)
@@ -103,6 +114,7 @@ class ImpactProtocolEnv(gym.Env):
         self.imu_spec = ImuSpec()
         self.joint_sensor_spec = joints = JointSensorSpec()
         self._world: ImpactWorld | None = None
+        self._rng = np.random.default_rng(0)
         self._world_robot: str | None = None
         self.plan: ProtocolPlan | None = None
         self.specimen = None
@@ -145,7 +157,11 @@ class ImpactProtocolEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {unknown}; allowed: {', '.join(_SCENARIO_OPTIONS)}")
         if "location_offset_m" in options:
-            options["location_offset_m"] = tuple(options["location_offset_m"])
+            options["location_offset_m"] = _offset(options["location_offset_m"])
+        # The episode's own seed draws its specimen, biases, spreads and noise: a stored scenario
+        # (with its seed) replays its episode through reset(options=scenario.to_dict()).
+        if options.get("seed") is None:
+            options["seed"] = int(self.np_random.integers(2**31))
         scenario = self.scenario.replace(**options)
         robot = check_robot(scenario.robot)
         if robot.dof != self.observation_space["joint_pos"].shape[0]:
@@ -153,11 +169,12 @@ class ImpactProtocolEnv(gym.Env):
                 f"robot {scenario.robot!r} has {robot.dof} joints; this env was made for "
                 f"{self.observation_space['joint_pos'].shape[0]}"
             )
-        episode_seed = int(self.np_random.integers(2**31))
-        self.episode_scenario = scenario.replace(seed=episode_seed)
+        self.episode_scenario = scenario
+        self._rng = np.random.default_rng(scenario.seed)
         if self._world is None or self._world_robot != scenario.robot:
             if self._world is not None:
                 self._world.close()
+                self._world, self._world_robot = None, None
             self._world = ImpactWorld(
                 robot,
                 control_dt_s=self.control_dt_s,
@@ -167,23 +184,22 @@ class ImpactProtocolEnv(gym.Env):
             )
             self._world_robot = scenario.robot
         world = self._world
-        self.plan = ProtocolPlan.for_scenario(
+        plan = ProtocolPlan.for_scenario(
             scenario,
             location_m=np.array(robot.locations_m[scenario.location]),
             sphere_radius_m=robot.tool.sphere_radius_m,
         )
+        q0 = world.start_configuration(plan.start_m)  # raises before anything changes if out of reach
+        self.plan = plan
         if scenario.material == "none":
             self.specimen = None
         else:
-            self.specimen = sample_specimen(
-                MATERIALS[scenario.material], self.np_random if self.specimen_spread else None
-            )
-        world.set_target(self.specimen, self.plan)
-        q0 = world.start_configuration(self.plan.start_m)
-        self._duration_s = self.episode_s or max(MIN_EPISODE_S, self.plan.duration_s + 0.3)
+            self.specimen = sample_specimen(MATERIALS[scenario.material], self._rng if self.specimen_spread else None)
+        world.set_target(self.specimen, plan)
+        self._duration_s = self.episode_s or max(MIN_EPISODE_S, plan.duration_s + 0.3)
         self._onset = math.inf
         self._peak = 0.0
-        reading = world.reset(q0, self.np_random)
+        reading = world.reset(q0, self._rng)
         return self._obs(reading), self._info(reading)
 
     def step(self, action: NDArray[np.float32]):
@@ -202,7 +218,7 @@ class ImpactProtocolEnv(gym.Env):
         twist = _twist(a, self._twist_scale)
         if twist is None:
             raise ValueError(f"action must be finite, got {a.tolist()}")
-        reading = world.step(twist, self.np_random)
+        reading = world.step(twist, self._rng)
         step_peak = 0.0
         if not math.isnan(reading.first_contact_s) or reading.in_contact or self._peak > 0.0:
             if math.isinf(self._onset) and not math.isnan(reading.first_contact_s):
@@ -286,3 +302,11 @@ def _twist(action, scale):  # pragma: no cover - compiled
             return None
         out[i] = min(max(x, -1.0), 1.0) * scale[i]
     return out
+
+
+def _offset(value: Any) -> tuple[float, ...]:
+    """``location_offset_m`` as a tuple; a ValueError (not a TypeError) for a non-sequence."""
+    try:
+        return tuple(value)
+    except TypeError:
+        raise ValueError(f"location_offset_m must be 3 numbers (m), got {value!r}") from None

@@ -204,7 +204,7 @@ def test_bad_options_and_actions_are_refused() -> None:
         env.reset(seed=0)
         with pytest.raises(ValueError, match=r"unknown material 'steel'; allowed"):
             env.reset(options={"material": "steel"})
-        with pytest.raises(ValueError, match=r"unknown reset options \['colour'\]; allowed: robot, material"):
+        with pytest.raises(ValueError, match=r"unknown reset options \['colour'\]; allowed: seed, robot, material"):
             env.reset(options={"colour": "red"})
         with pytest.raises(ValueError, match="control_dt_s cannot change per episode"):
             env.reset(options={"control_dt_s": 0.002})
@@ -251,3 +251,25 @@ def test_observations_are_not_changed_by_later_steps() -> None:
         for copy, original, force, inf in kept:
             assert all(np.array_equal(copy[k], original[k]) for k in copy)
             assert np.array_equal(force, inf["contact_force_n"])
+
+
+def test_a_stored_scenario_replays_its_episode() -> None:
+    with gym.make(ENV_ID, material="hand") as env:
+        first = _run(env, seed=11, steps=900)
+        scenario = env.unwrapped.episode_scenario.to_dict()
+        _run(env, seed=12, options={"material": "wood"}, steps=20)
+        again = _run(env, options=scenario, seed=None, steps=900)
+    assert scenario["seed"] is not None and env.unwrapped.episode_scenario.to_dict() == scenario
+    assert all(np.array_equal(a["imu_acc"], b["imu_acc"]) for a, b in zip(first["obs"], again["obs"], strict=True))
+
+
+def test_a_failed_reset_leaves_the_env_usable() -> None:
+    with gym.make(ENV_ID, material="foam") as env:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="location_offset_m must be 3 numbers"):
+            env.reset(options={"location_offset_m": 5})
+        with pytest.raises(ValueError, match="location_offset_m must be in"):
+            env.reset(options={"location_offset_m": [0.0, 0.0, 0.5]})
+        obs, _ = env.reset(seed=1)
+        obs, *_ = env.step(np.zeros(6, np.float32))
+        assert np.isfinite(obs["imu_acc"]).all()

@@ -144,14 +144,3 @@ class HuntCrossley:
     def damping_c(self) -> float:
         """Dimensionless damping constant ``c(e, n)``."""
         return damping_constant(self.restitution)
-
-    def alpha(self, approach_speed_mps: float) -> float:
-        """Damping ``alpha`` (s/m) for an impact that starts at ``approach_speed_mps``."""
-        return self.damping_c / max(approach_speed_mps, 1e-6)
-
-    def force(self, delta_m: float, delta_dot_mps: float, alpha_s_per_m: float) -> float:
-        """Normal force in N for indentation ``delta_m`` (> 0 in contact) and its rate."""
-        if delta_m <= 0.0:
-            return 0.0
-        f = self.stiffness * delta_m**self.exponent * (1.0 + alpha_s_per_m * delta_dot_mps)
-        return f if f > 0.0 else 0.0

@@ -69,24 +69,6 @@ class DriveVibration:
         )
         self.amp_per_radps = np.repeat([s.mesh_mps2_per_radps, s.commutation_mps2_per_radps], self.dof)
 
-    def tones(self, joint_speed_radps: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Tonal acceleration (3,) in the world frame at the end of a block of ``block_dt_s``.
-
-        The tones (tens of Hz at cobot joint speeds) are far below the 1 kHz block rate, so the
-        caller ramps them linearly across the bins from one block's end to the next.
-        """
-        out = np.empty(3)
-        _tones(
-            self.phase,
-            self.freq_per_radps,
-            self.amp_per_radps,
-            self.directions,
-            joint_speed_radps,
-            self.block_dt_s,
-            out,
-        )
-        return out
-
     def broadband_rms(self, joint_speed_radps: NDArray[np.float64]) -> float:
         """RMS (m/s^2, per axis, on the bin grid) of the white broadband part; isotropic, so frame-free."""
         return self.spec.broadband_mps2_per_radps * sum(abs(x) for x in joint_speed_radps.tolist())

@@ -143,14 +143,12 @@ class ImpactStep:
         tool_acc_mps2: mean tool acceleration along the approach axis in each bin, m/s^2.
         impulse_ns: contact impulse on the tool over the step, N s (pushes the tool back).
         in_contact: whether the tool touches the target at the end of the step.
-        indentation_m: indentation at the end of the step (negative: gap).
     """
 
     force_n: NDArray[np.float64]
     tool_acc_mps2: NDArray[np.float64]
     impulse_ns: float
     in_contact: bool
-    indentation_m: float
 
 
 @dataclass
@@ -307,7 +305,7 @@ class ImpactSubsystem:
             st.s_arm += st.v_arm * dt_step + 0.5 * free_acc_mps2 * dt_step**2
             st.v_arm += free_acc_mps2 * dt_step
             acc[:] = free_acc_mps2
-            return ImpactStep(force_n=force, tool_acc_mps2=acc, impulse_ns=0.0, in_contact=False, indentation_m=-gap)
+            return ImpactStep(force_n=force, tool_acc_mps2=acc, impulse_ns=0.0, in_contact=False)
 
         # Sub-step size: resolve the contact (if one can happen) and every linear mode.
         periods = [tgt.fastest_period_s()]
@@ -369,12 +367,9 @@ class ImpactSubsystem:
         impulse = _integrate(x, params, n_sub, h, self.bin_dt_s, force, acc)
         st.s_arm, st.v_arm, st.u, st.du, st.w_face, st.v_face, st.w_body, st.v_body = x[:8].tolist()
         in_c, alpha = bool(x[8] > 0.5), float(x[9])
-        s_a, u, w_f = st.s_arm, st.u, st.w_face
         st.contact_age_s = st.contact_age_s + dt_step if in_c and st.in_contact else 0.0
         st.in_contact, st.alpha = in_c, alpha
-        return ImpactStep(
-            force_n=force, tool_acc_mps2=acc, impulse_ns=impulse, in_contact=in_c, indentation_m=s_a + u - w_f
-        )
+        return ImpactStep(force_n=force, tool_acc_mps2=acc, impulse_ns=impulse, in_contact=in_c)
 
 
 @dataclass(frozen=True)
@@ -416,7 +411,6 @@ def simulate_impact(
     mount = mount or ToolMount(tool_mass_kg=mass_kg, mount_freq_hz=None)
     sub = ImpactSubsystem(contact=contact, target=target, mount=mount, bin_dt_s=bin_dt_s)
     sub.reset(s_arm_m=-1e-7, v_arm_mps=speed_mps)
-    sub.state.in_contact = False
     chunk = 200
     forces: list[NDArray[np.float64]] = []
     started = False

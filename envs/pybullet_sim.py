@@ -38,14 +38,11 @@ class Simulation:
         self._joint_index: dict[str, dict[str, int]] = {}
         self._link_index: dict[str, dict[str, int]] = {}
         self._closed = False
+        self._shapes: dict[tuple, tuple[int, int]] = {}
         # The hot-path calls go straight to pybullet: BulletClient's per-call wrapper costs ~3 us.
         self._cid = self.client._client
 
     # ------------------------------------------------------------------ bodies
-    def body(self, name: str) -> int:
-        """PyBullet id of body ``name`` (ids stay inside this facade and its callers in envs)."""
-        return self._bodies[name]
-
     def load_robot(self, name: str, urdf_file: str) -> None:
         """Load a fixed-base robot; PyBullet's link damping and default joint motors are switched off."""
         c = self.client
@@ -74,12 +71,17 @@ class Simulation:
         half_extents_m: tuple[float, float, float],
         position_m: NDArray[np.float64] | tuple[float, ...],
         rgba: tuple[float, float, float, float],
-        collide: bool = True,
     ) -> None:
-        """A static box."""
+        """A static, colliding box. Its shapes are made once per size and colour and reused (PyBullet
+        frees no shape when a body is removed, and a dataset worker makes thousands of targets)."""
         c = self.client
-        vis = c.createVisualShape(c.GEOM_BOX, halfExtents=half_extents_m, rgbaColor=rgba)
-        col = c.createCollisionShape(c.GEOM_BOX, halfExtents=half_extents_m) if collide else -1
+        key = (tuple(half_extents_m), tuple(rgba))
+        if key not in self._shapes:
+            self._shapes[key] = (
+                c.createVisualShape(c.GEOM_BOX, halfExtents=half_extents_m, rgbaColor=rgba),
+                c.createCollisionShape(c.GEOM_BOX, halfExtents=half_extents_m),
+            )
+        vis, col = self._shapes[key]
         self._bodies[name] = c.createMultiBody(
             baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis, basePosition=list(position_m)
         )

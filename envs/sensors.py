@@ -35,7 +35,6 @@ class ImuSpec:
 
     Attributes:
         sample_rate_hz: output rate (10 kHz in the paper's DAQ).
-        axes: accelerometer axes reported, "xyz" or a single axis for a uniaxial sensor.
         accel_range_g: accelerometer full scale, +-g.
         accel_bits: register width.
         accel_noise_density_ug_per_sqrt_hz: white-noise density.
@@ -47,7 +46,6 @@ class ImuSpec:
     """
 
     sample_rate_hz: float = 10_000.0  # IMU paper Sec. IV, DAQ at 10 kS/s/ch
-    axes: str = "xyz"
     accel_range_g: float = 16.0  # IMU paper Sec. IV, +-16 g
     accel_bits: int = 16  # DS-000347: 16-bit data registers
     accel_noise_density_ug_per_sqrt_hz: float = 70.0  # DS-000347 v1.7, low-noise mode
@@ -60,8 +58,6 @@ class ImuSpec:
     def __post_init__(self) -> None:
         if not 0.0 < self.sample_rate_hz <= 40_000.0:
             raise ValueError(f"sample_rate_hz must be in (0, 40000], got {self.sample_rate_hz!r}")
-        if self.axes not in ("xyz", "x", "y", "z"):
-            raise ValueError(f"axes must be one of 'xyz', 'x', 'y', 'z', got {self.axes!r}")
         if not 0.0 < self.aaf_cutoff_hz < 20_000.0:
             raise ValueError(f"aaf_cutoff_hz must be in (0, 20000), got {self.aaf_cutoff_hz!r}")
         for name in ("accel_range_g", "gyro_range_dps", "noise_scale"):
@@ -199,16 +195,16 @@ class MemsChannels:
             self._last = samples[-1]
             return samples
         u = signal + self._noise(rng) * np.sqrt(self.noise_sigma**2 + extra**2)
-        if True:  # general rate: filter every bin, then sample on the sensor clock
-            y = self._obs @ self._state + self._toeplitz @ u
-            self._state = self._a_n @ self._state + self._ctrl_t @ u
-            times = np.arange(self._next, self.block_bins + 1e-9, self.sample_period_bins)
-            self._next = (times[-1] + self.sample_period_bins if times.size else self._next) - self.block_bins
-            ends = np.vstack([self._last[None, :], y])  # values at positions 0 (last block's end) .. n
-            lo = np.floor(times + 1e-9).astype(int)
-            frac = np.minimum(np.maximum(times - lo, 0.0), 1.0)[:, None]
-            samples = ends[lo] * (1.0 - frac) + ends[np.minimum(lo + 1, self.block_bins)] * frac
-            self._last = y[-1]
+        # General rate: filter every bin, then sample on the sensor clock.
+        y = self._obs @ self._state + self._toeplitz @ u
+        self._state = self._a_n @ self._state + self._ctrl_t @ u
+        times = np.arange(self._next, self.block_bins + 1e-9, self.sample_period_bins)
+        self._next = (times[-1] + self.sample_period_bins if times.size else self._next) - self.block_bins
+        ends = np.vstack([self._last[None, :], y])  # values at positions 0 (last block's end) .. n
+        lo = np.floor(times + 1e-9).astype(int)
+        frac = np.minimum(np.maximum(times - lo, 0.0), 1.0)[:, None]
+        samples = ends[lo] * (1.0 - frac) + ends[np.minimum(lo + 1, self.block_bins)] * frac
+        self._last = y[-1]
         clipped = np.minimum(np.maximum(samples, -self.full_scale), self.full_scale - self.lsb)
         return np.rint(clipped * self._inv_lsb) * self.lsb
 

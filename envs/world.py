@@ -52,7 +52,8 @@ class StructureSpec:
     Attributes:
         joint_damping_ratio: damping ratio of the elastic-joint modes [R].
         joint_modes_max_hz: elastic-joint modes above this are dropped (beyond the joint model) [R].
-        mount: the tool's local mass is computed from the URDF; this sets its mount mode.
+        mount_freq_hz: the tool's mount mode against the arm (the tool's mass comes from the URDF) [R].
+        mount_damping_ratio: damping ratio of that mode [R].
         local_freqs_hz: flange/tool local modes felt by the IMU (PHYSICS.md 3: several 100 Hz-kHz) [R].
         local_modal_mass_kg: modal mass of each local mode (larger: weaker) [R].
         local_damping_ratio: damping ratio of the local modes [R].
@@ -95,8 +96,7 @@ class ImpactWorld:
         render_mode: None, "human" or "rgb_array".
         imu: the flange IMU spec.
         joint_sensors: the joint sensor spec.
-        structure: structural dynamics.
-        drive: drive-vibration spec (its gear ratio is the robot's).
+        structure: structural dynamics (drive vibration takes the robot's gear ratio).
     """
 
     def __init__(
@@ -580,22 +580,17 @@ class ImpactWorld:
                 self._tool_vel,
             )
             return self._unpack(packed, in_contact, first)
-        if True:  # any rate, any number of world steps per control step
-            extra = self._extra_noise
-            extra[:3] = self.drive.broadband_rms(self._dq)  # isotropic white: the same in the sensor frame
-            samples = np.vstack(
-                [self.imu.process(self._imu_true[k * _BINS : (k + 1) * _BINS], rng, extra) for k in range(self.n_world)]
-            ).astype(np.float32)
-            acc, gyro = samples[:, :3], samples[:, 3:]
-            q_m, dq_m, tau_m = (
-                x.astype(np.float32) for x in self.joint_sensors.measure(self._q, self._dq, tau_link, rng)
-            )
-            ee_pos = self._tool_pos.astype(np.float32)
-            ee_vel = np.clip(self._tool_vel, -EE_SPEED_RANGE_MPS, EE_SPEED_RANGE_MPS).astype(np.float32)
-            n_samples = samples.shape[0]
-        axes = self.imu_spec.axes
-        if axes != "xyz":
-            acc = acc[:, "xyz".index(axes) : "xyz".index(axes) + 1]
+        # Any rate, any number of world steps per control step.
+        extra = self._extra_noise
+        extra[:3] = self.drive.broadband_rms(self._dq)  # isotropic white: the same in the sensor frame
+        samples = np.vstack(
+            [self.imu.process(self._imu_true[k * _BINS : (k + 1) * _BINS], rng, extra) for k in range(self.n_world)]
+        ).astype(np.float32)
+        acc, gyro = samples[:, :3], samples[:, 3:]
+        q_m, dq_m, tau_m = (x.astype(np.float32) for x in self.joint_sensors.measure(self._q, self._dq, tau_link, rng))
+        ee_pos = self._tool_pos.astype(np.float32)
+        ee_vel = np.clip(self._tool_vel, -EE_SPEED_RANGE_MPS, EE_SPEED_RANGE_MPS).astype(np.float32)
+        n_samples = samples.shape[0]
         touched = self._forces_dirty
         return WorldStep(
             imu_acc=acc,
@@ -616,8 +611,6 @@ class ImpactWorld:
         n = self._samples_per_block
         acc_sl, gyro_sl, q_sl, dq_sl, tau_sl, pos_sl, vel_sl = self._packed_slices
         acc = packed[acc_sl].reshape(n, 3)
-        if self.imu_spec.axes != "xyz":
-            acc = acc[:, "xyz".index(self.imu_spec.axes)][:, None]
         if self._forces_dirty:
             force, peak = _resample(self._forces, n).astype(np.float32), float(self._forces.max())
         else:

@@ -82,8 +82,8 @@ def test_any_sample_rate_keeps_its_clock(rate: float, expected: float) -> None:
 
 
 def test_bad_specs_are_refused() -> None:
-    with pytest.raises(ValueError, match="axes"):
-        ImpSpec = ImuSpec(axes="xy")  # noqa: F841
+    with pytest.raises(ValueError, match="sample_rate_hz"):
+        ImuSpec(sample_rate_hz=50_000.0)
     with pytest.raises(ValueError, match="aaf_cutoff_hz"):
         _channels(aaf=25_000.0)
     with pytest.raises(ValueError, match="signal must have shape"):

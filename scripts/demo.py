@@ -22,7 +22,8 @@ import sys
 
 import gymnasium as gym
 
-from envs.materials import MATERIAL_NAMES
+from envs.materials import MATERIAL_NAMES, check_material
+from envs.scenario import ImpactScenario
 from scripts.impact_report import measure_impact
 
 __all__ = ["main"]
@@ -44,6 +45,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     args = parser.parse_args(argv)
     materials = [m for m in args.materials.split(",") if m]
+    try:
+        if not materials:
+            raise ValueError(f"--materials names no material; allowed: {', '.join(MATERIAL_NAMES)}")
+        for material in materials:
+            check_material(material)
+        ImpactScenario(robot=args.robot, location=args.location, direction_deg=args.direction, speed_mps=args.speed)
+    except ValueError as e:
+        parser.error(str(e))
     rows = []
     with gym.make(
         "ImpactGym/ImpactProtocol-v0",

@@ -32,6 +32,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from envs.contact import HuntCrossley, power_law_contact_time
+from envs.materials import Specimen
 
 __all__ = [
     "ImpactResult",
@@ -119,6 +120,21 @@ class TargetDynamics:
             body_mass_kg=mass_kg,
             support_stiffness_n_per_m=mass_kg * w_s**2,
             support_damping_ns_per_m=2.0 * support_damping_ratio * mass_kg * w_s,
+        )
+
+    @classmethod
+    def for_specimen(cls, specimen: Specimen) -> TargetDynamics:
+        """The target of a drawn specimen: a fixed plate, or the PRMS-like surrogate of its body region."""
+        body = specimen.material.body
+        if body is None:
+            return cls()
+        return cls.surrogate(
+            stiffness_n_per_m=specimen.body_stiffness_n_per_m,
+            mass_kg=specimen.body_mass_kg,
+            face_mass_kg=body.face_mass_kg,
+            spring_damping_ratio=body.spring_damping_ratio,
+            support_freq_hz=body.support_freq_hz,
+            support_damping_ratio=body.support_damping_ratio,
         )
 
     @property

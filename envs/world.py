@@ -201,9 +201,7 @@ class ImpactWorld:
                 rgba=mat.rgba,
             )
             self._target_bodies.append("target")
-            target = TargetDynamics()
         else:
-            body = mat.body
             self.sim.create_box(
                 "target", half_extents_m=(0.04, 0.04, 0.01), position_m=top - np.array([0, 0, 0.01]), rgba=mat.rgba
             )
@@ -215,14 +213,7 @@ class ImpactWorld:
                 rgba=(0.3, 0.3, 0.3, 1.0),
             )
             self._target_bodies += ["target", "target_stand"]
-            target = TargetDynamics.surrogate(
-                stiffness_n_per_m=specimen.body_stiffness_n_per_m,
-                mass_kg=specimen.body_mass_kg,
-                face_mass_kg=body.face_mass_kg,
-                spring_damping_ratio=body.spring_damping_ratio,
-                support_freq_hz=body.support_freq_hz,
-                support_damping_ratio=body.support_damping_ratio,
-            )
+        target = TargetDynamics.for_specimen(specimen)
         for name in self._target_bodies:
             self.sim.disable_collision("robot", "tool_sphere", name)
         self.impact = ImpactSubsystem(

@@ -17,7 +17,7 @@ from envs.contact import (
     power_law_contact_time,
 )
 from envs.impact import TargetDynamics, ToolMount, simulate_impact
-from envs.materials import MATERIALS
+from envs.materials import MATERIALS, sample_specimen
 
 SPEEDS = (0.05, 0.25, 0.45)
 PLATES = [name for name, m in MATERIALS.items() if not m.is_body]
@@ -72,18 +72,7 @@ def test_damping_constant_is_exact_energy_balance() -> None:
 @pytest.mark.parametrize("speed", SPEEDS)
 def test_no_contact_creates_energy(name: str, speed: float) -> None:
     material = MATERIALS[name]
-    if material.body is None:
-        target = TargetDynamics()
-    else:
-        b = material.body
-        target = TargetDynamics.surrogate(
-            stiffness_n_per_m=b.stiffness_n_per_m,
-            mass_kg=b.mass_kg,
-            face_mass_kg=b.face_mass_kg,
-            spring_damping_ratio=b.spring_damping_ratio,
-            support_freq_hz=b.support_freq_hz,
-            support_damping_ratio=b.support_damping_ratio,
-        )
+    target = TargetDynamics.for_specimen(sample_specimen(material, None))
     mount = ToolMount(tool_mass_kg=0.644, mount_freq_hz=500.0)
     r = simulate_impact(
         contact=material.nominal_contact, target=target, mass_kg=2.5, speed_mps=speed, mount=mount, bin_dt_s=5e-6

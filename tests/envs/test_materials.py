@@ -11,15 +11,7 @@ from envs.materials import BODY_REGIONS, MATERIALS, check_material, sample_speci
 
 
 def _surrogate(name: str) -> TargetDynamics:
-    b = MATERIALS[name].body
-    return TargetDynamics.surrogate(
-        stiffness_n_per_m=b.stiffness_n_per_m,
-        mass_kg=b.mass_kg,
-        face_mass_kg=b.face_mass_kg,
-        spring_damping_ratio=b.spring_damping_ratio,
-        support_freq_hz=b.support_freq_hz,
-        support_damping_ratio=b.support_damping_ratio,
-    )
+    return TargetDynamics.for_specimen(sample_specimen(MATERIALS[name], None))
 
 
 @pytest.mark.parametrize("region", BODY_REGIONS)

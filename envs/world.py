@@ -367,11 +367,10 @@ class ImpactWorld:
         if self.impact is not None:
             s, v = self._indentation()
             impact = self.impact
-            if not (s > -0.01 or impact.state.in_contact or not impact.tool_quiescent()) and not (
-                impact.target_quiescent()
-            ):
-                impact.relax_target(_BINS)  # the tool is away: only the surrogate settles
-            elif s > -0.01 or impact.state.in_contact or not impact.tool_quiescent():
+            if not (s > -0.01 or impact.state.in_contact or not impact.tool_quiescent()):  # the tool is away
+                if not impact.target_quiescent():
+                    impact.relax_target(_BINS)  # only the surrogate settles
+            else:
                 n = self.plan.normal
                 # Coulomb friction along the surface (regularised at 1 mm/s), from the last step's mean
                 # normal force: it is applied in this step, so its pull on the normal motion through the
@@ -402,7 +401,7 @@ class ImpactWorld:
         self.time_s += WORLD_DT_S
         self._tau = tau
         self._q, self._dq = q, dq = self._joint_states()
-        if f_bins is not None and (in_contact or self.impact.state.in_contact or out.impulse_ns > 0.0):
+        if f_bins is not None and (in_contact or out.impulse_ns > 0.0):
             self._q, self._dq = q, dq = self._follow_subsystem(q, dq)
         if rng is not None and f_bins is None and (self._joint_modes is not None or self._local_active):
             return None, False, self._ring_and_read(q, dq, tau, imu_out, rng)

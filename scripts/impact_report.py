@@ -75,7 +75,9 @@ def dominant_frequency_hz(acc: np.ndarray, onset_index: int, rate_hz: float = IM
     k = band[np.argmax(power[band])]
     if 0 < k < power.size - 1:
         a, b, c = np.log(power[k - 1 : k + 2] + 1e-300)
-        shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
+        curvature = a - 2 * b + c
+        # A true peak is concave (curvature < 0) and moves by at most half a bin.
+        shift = min(max(0.5 * (a - c) / curvature, -0.5), 0.5) if curvature < 0 else 0.0
         return float(freqs[k] + shift * (freqs[1] - freqs[0]))
     return float(freqs[k])
 

@@ -27,7 +27,9 @@ class ImpactMeasurement:
     Attributes:
         material: the target.
         onset_s: time of the first contact force, s (inf: none).
-        peak_force_n: peak of the first contact pulse, N.
+        peak_force_n: peak force up to the end of the control step in which the first continuous
+            contact ends (the env's 25 us grid; on metal this includes the tool's chatter hit, which
+            follows within the same millisecond), N.
         episode_peak_force_n: peak over the whole episode (re-contacts, the pressed phase), N.
         contact_duration_s: length of the first continuous contact, s.
         dominant_freq_hz: strongest frequency (5 Hz-5 kHz) of the accelerometer in the 200 ms after
@@ -86,13 +88,14 @@ def measure_impact(env: gym.Env, *, seed: int, options: dict[str, Any] | None = 
     """Run one protocol episode of ``env`` (an ImpactProtocol-v0) and measure its first impact."""
     obs, info = env.reset(seed=seed, options=options)
     ctrl = envs.ProtocolController(env)
-    acc, force = [obs["imu_acc"]], [info["contact_force_n"]]
+    acc, force, running_peak = [obs["imu_acc"]], [info["contact_force_n"]], [info["peak_force_n"]]
     start = time.perf_counter()
     truncated = False
     while not truncated:
         obs, _, _, truncated, info = env.step(ctrl.act(obs, info))
         acc.append(obs["imu_acc"])
         force.append(info["contact_force_n"])
+        running_peak.append(info["peak_force_n"])
     wall = time.perf_counter() - start
     a = np.concatenate(acc).reshape(-1, 3)
     f = np.concatenate(force)
@@ -109,12 +112,14 @@ def measure_impact(env: gym.Env, *, seed: int, options: dict[str, Any] | None = 
             wall_s=wall,
         )
     first = touching[0]
+    per_step = f.size // len(force)  # IMU samples per control step
     gaps = np.flatnonzero(f[first:] <= 0.0)
     end = first + (gaps[0] if gaps.size else f.size - first)
     return ImpactMeasurement(
         material=info["material"],
         onset_s=float(info["onset_time_s"]),
-        peak_force_n=float(f[first:end].max()),
+        # The env's running peak (on the 25 us grid) once the first contact is over.
+        peak_force_n=float(running_peak[min((end - 1) // per_step, len(running_peak) - 1)]),
         episode_peak_force_n=float(info["peak_force_n"]),
         contact_duration_s=(end - first) / IMU_RATE_HZ,
         dominant_freq_hz=dominant_frequency_hz(a, first),

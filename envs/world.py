@@ -403,22 +403,8 @@ class ImpactWorld:
         self._q, self._dq = q, dq = self._joint_states()
         if f_bins is not None and (in_contact or out.impulse_ns > 0.0):
             self._q, self._dq = q, dq = self._follow_subsystem(q, dq)
-        if rng is not None and f_bins is None and (self._joint_modes is not None or self._local_active):
+        if rng is not None and f_bins is None:  # no contact: sense (modes still ringing or not) and read
             return None, False, self._ring_and_read(q, dq, tau, imu_out, rng)
-        if rng is not None and f_bins is None and self._joint_modes is None and not self._local_active:
-            packed = _sense_and_read(
-                q,
-                dq,
-                tau,
-                *self._rigid_args,
-                imu_out,
-                self._tool_vel,
-                *self.imu.compiled_args(rng),
-                self.drive.spec.broadband_mps2_per_radps,
-                *self.joint_sensors.compiled_args(rng),
-                self._tool_pos,
-            )
-            return None, False, packed
         # Kinematics at the new state and the rigid-body IMU input on the bins, in one compiled call.
         _sense_rigid(q, dq, *self._rigid_args, imu_out, self._tool_vel)
         if f_bins is not None:
@@ -511,7 +497,7 @@ class ImpactWorld:
         imu_out: NDArray[np.float64],
         rng: np.random.Generator,
     ) -> NDArray[np.float32]:
-        """The fast path after a contact: rigid motion plus the modes still ringing, and the readings."""
+        """The fast path without contact: rigid motion, any modes still ringing, and the readings."""
         joint, local = self._joint_modes, self._local_modes
         active = joint is not None
         if active:
@@ -751,88 +737,6 @@ def _pack(samples, joints, tool_pos, tool_vel):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _sense_and_read(
-    q,
-    dq,
-    tau,
-    pre,
-    axes,
-    tails,
-    parents,
-    frame_pos,
-    frame_rot,
-    frame_jac,
-    tone_phase,
-    tone_freq,
-    tone_amp,
-    tone_dirs,
-    dt,
-    vel_before,
-    prev,
-    imu_true,
-    tool_vel,
-    fused,
-    state,
-    noise,
-    noise_sigma,
-    full_scale,
-    lsb,
-    broadband_per_radps,
-    bias,
-    jnoise,
-    resolution,
-    vel_noise,
-    torque_noise,
-    vel_range,
-    torque_range,
-    tool_pos,
-):  # pragma: no cover - compiled
-    """:func:`_sense_rigid` then :func:`_fast_readings`, in one call: the whole free-motion sensing."""
-    _sense_rigid(
-        q,
-        dq,
-        pre,
-        axes,
-        tails,
-        parents,
-        frame_pos,
-        frame_rot,
-        frame_jac,
-        tone_phase,
-        tone_freq,
-        tone_amp,
-        tone_dirs,
-        dt,
-        vel_before,
-        prev,
-        imu_true,
-        tool_vel,
-    )
-    return _fast_readings(
-        imu_true,
-        fused,
-        state,
-        noise,
-        noise_sigma,
-        full_scale,
-        lsb,
-        broadband_per_radps,
-        q,
-        dq,
-        tau,
-        bias,
-        jnoise,
-        resolution,
-        vel_noise,
-        torque_noise,
-        vel_range,
-        torque_range,
-        tool_pos,
-        tool_vel,
-    )
-
-
-@njit(cache=True)
 def _add_axis_motion(acc_bins, normal, rot, out):  # pragma: no cover - compiled
     """Add the tool's high-rate motion along the approach axis (its deviation from the step mean).
 
@@ -898,7 +802,7 @@ def _ring_and_read(
     torque_range,
     tool_pos,
 ):  # pragma: no cover - compiled
-    """Free motion while modes still ring: rigid input, the modes (no force), readings; in one call.
+    """Free motion: rigid input, the modes still ringing (no force), the readings; in one call.
 
     Returns the packed readings, the joint ringing torque, and the largest acceleration each bank added.
     """

@@ -230,6 +230,28 @@ class ImpactSubsystem:
         k_w = mu * w * w
         return m_t, m_a, k_w, 2.0 * self.mount.mount_damping_ratio * math.sqrt(k_w * mu)
 
+    def _params(self, m_t: float, m_a: float, k_w: float, c_w: float, free_acc: float) -> NDArray[np.float64]:
+        """The parameter vector of :func:`_integrate` for this contact law and target."""
+        tgt = self.target
+        return np.array(
+            [
+                self.contact.stiffness,
+                self.contact.exponent,
+                self._c,
+                m_t,
+                m_a,
+                k_w,
+                c_w,
+                tgt.face_mass_kg,
+                tgt.link_stiffness_n_per_m,
+                tgt.link_damping_ns_per_m,
+                tgt.body_mass_kg,
+                tgt.support_stiffness_n_per_m,
+                tgt.support_damping_ns_per_m,
+                free_acc,
+            ]
+        )
+
     def centre_of_mass(self) -> tuple[float, float]:
         """Position and velocity on the axis of the robot side's centre of mass (arm and tool)."""
         st, share = self.state, self._tool_share
@@ -255,24 +277,7 @@ class ImpactSubsystem:
         if tgt.is_fixed:
             return
         x = np.array([-1.0, 0.0, 0.0, 0.0, st.w_face, st.v_face, st.w_body, st.v_body, 0.0, 0.0])
-        params = np.array(
-            [
-                self.contact.stiffness,
-                self.contact.exponent,
-                self._c,
-                1.0,
-                _INF,
-                0.0,
-                0.0,
-                tgt.face_mass_kg,
-                tgt.link_stiffness_n_per_m,
-                tgt.link_damping_ns_per_m,
-                tgt.body_mass_kg,
-                tgt.support_stiffness_n_per_m,
-                tgt.support_damping_ns_per_m,
-                0.0,
-            ]
-        )
+        params = self._params(1.0, _INF, 0.0, 0.0, 0.0)  # a rigid tool far away
         n_sub = max(1, math.ceil(self.bin_dt_s / (tgt.fastest_period_s() / 60.0)))
         scratch = np.empty(n_bins)
         _integrate(x, params, n_sub, self.bin_dt_s / n_sub, self.bin_dt_s, scratch, np.empty(n_bins))
@@ -362,24 +367,7 @@ class ImpactSubsystem:
                 st.alpha,
             ]
         )
-        params = np.array(
-            [
-                self.contact.stiffness,
-                self.contact.exponent,
-                self._c,
-                m_t,
-                m_a,
-                k_w,
-                c_w,
-                tgt.face_mass_kg,
-                tgt.link_stiffness_n_per_m,
-                tgt.link_damping_ns_per_m,
-                tgt.body_mass_kg,
-                tgt.support_stiffness_n_per_m,
-                tgt.support_damping_ns_per_m,
-                free_acc_mps2,
-            ]
-        )
+        params = self._params(m_t, m_a, k_w, c_w, free_acc_mps2)
         impulse = _integrate(x, params, n_sub, h, self.bin_dt_s, force, acc)
         st.s_arm, st.v_arm, st.u, st.du, st.w_face, st.v_face, st.w_body, st.v_body = x[:8].tolist()
         in_c, alpha = bool(x[8] > 0.5), float(x[9])

@@ -1,11 +1,43 @@
-"""impactgym detection: detectors, their features and models, and the impact dataset reader.
+"""impactgym detection: detectors, their features and models, the detection wrapper and the dataset reader.
 
-``detection.datasets`` reads the HDF5 files that ``impactgym-dataset`` writes: filter experiments
-by scenario, load aligned streams, cut sliding windows. Detectors arrive with their issues.
+- :class:`Detection` and :class:`Detector`: the contract every detector follows (DESIGN.md).
+- :class:`SpectrumDetector`: the IMU paper's real-time material classifier (gravity-compensated
+  acceleration magnitude, amplitude spectrum of a 4096-sample window every 1 ms, MLP);
+  ``SpectrumDetector.pretrained()`` loads the model shipped in ``detection/weights``.
+- :class:`DetectionWrapper`: runs a detector on an env and puts its output in ``info["detection"]``.
+- ``detection.datasets`` reads the HDF5 files that ``impactgym-dataset`` writes;
+  ``detection.training`` turns them into labelled windows, ``detection.model`` trains and saves.
 """
 
 from __future__ import annotations
 
+from detection.base import NO_COLLISION, Detection, Detector
 from detection.datasets import DatasetError, Experiment, ExperimentInfo, ImpactDataset, Windows, sliding_windows
+from detection.features import SlidingSpectrum, SpectrumSettings, amplitude_spectra
+from detection.gravity import GravityCompensation
+from detection.model import CLASSES, ModelError, SpectrumModel, load_model, save_model
+from detection.spectrum import SpectrumDetector
+from detection.wrapper import DetectionWrapper
 
-__all__ = ["DatasetError", "Experiment", "ExperimentInfo", "ImpactDataset", "Windows", "sliding_windows"]
+__all__ = [
+    "CLASSES",
+    "NO_COLLISION",
+    "DatasetError",
+    "Detection",
+    "DetectionWrapper",
+    "Detector",
+    "Experiment",
+    "ExperimentInfo",
+    "GravityCompensation",
+    "ImpactDataset",
+    "ModelError",
+    "SlidingSpectrum",
+    "SpectrumDetector",
+    "SpectrumModel",
+    "SpectrumSettings",
+    "Windows",
+    "amplitude_spectra",
+    "load_model",
+    "save_model",
+    "sliding_windows",
+]

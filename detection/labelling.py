@@ -1,0 +1,130 @@
+"""Unsupervised labelling of an experiment's windows (IMU paper Sec. III-C.1).
+
+Each experiment's windows are clustered with K-means (24 clusters: four per motion state of the
+protocol, so that transitions get clusters of their own). The cluster whose windows have the
+highest mean acceleration magnitude is the collision: its windows get the experiment's material.
+As many windows again, drawn at random from the other clusters, become "no collision" examples.
+A collision-free experiment gives "no collision" windows only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from detection.base import NO_COLLISION
+
+__all__ = ["Labelled", "kmeans", "label_experiment"]
+
+
+@dataclass(frozen=True)
+class Labelled:
+    """Windows chosen from one experiment and their labels.
+
+    Attributes:
+        collision: indices (into the experiment's windows) labelled with the material.
+        no_collision: indices labelled "no collision".
+        clusters: cluster of every window.
+        collision_cluster: the cluster with the highest mean magnitude (-1 for a collision-free run).
+    """
+
+    collision: NDArray[np.int64]
+    no_collision: NDArray[np.int64]
+    clusters: NDArray[np.int64]
+    collision_cluster: int
+
+    def labels(self, material: str) -> tuple[NDArray[np.int64], list[str]]:
+        """``(indices, labels)`` of all chosen windows, collision first."""
+        idx = np.concatenate((self.collision, self.no_collision))
+        return idx, [material] * self.collision.size + [NO_COLLISION] * self.no_collision.size
+
+
+def kmeans(
+    x: NDArray[np.floating], n_clusters: int, rng: np.random.Generator, *, iterations: int = 50
+) -> NDArray[np.int64]:
+    """Lloyd's K-means with k-means++ seeding; the cluster index of each row of ``x``.
+
+    Clusters that empty out are re-seeded at the point farthest from its centre, so every cluster
+    ends non-empty when there are at least ``n_clusters`` distinct rows.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n = x.shape[0]
+    if x.ndim != 2 or n == 0:
+        raise ValueError(f"x must be a non-empty (n, d) array, got shape {x.shape}")
+    k = min(int(n_clusters), n)
+    sq = np.einsum("ij,ij->i", x, x)
+    centres = np.empty((k, x.shape[1]))
+    centres[0] = x[rng.integers(n)]
+    d2 = np.maximum(sq - 2 * x @ centres[0] + centres[0] @ centres[0], 0.0)
+    for c in range(1, k):
+        total = d2.sum()
+        pick = rng.choice(n, p=d2 / total) if total > 0 else rng.integers(n)
+        centres[c] = x[pick]
+        d2 = np.minimum(d2, np.maximum(sq - 2 * x @ centres[c] + centres[c] @ centres[c], 0.0))
+    labels = np.full(n, -1, dtype=np.int64)
+    for _ in range(iterations):
+        dist = sq[:, None] - 2 * x @ centres.T + np.einsum("ij,ij->i", centres, centres)[None, :]
+        new = np.argmin(dist, axis=1)
+        if np.array_equal(new, labels):
+            break
+        labels = new
+        counts = np.bincount(labels, minlength=k)
+        for c in np.flatnonzero(counts == 0):  # re-seed an empty cluster at the worst-fitted point
+            far = int(np.argmax(dist[np.arange(n), labels]))
+            labels[far] = c
+            counts = np.bincount(labels, minlength=k)
+        sums = np.zeros_like(centres)
+        np.add.at(sums, labels, x)
+        centres = sums / np.maximum(counts, 1)[:, None]
+    return labels
+
+
+def label_experiment(
+    features: NDArray[np.floating],
+    mean_magnitude: NDArray[np.floating],
+    *,
+    collision: bool,
+    rng: np.random.Generator,
+    n_clusters: int = 24,
+    no_collision_count: int | None = None,
+) -> Labelled:
+    """Choose and label windows of one experiment.
+
+    Args:
+        features: (W, F) window features (the amplitude spectra).
+        mean_magnitude: (W,) mean acceleration magnitude of each window, m/s^2.
+        collision: whether the experiment hit something.
+        rng: draws the K-means seeds and the "no collision" windows.
+        n_clusters: K-means clusters (24 in the paper).
+        no_collision_count: "no collision" windows of a collision-free run (default: as many as a
+            collision run would give, W / n_clusters).
+
+    Returns:
+        The chosen windows; "no collision" windows never come from the collision cluster.
+    """
+    f = np.asarray(features)
+    m = np.asarray(mean_magnitude, dtype=np.float64)
+    if f.ndim != 2 or m.shape != (f.shape[0],):
+        raise ValueError(f"features {f.shape} must be (W, F) and mean_magnitude {m.shape} must be (W,)")
+    w = f.shape[0]
+    if not collision:
+        count = min(w, no_collision_count if no_collision_count is not None else max(1, w // n_clusters))
+        pick = np.sort(rng.choice(w, size=count, replace=False))
+        return Labelled(
+            collision=np.zeros(0, dtype=np.int64),
+            no_collision=pick.astype(np.int64),
+            clusters=np.zeros(w, dtype=np.int64),
+            collision_cluster=-1,
+        )
+    clusters = kmeans(f, n_clusters, rng)
+    k = int(clusters.max()) + 1
+    sums = np.bincount(clusters, weights=m, minlength=k)
+    counts = np.bincount(clusters, minlength=k)
+    means = np.where(counts > 0, sums / np.maximum(counts, 1), -np.inf)
+    hit = int(np.argmax(means))
+    hits = np.flatnonzero(clusters == hit)
+    others = np.flatnonzero(clusters != hit)
+    pick = np.sort(rng.choice(others, size=min(hits.size, others.size), replace=False))
+    return Labelled(collision=hits, no_collision=pick.astype(np.int64), clusters=clusters, collision_cluster=hit)

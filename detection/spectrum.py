@@ -1,0 +1,317 @@
+"""The streaming vibration-spectrum material classifier of the IMU paper, as a :class:`Detector`.
+
+Per 1 ms observation block (10 IMU samples) one compiled call does the whole cycle: the sensor's
+orientation from the measured joint positions (forward kinematics of the instrumented URDF),
+gravity compensation (eq. 1) and magnitude (eq. 2) of each sample, the sliding DFT of the wanted
+bins, and the network (softplus hidden layer, softmax). A detected class is held for 50 ms after
+the network last reported it (Sec. III-C.2).
+
+Example:
+    >>> det = SpectrumDetector.pretrained()
+    >>> det.model.classes[:3]
+    ('no_collision', 'foam', 'cardboard')
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from detection.base import NO_COLLISION, Detection
+from detection.features import _scale
+from detection.gravity import STANDARD_GRAVITY_MPS2
+from detection.model import ModelError, SpectrumModel, load_model
+from envs.kinematics import SerialChain
+from envs.robots import check_robot, urdf_path
+
+__all__ = ["PRETRAINED_MODEL", "SpectrumDetector"]
+
+PRETRAINED_MODEL = "spectrum_panda.pt"  # in detection/weights, made by scripts/train_spectrum.py
+
+
+class SpectrumDetector:
+    """Material classification from the flange IMU, one update per control step.
+
+    Args:
+        model: a trained :class:`detection.model.SpectrumModel`.
+        frame: the IMU frame of the instrumented URDF.
+
+    ``update`` returns a :class:`Detection` whose label is a material while one is detected (or
+    held), and None while the class is "no collision" or the first window is still filling
+    (0.41 s after a reset). One detection phase returns one object: its ``time_s`` is when the
+    class was first decided and its ``confidence`` the network's probability then.
+    """
+
+    def __init__(self, model: SpectrumModel, *, frame: str = "imu_link") -> None:
+        self.model = model
+        s = self.settings = model.settings
+        if tuple(model.classes[:1]) != (NO_COLLISION,):
+            raise ModelError(f"class 0 must be {NO_COLLISION!r}, got classes {list(model.classes)}")
+        spec = check_robot(s.robot)
+        text, _ = urdf_path(spec)
+        chain = SerialChain(text, spec.joint_names, (frame,))
+        self._chain = chain.pre.copy()
+        self._chain[:, 3, :3] = chain.axes  # the joint axis rides in the unused bottom row
+        self._tail, self._parent = chain.tails[0], int(chain.parents[0])
+        self.dof = spec.dof
+        w1, b1, w2, b2 = model.folded_weights()
+        self._w1, self._b1, self._w2, self._b2 = w1, b1, w2, b2
+        n, bins = s.window_samples, s.n_bins
+        angle = 2 * np.pi * np.arange(bins) / n
+        self._twiddle = np.stack((np.cos(angle), np.sin(angle)))
+        self._scale = _scale(s)
+        self._buffer = np.zeros(n)
+        self._dft = np.zeros((2, bins))  # real and imaginary parts of the running DFT
+        self._features = np.zeros(bins)
+        self._probs = np.zeros(len(model.classes))
+        self._work = np.zeros(w1.shape[0])  # hidden activations
+        self._state = np.zeros(3, dtype=np.int64)  # samples seen, ring position, samples since refresh
+        self._refresh = 4096 * s.hop_samples
+        self._rate, self._hold_s = s.sample_rate_hz, s.hold_s
+        self._kernel_args = (
+            self._chain,
+            self._tail,
+            self._parent,
+            self._buffer,
+            self._dft,
+            self._twiddle,
+            self._scale,
+            self._features,
+            self._w1,
+            self._b1,
+            self._w2,
+            self._b2,
+            self._work,
+            self._probs,
+            self._state,
+            s.hop_samples,
+        )
+        self.reset()
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str]) -> SpectrumDetector:
+        """A detector from a model file (see :func:`detection.model.load_model`)."""
+        return cls(load_model(path))
+
+    @classmethod
+    def pretrained(cls) -> SpectrumDetector:
+        """The small default model shipped in the package (Panda, 10 kHz IMU, 1 ms steps)."""
+        ref = resources.files("detection") / "weights" / PRETRAINED_MODEL
+        with resources.as_file(ref) as path:
+            if not Path(path).is_file():
+                raise ModelError(
+                    f"the shipped model {PRETRAINED_MODEL} is missing from the package; "
+                    "make it with `python -m scripts.train_spectrum`"
+                )
+            return cls.from_file(path)
+
+    def check_env(self, env: Any) -> None:
+        """Refuse an env whose sensors or robot differ from the model's settings.
+
+        Raises:
+            ModelError: the IMU rate, the samples per step or the robot do not match (the message
+                names both values).
+        """
+        base = getattr(env, "unwrapped", env)
+        s = self.settings
+        imu = getattr(base, "imu_spec", None)
+        if imu is not None and abs(float(imu.sample_rate_hz) - s.sample_rate_hz) > 1e-6:
+            raise ModelError(
+                f"the model was trained on a {s.sample_rate_hz:g} Hz IMU; this env's IMU runs at "
+                f"{imu.sample_rate_hz:g} Hz"
+            )
+        space = getattr(base, "observation_space", None)
+        if space is not None and "imu_acc" in getattr(space, "spaces", {}):
+            k = int(np.prod(space["imu_acc"].shape)) // 3
+            if k < 1 or (s.hop_samples % k and k % s.hop_samples):
+                raise ModelError(
+                    f"the model computes features every {s.hop_samples} samples; this env delivers {k} "
+                    "IMU samples per step (one must divide the other)"
+                )
+        scenario = getattr(base, "scenario", None)
+        robot = getattr(scenario, "robot", None)
+        if robot is not None and robot != s.robot:
+            raise ModelError(f"the model was trained on the {s.robot} arm; this env runs the {robot}")
+
+    # ------------------------------------------------------------------ Detector protocol
+    def reset(self) -> None:
+        """Forget the stream (the window refills: no output for 0.41 s)."""
+        self._buffer[:] = 0.0
+        self._dft[:] = 0.0
+        self._state[:] = 0
+        self._probs[:] = 0.0
+        self._held: int = 0
+        self._held_until = -math.inf
+        self._detection: Detection | None = None
+        self.last_class: int | None = None
+
+    @property
+    def probabilities(self) -> NDArray[np.float64]:
+        """The network's class probabilities at the latest window (zeros before the first)."""
+        return self._probs
+
+    def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
+        """One control step: the IMU block and the joint positions of ``obs``.
+
+        Raises:
+            ValueError: ``obs`` lacks ``imu_acc`` or ``joint_pos``, or they have the wrong shape.
+        """
+        try:
+            acc, q = obs["imu_acc"], obs["joint_pos"]
+        except KeyError as exc:
+            raise ValueError(f"observation lacks {exc.args[0]!r}; the detector needs imu_acc and joint_pos") from None
+        if not isinstance(acc, np.ndarray) or not isinstance(q, np.ndarray):
+            acc, q = np.asarray(acc, dtype=np.float64), np.asarray(q, dtype=np.float64)
+        if acc.ndim == 1 and acc.size % 3 == 0:
+            acc = acc.reshape(-1, 3)
+        if acc.ndim != 2 or acc.shape[1] != 3 or q.shape != (self.dof,):
+            raise ValueError(
+                f"imu_acc must be (K, 3) or (3K,) and joint_pos ({self.dof},); got {np.shape(obs['imu_acc'])} "
+                f"and {np.shape(q)}"
+            )
+        cls = _cycle(acc, q, *self._kernel_args)
+        if cls == -2:
+            raise ValueError(f"imu_acc and joint_pos must be finite, got {np.asarray(acc).tolist()} and {q.tolist()}")
+        if self._state[2] >= self._refresh:
+            self._exact()
+        t = info.get("time_s")
+        now = float(t) if t is not None else self._state[0] / self._rate
+        if cls > 0:
+            self.last_class = cls
+            if cls == self._held:
+                self._held_until = now + self._hold_s
+            elif now >= self._held_until:
+                self._held, self._held_until = cls, now + self._hold_s
+                self._detection = Detection(
+                    time_s=now, label=self.model.classes[cls], confidence=float(self._probs[cls])
+                )
+        elif cls == 0:
+            self.last_class = 0
+        if self._held and now < self._held_until + 1e-12:
+            return self._detection
+        self._held, self._detection = 0, None
+        return None
+
+    def _exact(self) -> None:
+        pos = int(self._state[1])
+        window = np.concatenate((self._buffer[pos:], self._buffer[:pos]))
+        spectrum = np.fft.rfft(window)[: self.settings.n_bins]
+        self._dft[0], self._dft[1] = spectrum.real, spectrum.imag
+        self._state[2] = 0
+
+
+@njit(cache=True, fastmath={"reassoc", "contract"})
+def _cycle(
+    acc, q, chain, tail, parent, buffer, dft, twiddle, scale, features, w1, b1, w2, b2, work, probs, state, hop
+):  # pragma: no cover - compiled
+    """Gravity compensation, magnitude, sliding DFT and network for one block; the class or -1.
+
+    ``chain`` is (n, 4, 4): the fixed transform to each joint, with the joint's axis in its last
+    row; ``dft`` and ``twiddle`` are (2, bins): real and imaginary parts. Returns -1 when no window
+    ended in this block (still filling, or between hops), and -2, changing nothing, when an input
+    is not finite.
+    """
+    nh = w1.shape[0]
+    # Orientation of the sensor frame: the chain's rotations up to its parent link, then the tail.
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    for i in range(parent + 1):
+        p = chain[i]
+        t00 = r00 * p[0, 0] + r01 * p[1, 0] + r02 * p[2, 0]
+        t01 = r00 * p[0, 1] + r01 * p[1, 1] + r02 * p[2, 1]
+        t02 = r00 * p[0, 2] + r01 * p[1, 2] + r02 * p[2, 2]
+        t10 = r10 * p[0, 0] + r11 * p[1, 0] + r12 * p[2, 0]
+        t11 = r10 * p[0, 1] + r11 * p[1, 1] + r12 * p[2, 1]
+        t12 = r10 * p[0, 2] + r11 * p[1, 2] + r12 * p[2, 2]
+        t20 = r20 * p[0, 0] + r21 * p[1, 0] + r22 * p[2, 0]
+        t21 = r20 * p[0, 1] + r21 * p[1, 1] + r22 * p[2, 1]
+        t22 = r20 * p[0, 2] + r21 * p[1, 2] + r22 * p[2, 2]
+        x, y, z = p[3, 0], p[3, 1], p[3, 2]
+        c, s = np.cos(q[i]), np.sin(q[i])
+        v = 1.0 - c
+        m00, m01, m02 = c + x * x * v, x * y * v - z * s, x * z * v + y * s
+        m10, m11, m12 = y * x * v + z * s, c + y * y * v, y * z * v - x * s
+        m20, m21, m22 = z * x * v - y * s, z * y * v + x * s, c + z * z * v
+        r00, r01, r02 = (
+            t00 * m00 + t01 * m10 + t02 * m20,
+            t00 * m01 + t01 * m11 + t02 * m21,
+            t00 * m02 + t01 * m12 + t02 * m22,
+        )
+        r10, r11, r12 = (
+            t10 * m00 + t11 * m10 + t12 * m20,
+            t10 * m01 + t11 * m11 + t12 * m21,
+            t10 * m02 + t11 * m12 + t12 * m22,
+        )
+        r20, r21, r22 = (
+            t20 * m00 + t21 * m10 + t22 * m20,
+            t20 * m01 + t21 * m11 + t22 * m21,
+            t20 * m02 + t21 * m12 + t22 * m22,
+        )
+    # The resting reading R_s^T (0, 0, g), R_s = R tail: row 2 of R_s times g.
+    g = STANDARD_GRAVITY_MPS2
+    gx = g * (r20 * tail[0, 0] + r21 * tail[1, 0] + r22 * tail[2, 0])
+    gy = g * (r20 * tail[0, 1] + r21 * tail[1, 1] + r22 * tail[2, 1])
+    gz = g * (r20 * tail[0, 2] + r21 * tail[1, 2] + r22 * tail[2, 2])
+    n = buffer.size
+    bins = dft.shape[1]
+    re, im = dft[0], dft[1]
+    cr, ci = twiddle[0], twiddle[1]
+    for i in range(acc.shape[0]):
+        for a in range(3):
+            if not np.isfinite(acc[i, a]):
+                return -2
+    for i in range(q.size):
+        if not np.isfinite(q[i]):
+            return -2
+    seen, pos, since = state[0], state[1], state[2]
+    ready = False
+    for i in range(acc.shape[0]):
+        ax, ay, az = acc[i, 0] - gx, acc[i, 1] - gy, acc[i, 2] - gz
+        xm = np.sqrt(ax * ax + ay * ay + az * az)
+        d = xm - buffer[pos]
+        buffer[pos] = xm
+        pos += 1
+        if pos == n:
+            pos = 0
+        for k in range(bins):  # X_k <- (X_k + d) e^{2 pi i k / N}
+            a = re[k] + d
+            b = im[k]
+            re[k] = a * cr[k] - b * ci[k]
+            im[k] = a * ci[k] + b * cr[k]
+        seen += 1
+        since += 1
+        if seen >= n and seen % hop == 0:
+            ready = True
+    state[0], state[1], state[2] = seen, pos, since
+    if not ready:
+        return -1
+    for k in range(bins):
+        features[k] = np.sqrt(re[k] * re[k] + im[k] * im[k]) * scale[k]
+    for j in range(nh):
+        h = b1[j]
+        for k in range(bins):
+            h += w1[j, k] * features[k]
+        work[j] = h + np.log1p(np.exp(-h)) if h > 0 else np.log1p(np.exp(h))  # softplus, overflow-safe
+    best, top = 0, -np.inf
+    for c in range(probs.size):
+        z = b2[c]
+        for j in range(nh):
+            z += w2[c, j] * work[j]
+        probs[c] = z
+        if z > top:
+            best, top = c, z
+    total = 0.0
+    for c in range(probs.size):
+        probs[c] = np.exp(probs[c] - top)
+        total += probs[c]
+    for c in range(probs.size):
+        probs[c] /= total
+    return best

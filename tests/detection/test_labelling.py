@@ -1,0 +1,69 @@
+"""K-means labelling (IMU paper Sec. III-C.1) on synthetic experiments whose collision windows are known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from detection.features import SpectrumSettings, amplitude_spectra
+from detection.labelling import kmeans, label_experiment
+
+S = SpectrumSettings()
+FS = S.sample_rate_hz
+
+
+def _experiment(rng: np.random.Generator, onset_s: float, freq_hz: float) -> np.ndarray:
+    """A protocol-like magnitude record: rest, accelerate, cruise, impact ringing, return."""
+    t = np.arange(int(3.0 * FS)) / FS
+    x = 0.05 + 0.02 * rng.standard_normal(t.size)
+    x[(t > 0.3) & (t < 0.4)] += 3.0  # accelerate at 3 m/s^2
+    x[(t > 2.0) & (t < 2.1)] += 3.0  # return
+    after = t >= onset_s
+    tau = t[after] - onset_s
+    x[after] += np.abs(40.0 * np.exp(-tau / 0.05) * np.sin(2 * np.pi * freq_hz * tau))
+    return x
+
+
+@pytest.mark.parametrize(("onset_s", "freq_hz"), [(0.9, 60.0), (1.3, 250.0)])
+def test_the_collision_cluster_is_the_windows_holding_the_impact(onset_s, freq_hz):
+    rng = np.random.default_rng(1)
+    x = _experiment(rng, onset_s, freq_hz)
+    feats, ends = amplitude_spectra(x, S)
+    csum = np.concatenate(([0.0], np.cumsum(x)))
+    mean_mag = (csum[ends + 1] - csum[ends + 1 - S.window_samples]) / S.window_samples
+    chosen = label_experiment(feats, mean_mag, collision=True, rng=rng)
+    onset = int(onset_s * FS)
+    ringing = int(0.15 * FS)  # three decay times
+    holds_impact = (ends >= onset + 200) & (ends - S.window_samples + 1 <= onset + ringing)
+    # Every window labelled with the material holds the impact (Fig. 5's yellow area) ...
+    assert chosen.collision.size > 10
+    assert np.all(holds_impact[chosen.collision])
+    # ... and the "no collision" windows are as many, from other clusters.
+    assert chosen.no_collision.size == chosen.collision.size
+    assert not np.isin(chosen.no_collision, chosen.collision).any()
+    assert np.all(chosen.clusters[chosen.no_collision] != chosen.collision_cluster)
+    idx, labels = chosen.labels("wood")
+    assert labels.count("wood") == chosen.collision.size and labels.count("no_collision") == chosen.no_collision.size
+    assert len(idx) == len(labels)
+
+
+def test_a_collision_free_run_gives_no_collision_windows_only():
+    rng = np.random.default_rng(2)
+    feats = rng.normal(size=(240, 5))
+    chosen = label_experiment(feats, np.ones(240), collision=False, rng=rng)
+    assert chosen.collision.size == 0 and chosen.no_collision.size == 10 and chosen.collision_cluster == -1
+
+
+def test_kmeans_separates_well_separated_blobs():
+    rng = np.random.default_rng(0)
+    centres = np.array([[0, 0], [10, 0], [0, 10], [10, 10]], dtype=float)
+    x = np.concatenate([c + rng.normal(scale=0.5, size=(50, 2)) for c in centres])
+    labels = kmeans(x, 4, rng)
+    for blob in range(4):
+        assert len(set(labels[blob * 50 : (blob + 1) * 50])) == 1
+    assert len(set(labels)) == 4
+
+
+def test_mismatched_inputs_are_refused():
+    with pytest.raises(ValueError, match="mean_magnitude"):
+        label_experiment(np.zeros((10, 3)), np.zeros(9), collision=True, rng=np.random.default_rng())

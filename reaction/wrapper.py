@@ -1,0 +1,254 @@
+"""The Gymnasium reaction wrapper.
+
+* :class:`ReactionWrapper`: starts the strategy a detection maps to and, while it runs, replaces
+  the agent's action by the strategy's; reports it in ``info["reaction"]``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from detection.base import Detection
+from reaction.policy import ReactionPolicy
+from reaction.strategies import Strategy
+
+__all__ = ["ReactionWrapper"]
+
+
+class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Overrides the agent's action with a reaction strategy's after a detection.
+
+    It sits on top of a ``detection.DetectionWrapper`` and needs ``info["detection"]`` (a
+    :class:`detection.base.Detection` or None) at every step, ``info["time_s"]``, and ``obs["ee_pos"]``,
+    ``obs["ee_vel"]``; the env's action is the (6,) Cartesian twist of the tool in [-1, 1].
+
+    Timing: the action of step k is decided from the observation and info that step k - 1 returned
+    (the reset's for the first step). A detection reported there is acted on in step k: when no
+    strategy runs and the detection is an onset (the previous report was None or another label;
+    a detector that holds its class repeats it, and the repeats start nothing), the policy's
+    strategy starts and its first action is applied in step k. So ``started_s`` is that info's
+    ``time_s``, when the first strategy command begins to act, and ``latency_s = started_s -
+    detection.time_s`` (0 when the wrapper reacts at the first step it can; the command then acts
+    over the following control step).
+
+    An onset while a strategy runs: if the policy maps it to the running strategy's name, the
+    strategy is told (:meth:`reaction.strategies.Strategy.notify`: a :class:`Retry` that is
+    approaching starts its next try, an :class:`OpenLid` ignores detections of its lid); if it maps
+    to a preemptive strategy (``policy.preemptive``, by default Stop and Retract) and the running one
+    is not preemptive, the new strategy replaces it; otherwise it is ignored. A running Stop or
+    Retract is never replaced. A strategy that answers None hands control back in that same step
+    (the agent's action is applied).
+
+    ``info[info_key]`` at each step (and after ``reset``, with no strategy), a dict:
+
+    * ``strategy``: the policy's name of the strategy that ran this step (None: the agent has control);
+    * ``state``: its state after this step ("done" in the step it hands back), None without a strategy;
+    * ``started_s``: when it started (s), ``latency_s``: ``started_s - detection.time_s`` (s),
+      ``detection_label``: the label of the detection that started it (all None without a strategy);
+    * ``overriding``: whether this step's action came from the strategy;
+    * ``details``: the strategy's :meth:`report` (e.g. ``at_rest_time_s`` of a Stop, ``tries`` of a
+      Retry), {} without a strategy;
+    * ``history``: this episode's events, a tuple of ``(time_s, strategy, event)`` (events "started
+      by LABEL", each new state, "notified by LABEL", "ignored LABEL", "preempted by NAME", "handed
+      back"), the last ``max_history``.
+
+    Args:
+        env: the env, wrapped by a detection wrapper.
+        policy: the detection -> strategy mapping; None: ``ReactionPolicy()``.
+        info_key: the info key of the report.
+        history_s: length of the ``ee_vel`` history handed to a starting strategy (its estimate of
+            the approach direction), s.
+        max_history: most events kept in ``history``.
+
+    Raises:
+        TypeError: ``policy`` is not a :class:`ReactionPolicy`.
+        ValueError: a bad ``info_key``, ``history_s`` or ``max_history``, or an action space that is
+            not a (6,) Box.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        policy: ReactionPolicy | None = None,
+        *,
+        info_key: str = "reaction",
+        history_s: float = 0.05,
+        max_history: int = 64,
+    ) -> None:
+        if policy is None:
+            policy = ReactionPolicy()
+        if not isinstance(policy, ReactionPolicy):
+            raise TypeError(f"policy must be a ReactionPolicy or None, got {policy!r}")
+        if not isinstance(info_key, str) or not info_key:
+            raise ValueError(f"info_key must be a non-empty string, got {info_key!r}")
+        if isinstance(history_s, bool) or not isinstance(history_s, int | float) or not 0.0 < history_s < math.inf:
+            raise ValueError(f"history_s must be a positive number of seconds, got {history_s!r}")
+        if isinstance(max_history, bool) or not isinstance(max_history, int) or max_history < 1:
+            raise ValueError(f"max_history must be a positive integer, got {max_history!r}")
+        space = env.action_space
+        if not isinstance(space, spaces.Box) or space.shape != (6,):
+            raise ValueError(f"the env's action space must be a (6,) Box (a Cartesian twist), got {space!r}")
+        gym.utils.RecordConstructorArgs.__init__(
+            self, policy=policy, info_key=info_key, history_s=history_s, max_history=max_history
+        )
+        gym.Wrapper.__init__(self, env)
+        self.policy = policy
+        self.info_key = info_key
+        self.history_s = float(history_s)
+        self._events: deque[tuple[float, str, str]] = deque(maxlen=max_history)
+        self._clear()
+
+    # ------------------------------------------------------------------------------- public API
+    @property
+    def strategy(self) -> Strategy | None:
+        """The running strategy, or None while the agent has control."""
+        return self._strategy
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Reset the env and forget any strategy, detection and history; the report has no strategy."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._clear()
+        self._remember(obs, info)
+        info[self.info_key] = self._report(overriding=False)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env with the agent's action, or the running strategy's.
+
+        Raises:
+            ValueError: the agent's action is not 6 finite numbers (checked even when overridden).
+            RuntimeError: ``step`` before ``reset``, or an env that puts no ``info["detection"]``.
+            TypeError: ``info["detection"]`` is neither a Detection nor None.
+        """
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError):
+            a = np.full(1, np.nan)
+        if a.shape != (6,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be 6 finite numbers (a Cartesian twist), got {action!r}")
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        obs, info = self._obs, self._info
+        t = _time_s(info)
+        detection = info.get("detection")
+        if detection is not None and not isinstance(detection, Detection):
+            raise TypeError(f"info['detection'] must be a detection.base.Detection or None, got {detection!r}")
+        label = None if detection is None else detection.label
+        if detection is not None and label != self._held_label:
+            self._on_onset(detection, obs, info, t)
+        self._held_label = label
+
+        applied, overriding = action, False
+        if self._strategy is not None:
+            before = self._strategy.state
+            command = self._strategy.act(obs, info)
+            self._log_state(t, before)
+            if command is None:
+                self._log(t, "handed back")
+            else:
+                applied, overriding = command, True
+
+        obs2, reward, terminated, truncated, info2 = self.env.step(applied)
+        if "detection" not in info2:
+            raise RuntimeError(
+                "ReactionWrapper needs info['detection'] from a detection.DetectionWrapper below it; "
+                f"the env's info has keys {sorted(info2)}"
+            )
+        info2[self.info_key] = self._report(overriding)
+        if self._strategy is not None and self._strategy.done:
+            self._end()
+        self._remember(obs2, info2)
+        return obs2, reward, terminated, truncated, info2
+
+    # --------------------------------------------------------------------------------- helpers
+    def _clear(self) -> None:
+        self._strategy: Strategy | None = None
+        self._strategy_key: str | None = None
+        self._started_s: float | None = None
+        self._latency_s: float | None = None
+        self._detection_label: str | None = None
+        self._held_label: str | None = None
+        self._obs: Mapping[str, Any] | None = None
+        self._info: dict[str, Any] | None = None
+        self._vel: deque[tuple[float, NDArray[np.float64]]] = deque()
+        self._events.clear()
+        self._history: tuple[tuple[float, str, str], ...] = ()
+
+    def _end(self) -> None:
+        self._strategy = self._strategy_key = None
+        self._started_s = self._latency_s = self._detection_label = None
+
+    def _remember(self, obs: Mapping[str, Any], info: dict[str, Any]) -> None:
+        if not isinstance(obs, Mapping) or "ee_pos" not in obs or "ee_vel" not in obs:
+            keys = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
+            raise ValueError(f"ReactionWrapper needs a Dict observation with 'ee_pos' and 'ee_vel', got {keys}")
+        t = _time_s(info)
+        self._obs, self._info = obs, info
+        self._vel.append((t, np.asarray(obs["ee_vel"], dtype=np.float64).reshape(3)))
+        while self._vel[0][0] < t - self.history_s - 1e-9:
+            self._vel.popleft()
+
+    def _on_onset(self, detection: Detection, obs: Mapping[str, Any], info: dict[str, Any], t: float) -> None:
+        name = self.policy.strategy_name(detection)
+        if name is None:
+            return
+        running = self._strategy
+        if running is None:
+            self._start(name, detection, obs, info, t)
+        elif name == self._strategy_key:
+            used = running.notify(detection, obs, info)
+            self._log(t, ("notified by " if used else "ignored ") + detection.label)
+        elif self.policy.preempts(name) and not self.policy.preempts(self._strategy_key):
+            self._log(t, f"preempted by {name}")
+            self._start(name, detection, obs, info, t)
+        else:
+            self._log(t, f"ignored {detection.label}")
+
+    def _start(self, name: str, detection: Detection, obs: Mapping[str, Any], info: dict[str, Any], t: float) -> None:
+        strategy = self.policy.strategies[name].fresh()
+        history = np.array([v for _, v in self._vel]).reshape(-1, 3)
+        strategy.start(detection, obs, info, ee_vel_history=history)
+        self._strategy, self._strategy_key = strategy, name
+        self._started_s, self._latency_s = t, t - float(detection.time_s)
+        self._detection_label = detection.label
+        self._log(t, f"started by {detection.label}")
+        self._log_state(t, None)
+
+    def _log_state(self, t: float, before: str | None) -> None:
+        if self._strategy is not None and self._strategy.state != before:
+            self._log(t, self._strategy.state)
+
+    def _log(self, t: float, event: str) -> None:
+        self._events.append((t, self._strategy_key, event))
+        self._history = tuple(self._events)
+
+    def _report(self, overriding: bool) -> dict[str, Any]:
+        s = self._strategy
+        return {
+            "strategy": self._strategy_key,
+            "state": None if s is None else s.state,
+            "started_s": self._started_s,
+            "latency_s": self._latency_s,
+            "detection_label": self._detection_label,
+            "overriding": bool(overriding),
+            "details": {} if s is None else s.report(),
+            "history": self._history,
+        }
+
+
+def _time_s(info: Mapping[str, Any]) -> float:
+    try:
+        t = float(info["time_s"])
+    except (KeyError, TypeError, ValueError):
+        t = math.nan
+    if not math.isfinite(t):
+        raise ValueError(f"ReactionWrapper needs a finite info['time_s'] (s), got {info.get('time_s')!r}")
+    return t

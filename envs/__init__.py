@@ -15,10 +15,12 @@ __all__ = ["ENV_IDS", "ProtocolController", "__version__"]
 
 __version__ = "0.1.0"
 
-ENV_IDS: tuple[str, ...] = ("ImpactGym/ImpactProtocol-v0",)
+ENV_IDS: tuple[str, ...] = ("ImpactGym/ImpactProtocol-v0", "ImpactGym/PackItem-v0")
 
 if "ImpactGym/ImpactProtocol-v0" not in gym.registry:
     gym.register(id="ImpactGym/ImpactProtocol-v0", entry_point="envs.impact_protocol:ImpactProtocolEnv")
+if "ImpactGym/PackItem-v0" not in gym.registry:
+    gym.register(id="ImpactGym/PackItem-v0", entry_point="envs.pack_item:PackItemEnv")
 
 
 def __getattr__(name: str) -> Any:

@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 import numpy as np
 import pybullet as p
 import pybullet_data
 from numpy.typing import NDArray
 from pybullet_utils.bullet_client import BulletClient
 
-__all__ = ["Simulation"]
+__all__ = ["BoxPart", "Simulation"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoxPart:
+    """A box of a compound body: half extents and centre in the frame of the body (or link) it belongs to, m."""
+
+    half_extents_m: tuple[float, float, float]
+    position_m: tuple[float, float, float]
 
 
 class Simulation:
@@ -86,6 +97,98 @@ class Simulation:
             baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis, basePosition=list(position_m)
         )
 
+    def create_static_parts(
+        self, name: str, *, parts: Sequence[BoxPart], rgba: tuple[float, float, float, float]
+    ) -> None:
+        """A static, colliding body made of boxes (one colour), its frame at the world origin."""
+        vis, col = self._compound(parts, rgba)
+        self._bodies[name] = self.client.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=col, baseVisualShapeIndex=vis, basePosition=[0.0, 0.0, 0.0]
+        )
+
+    def create_hinged_lid(
+        self,
+        name: str,
+        *,
+        base_parts: Sequence[BoxPart],
+        base_rgba: tuple[float, float, float, float],
+        hinge_m: tuple[float, float, float],
+        axis: tuple[float, float, float],
+        lid: BoxPart,
+        lid_mass_kg: float,
+        lid_rgba: tuple[float, float, float, float],
+        handle: BoxPart,
+        handle_mass_kg: float,
+        handle_rgba: tuple[float, float, float, float],
+        upper_limit_rad: float,
+        damping_nms_per_rad: float,
+    ) -> None:
+        """A fixed base (e.g. a box, world frame) with a lid on a revolute hinge and a handle fixed to the lid.
+
+        ``lid`` and ``handle`` are placed relative to the hinge point at angle 0 (world axes); the lid
+        turns about ``axis`` through ``hinge_m`` between 0 (its lower limit, where it rests) and
+        ``upper_limit_rad``, under gravity and joint damping, with no motor. Links: "lid" and
+        "handle"; joints: "hinge" and "handle_mount". The base does not collide with its own links.
+        """
+        c = self.client
+        base_vis, base_col = self._compound(base_parts, base_rgba)
+        lid_vis, lid_col = self._compound((lid,), lid_rgba)
+        handle_vis, handle_col = self._compound(
+            (BoxPart(half_extents_m=handle.half_extents_m, position_m=(0, 0, 0)),), handle_rgba
+        )
+        body = c.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=base_col,
+            baseVisualShapeIndex=base_vis,
+            basePosition=[0.0, 0.0, 0.0],
+            linkMasses=[lid_mass_kg, handle_mass_kg],
+            linkCollisionShapeIndices=[lid_col, handle_col],
+            linkVisualShapeIndices=[lid_vis, handle_vis],
+            linkPositions=[list(hinge_m), list(handle.position_m)],
+            linkOrientations=[[0.0, 0.0, 0.0, 1.0]] * 2,
+            linkInertialFramePositions=[list(lid.position_m), [0.0, 0.0, 0.0]],
+            linkInertialFrameOrientations=[[0.0, 0.0, 0.0, 1.0]] * 2,
+            linkParentIndices=[0, 1],
+            linkJointTypes=[c.JOINT_REVOLUTE, c.JOINT_FIXED],
+            linkJointAxis=[list(axis), [0.0, 0.0, 1.0]],
+        )
+        c.changeDynamics(
+            body,
+            0,
+            jointLowerLimit=0.0,
+            jointUpperLimit=upper_limit_rad,
+            jointDamping=damping_nms_per_rad,
+            linearDamping=0.0,
+            angularDamping=0.0,
+        )
+        c.setJointMotorControl2(body, 0, c.VELOCITY_CONTROL, force=0.0)
+        self._bodies[name] = body
+        self._joint_index[name] = {"hinge": 0, "handle_mount": 1}
+        self._link_index[name] = {"lid": 0, "handle": 1}
+
+    def _compound(self, parts: Sequence[BoxPart], rgba: tuple[float, float, float, float]) -> tuple[int, int]:
+        """Visual and collision shapes of boxes, made once per geometry and colour."""
+        c = self.client
+        key = ("compound", tuple((tuple(b.half_extents_m), tuple(b.position_m)) for b in parts), tuple(rgba))
+        if key not in self._shapes:
+            half = [list(b.half_extents_m) for b in parts]
+            pos = [list(b.position_m) for b in parts]
+            if len(parts) == 1:
+                vis = c.createVisualShape(c.GEOM_BOX, halfExtents=half[0], rgbaColor=rgba, visualFramePosition=pos[0])
+                col = c.createCollisionShape(c.GEOM_BOX, halfExtents=half[0], collisionFramePosition=pos[0])
+            else:
+                types = [c.GEOM_BOX] * len(parts)
+                vis = c.createVisualShapeArray(
+                    types, halfExtents=half, visualFramePositions=pos, rgbaColors=[list(rgba)] * len(parts)
+                )
+                col = c.createCollisionShapeArray(types, halfExtents=half, collisionFramePositions=pos)
+            self._shapes[key] = (vis, col)
+        return self._shapes[key]
+
+    def joint_angle(self, body: str, joint: str) -> float:
+        """Position of joint ``joint`` of ``body`` (rad for a revolute joint)."""
+        return p.getJointState(self._bodies[body], self._joint_index[body][joint], physicsClientId=self._cid)[0]
+
     def remove_body(self, name: str) -> None:
         """Remove body ``name`` if it exists."""
         if name in self._bodies:
@@ -122,11 +225,18 @@ class Simulation:
         """Index of link ``link`` of ``body``."""
         return self._link_index[body][link]
 
-    def disable_collision(self, body_a: str, link_a: str, body_b: str) -> None:
-        """No PyBullet contact between a link of ``body_a`` and every part of ``body_b``."""
+    def disable_collision(self, body_a: str, link_a: str, body_b: str, link_b: str | None = None) -> None:
+        """No PyBullet contact between a link of ``body_a`` and the base of ``body_b`` (or its link ``link_b``)."""
+        index_b = -1 if link_b is None else self.link_index(body_b, link_b)
         self.client.setCollisionFilterPair(
-            self._bodies[body_a], self._bodies[body_b], self.link_index(body_a, link_a), -1, 0
+            self._bodies[body_a], self._bodies[body_b], self.link_index(body_a, link_a), index_b, 0
         )
+
+    def disable_body_collision(self, body_a: str, body_b: str) -> None:
+        """No PyBullet contact between any part of ``body_a`` (base and links) and the base of ``body_b``."""
+        a, b = self._bodies[body_a], self._bodies[body_b]
+        for link in (-1, *self._link_index.get(body_a, {}).values()):
+            self.client.setCollisionFilterPair(a, b, link, -1, 0)
 
     # ------------------------------------------------------------------ state and control
     def reset_joints(

@@ -35,7 +35,15 @@ from envs.robots import RobotSpec, tool_down_rotation, urdf_path
 from envs.scenario import ProtocolPlan
 from envs.sensors import G0, ImuSpec, JointSensors, JointSensorSpec, MemsChannels, _fused_block, _joint_readings
 
-__all__ = ["BIN_DT_S", "EE_SPEED_RANGE_MPS", "WORLD_DT_S", "ImpactWorld", "StructureSpec", "WorldStep"]
+__all__ = [
+    "BIN_DT_S",
+    "EE_SPEED_RANGE_MPS",
+    "WORLD_DT_S",
+    "ImpactWorld",
+    "StructureSpec",
+    "SurfaceFootprint",
+    "WorldStep",
+]
 
 WORLD_DT_S = 1e-3  # PyBullet step (DESIGN.md: 1 kHz)
 BIN_DT_S = 25e-6  # fine grid of the impact subsystem and the sensor input, 40 kHz
@@ -43,6 +51,59 @@ _BINS = round(WORLD_DT_S / BIN_DT_S)
 _GRAVITY = np.array([0.0, 0.0, -9.81])
 _EYE3 = np.eye(3)
 EE_SPEED_RANGE_MPS = 5.0  # the reported tool speed saturates here (far above any protocol speed)
+_AWAY_M = -1.0  # the indentation reported where the surface is not there (the subsystem's "far away")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SurfaceFootprint:
+    """Where the instrumented surface exists: a rectangle of the base x-y plane, optionally with a hole.
+
+    The surfaces are horizontal (normal +z), so the footprint is given in base x-y. The tool meets
+    the surface where the square that bounds the sphere (centre +- radius, per axis) overlaps the
+    rectangle and does not lie wholly inside the hole: a sphere passes a slot of half-width ``h``
+    iff its centre is within ``h - radius`` of the slot centre on both axes. A sphere that grazes an
+    edge is resolved as if the plane went on (the subsystem is 1-D along the normal).
+
+    Attributes:
+        center_m: centre of the rectangle (x, y), m.
+        half_extents_m: half sizes of the rectangle (x, y), m.
+        hole_center_m: centre of the hole (x, y), m.
+        hole_half_extents_m: half sizes of the hole (x, y), m; None: no hole.
+    """
+
+    center_m: tuple[float, float]
+    half_extents_m: tuple[float, float]
+    hole_center_m: tuple[float, float] = (0.0, 0.0)
+    hole_half_extents_m: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("center_m", "half_extents_m", "hole_center_m"):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != 2 or not all(math.isfinite(v) for v in value):
+                raise ValueError(f"{name} must be 2 finite numbers (x, y), got {getattr(self, name)!r}")
+            object.__setattr__(self, name, value)
+        if not min(self.half_extents_m) > 0.0:
+            raise ValueError(f"half_extents_m must be positive, got {self.half_extents_m!r}")
+        if self.hole_half_extents_m is not None:
+            hole = tuple(float(v) for v in self.hole_half_extents_m)
+            if len(hole) != 2 or not min(hole) > 0.0:
+                raise ValueError(f"hole_half_extents_m must be 2 positive numbers or None, got {hole!r}")
+            object.__setattr__(self, "hole_half_extents_m", hole)
+
+    def meets(self, x_m: float, y_m: float, radius_m: float) -> bool:
+        """Whether a sphere of ``radius_m`` centred above (x, y) meets the surface.
+
+        >>> slot = SurfaceFootprint(center_m=(0, 0), half_extents_m=(0.1, 0.1), hole_half_extents_m=(0.045, 0.045))
+        >>> slot.meets(0.015, 0.0, 0.025), slot.meets(0.025, 0.0, 0.025), slot.meets(0.2, 0.0, 0.025)
+        (False, True, False)
+        """
+        (cx, cy), (hx, hy) = self.center_m, self.half_extents_m
+        if abs(x_m - cx) >= hx + radius_m or abs(y_m - cy) >= hy + radius_m:
+            return False
+        if self.hole_half_extents_m is None:
+            return True
+        (ox, oy), (gx, gy) = self.hole_center_m, self.hole_half_extents_m
+        return not (abs(x_m - ox) < gx - radius_m and abs(y_m - oy) < gy - radius_m)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -169,16 +230,46 @@ class ImpactWorld:
         self.plan: ProtocolPlan | None = None
         self.impact: ImpactSubsystem | None = None
         self._target_bodies: list[str] = []
+        self.footprint: SurfaceFootprint | None = None
+        self._target_enabled = True
+        self._gated = False  # a footprint or a disabled target: _indentation checks where the surface is
+        self._beneath = False  # the tool went past the surface's plane where the surface is not
         self._freq_scale = 1.0
         self._mount_freq = self.structure.mount_freq_hz
         self.time_s = 0.0
 
     # ------------------------------------------------------------------ set-up
-    def set_target(self, specimen: Specimen | None, plan: ProtocolPlan) -> None:
-        """Place the target of ``specimen`` (None: no target) for ``plan``."""
+    def set_target(
+        self,
+        specimen: Specimen | None,
+        plan: ProtocolPlan,
+        *,
+        footprint: SurfaceFootprint | None = None,
+        target_parts: tuple[tuple[str, str | None], ...] | None = None,
+    ) -> None:
+        """Place the target of ``specimen`` (None: no target) for ``plan`` and enable it.
+
+        The world uses only ``plan.normal`` and ``plan.surface_point_m``: the instrumented surface is
+        the plane through that point with that normal.
+
+        Args:
+            specimen: the target's specimen, or None.
+            plan: the plan whose surface the tool meets.
+            footprint: where that plane exists (None: everywhere); needs a horizontal surface.
+            target_parts: ``(body, link)`` pairs (link None: the base) that the caller built through
+                ``self.sim`` to show the target; the world excludes them from PyBullet's contact with
+                the sphere and leaves them to the caller. None: the world shows its own target
+                (a plate, or a body surrogate's pad on a stand) and removes it on the next call.
+        """
         for name in self._target_bodies:
             self.sim.remove_body(name)
         self._target_bodies = []
+        if footprint is not None and not np.allclose(plan.normal, (0.0, 0.0, 1.0)):
+            raise ValueError(f"a footprint needs a horizontal surface (normal +z), got normal {plan.normal.tolist()}")
+        self.footprint = footprint
+        self._target_enabled = True
+        self._gated = footprint is not None
+        self._beneath = False
         self.plan = plan
         self._surface = (
             tuple(plan.normal.tolist()),
@@ -190,8 +281,25 @@ class ImpactWorld:
         self.impact = None
         if specimen is None:
             return
-        mat = specimen.material
-        top = plan.surface_point_m
+        if target_parts is None:
+            self._show_target(specimen.material, plan.surface_point_m)
+            target_parts = tuple((name, None) for name in self._target_bodies)
+        for body, link in target_parts:
+            self.sim.disable_collision("robot", "tool_sphere", body, link)
+        target = TargetDynamics.for_specimen(specimen)
+        self.impact = ImpactSubsystem(
+            contact=specimen.contact,
+            target=target,
+            mount=ToolMount(
+                tool_mass_kg=self.tool_mass_kg,
+                mount_freq_hz=self._mount_freq,
+                mount_damping_ratio=self.structure.mount_damping_ratio,
+            ),
+            bin_dt_s=BIN_DT_S,
+        )
+
+    def _show_target(self, mat: Material, top: NDArray[np.float64]) -> None:
+        """The world's own target bodies: a plate, or a body surrogate's pad on a stand."""
         if mat.body is None:
             thick = 0.05 if mat.name == "foam" else 0.02
             self.sim.create_box(
@@ -213,19 +321,27 @@ class ImpactWorld:
                 rgba=(0.3, 0.3, 0.3, 1.0),
             )
             self._target_bodies += ["target", "target_stand"]
-        target = TargetDynamics.for_specimen(specimen)
-        for name in self._target_bodies:
-            self.sim.disable_collision("robot", "tool_sphere", name)
-        self.impact = ImpactSubsystem(
-            contact=specimen.contact,
-            target=target,
-            mount=ToolMount(
-                tool_mass_kg=self.tool_mass_kg,
-                mount_freq_hz=self._mount_freq,
-                mount_damping_ratio=self.structure.mount_damping_ratio,
-            ),
-            bin_dt_s=BIN_DT_S,
-        )
+
+    @property
+    def target_enabled(self) -> bool:
+        """Whether the instrumented surface is there (see :meth:`set_target_enabled`)."""
+        return self._target_enabled
+
+    def set_target_enabled(self, enabled: bool) -> None:
+        """Make the instrumented surface appear or vanish at run time (a lid swung open).
+
+        A vanished surface is felt nowhere; a contact in progress ends at once (the surface is gone).
+        A surface that appears while the tool is past its plane is felt once the tool has come back
+        above it, never by a tool already beneath.
+        """
+        enabled = bool(enabled)
+        if enabled == self._target_enabled:
+            return
+        self._target_enabled = enabled
+        self._gated = self.footprint is not None or not enabled
+        if not enabled and self.impact is not None and self.impact.state.in_contact:
+            self.impact.reset(s_arm_m=_AWAY_M)
+            self._last_normal_n = 0.0
 
     def start_configuration(self, position_m: NDArray[np.float64]) -> NDArray[np.float64]:
         """Joint configuration with the sphere centre at ``position_m`` and the tool pointing down.
@@ -307,6 +423,7 @@ class ImpactWorld:
             self._imu_prev,
         )
         self.imu.reset(initial=self._imu_prev)
+        self._beneath = False
         if self.impact is not None:
             self.impact.reset(s_arm_m=self._indentation()[0])
         self._imu_true[:] = self._imu_prev
@@ -323,11 +440,29 @@ class ImpactWorld:
         self._tool_vel = self._jac_tool[:3] @ self._dq
 
     def _indentation(self) -> tuple[float, float]:
-        """Indentation of the undeformed surface (m, > 0 in contact) and its rate, on the normal."""
+        """Indentation of the undeformed surface (m, > 0 in contact) and its rate, on the normal.
+
+        Where the surface is not there (outside its footprint, disabled, or the tool beneath its
+        plane) and no contact is in progress, the tool is reported far away (-1 m, at rest).
+        """
         (nx, ny, nz), (cx, cy, cz), radius = self._surface
         px, py, pz = self._tool_pos.tolist()
         vx, vy, vz = self._tool_vel.tolist()
-        return radius - (nx * (px - cx) + ny * (py - cy) + nz * (pz - cz)), -(nx * vx + ny * vy + nz * vz)
+        s = radius - (nx * (px - cx) + ny * (py - cy) + nz * (pz - cz))
+        if self._gated and not self._surface_there(px, py, s):
+            return _AWAY_M, 0.0
+        return s, -(nx * vx + ny * vy + nz * vz)
+
+    def _surface_there(self, px: float, py: float, s: float) -> bool:
+        """Whether the tool at (px, py) with indentation ``s`` can meet the surface; tracks "beneath"."""
+        if self.impact is not None and self.impact.state.in_contact:
+            return True
+        over = self._target_enabled and (self.footprint is None or self.footprint.meets(px, py, self._surface[2]))
+        if s <= 0.0:
+            self._beneath = False  # above the plane
+        elif not over:
+            self._beneath = True  # past the plane where the surface is not: it stays unfelt until back above
+        return over and not self._beneath
 
     def step(self, twist: NDArray[np.float64], rng: np.random.Generator) -> WorldStep:
         """One control step under the commanded tool twist ``[v, w]`` (base frame, m/s and rad/s)."""

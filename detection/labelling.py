@@ -5,6 +5,12 @@ protocol, so that transitions get clusters of their own). The cluster whose wind
 highest mean acceleration magnitude is the collision: its windows get the experiment's material.
 As many windows again, drawn at random from the other clusters, become "no collision" examples.
 A collision-free experiment gives "no collision" windows only.
+
+The paper leaves the transition windows out of training (Sec. V: "the transition phases were
+excluded for training the ANN"): windows that hold part of the collision but fell into another
+cluster. Here a "no collision" window shares no sample with any collision window, which is what
+the window ends alone can tell (``window_samples``); without them every other cluster's window is
+a candidate, as in the paper's one-line description.
 """
 
 from __future__ import annotations
@@ -89,6 +95,8 @@ def label_experiment(
     rng: np.random.Generator,
     n_clusters: int = 24,
     no_collision_count: int | None = None,
+    ends: NDArray[np.integer] | None = None,
+    window_samples: int | None = None,
 ) -> Labelled:
     """Choose and label windows of one experiment.
 
@@ -100,6 +108,9 @@ def label_experiment(
         n_clusters: K-means clusters (24 in the paper).
         no_collision_count: "no collision" windows of a collision-free run (default: as many as a
             collision run would give, W / n_clusters).
+        ends: (W,) index of each window's last sample; with ``window_samples``, "no collision" windows
+            are drawn only from windows sharing no sample with a collision window.
+        window_samples: samples per window.
 
     Returns:
         The chosen windows; "no collision" windows never come from the collision cluster.
@@ -126,5 +137,12 @@ def label_experiment(
     hit = int(np.argmax(means))
     hits = np.flatnonzero(clusters == hit)
     others = np.flatnonzero(clusters != hit)
+    if ends is not None and window_samples is not None:
+        e = np.asarray(ends, dtype=np.int64)
+        if e.shape != (w,):
+            raise ValueError(f"ends {e.shape} must be (W,) = ({w},)")
+        first, last = e[hits].min() - window_samples + 1, e[hits].max()  # samples the collision windows cover
+        clear = (e < first) | (e - window_samples + 1 > last)
+        others = others[clear[others]]
     pick = np.sort(rng.choice(others, size=min(hits.size, others.size), replace=False))
     return Labelled(collision=hits, no_collision=pick.astype(np.int64), clusters=clusters, collision_cluster=hit)

@@ -141,12 +141,20 @@ class TrainingSet:
 def _label_one(args: tuple[str, str, SpectrumSettings, int, int, tuple[int, int, int]]) -> dict[str, Any]:
     path, name, settings, seed, n_clusters, split = args
     compensation = _compensation(settings.robot)
-    with ImpactDataset(path) as ds:
-        exp = ds.load(name)
+    exp = _dataset(path).load(name)
     feats, mean_mag, times = experiment_features(exp, settings, compensation)
     info = exp.info
     rng = np.random.default_rng([seed, info.index])
-    chosen = label_experiment(feats, mean_mag, collision=info.collision, rng=rng, n_clusters=n_clusters)
+    ends = np.round((times - exp.imu_t0_s) * exp.imu_rate_hz).astype(np.int64)
+    chosen = label_experiment(
+        feats,
+        mean_mag,
+        collision=info.collision,
+        rng=rng,
+        n_clusters=n_clusters,
+        ends=ends,
+        window_samples=settings.window_samples,
+    )
     idx, labels = chosen.labels(info.label)
     return {
         "name": name,
@@ -159,6 +167,13 @@ def _label_one(args: tuple[str, str, SpectrumSettings, int, int, tuple[int, int,
 
 
 _COMPENSATION: dict[str, GravityCompensation] = {}
+_OPEN: dict[str, ImpactDataset] = {}  # per process: opening a dataset reads every experiment's attributes
+
+
+def _dataset(path: str) -> ImpactDataset:
+    if path not in _OPEN:
+        _OPEN[path] = ImpactDataset(path)
+    return _OPEN[path]
 
 
 def _compensation(robot: str) -> GravityCompensation:
@@ -209,10 +224,15 @@ def build_training_set(
     tasks = [(path, name, settings, seed, n_clusters, tuple(split)) for name in chosen]
     results: list[dict[str, Any]] = []
     if workers <= 1:
-        for i, task in enumerate(tasks):
-            results.append(_label_one(task))
-            if progress:
-                progress(i + 1, len(tasks))
+        try:
+            for i, task in enumerate(tasks):
+                results.append(_label_one(task))
+                if progress:
+                    progress(i + 1, len(tasks))
+        finally:
+            opened = _OPEN.pop(path, None)
+            if opened is not None:
+                opened.close()
     else:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             for i, res in enumerate(pool.map(_label_one, tasks, chunksize=4)):

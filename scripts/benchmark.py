@@ -1,6 +1,6 @@
 """Benchmarks: the figures the project claims, measured on this machine.
 
-    python -m scripts.benchmark [--json] [--episodes 3] [--sections rtf,materials,dataset] [--dataset-full]
+    python -m scripts.benchmark [--json] [--episodes 3] [--sections rtf,materials,spectrum,dataset] [--dataset-full]
 
 * ``rtf_impact_protocol``: simulated seconds per wall second of ImpactGym/ImpactProtocol-v0 with
   the Panda under the protocol controller (default scenario: foam, C2, 90 deg, 0.25 m/s), the
@@ -8,6 +8,12 @@
   listed, and so is the same figure for every material.
 * ``dataset_bytes_per_impact`` (a 16-impact sub-grid) and ``dataset_full_grid_s`` (Table I, 6000
   impacts, only with ``--dataset-full``): dataset generation with one worker per core.
+* ``spectrum_cycle_us_mean`` and ``spectrum_cycle_us_p99``: the shipped spectrum detector's
+  streaming update per 1 ms observation (gravity compensation, sliding DFT, network, class hold),
+  timed over ``--spectrum-cycles`` updates on recorded ImpactProtocol observations, one core (the
+  paper: 57.4 +- 7.4 us in C++ with FFTW on an i5-9400). ``spectrum_detection_delay_ms``: per
+  material, the median time from the contact onset to the first correct class over
+  ``--delay-episodes`` streaming episodes (C2, 90 deg, 0.2 m/s).
 * ``materials``: for each material at 0.25 m/s, 90 deg, C2 (nominal specimen): the first impact's
   contact duration and peak force, and the dominant frequency of the IMU response, next to the
   PHYSICS.md section 6 values (t_c and F_peak at m_eff = 2 kg; the robot's own reflected mass and
@@ -24,6 +30,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import json
+import math
 import platform
 import statistics
 import sys
@@ -152,7 +159,63 @@ def bench_dataset(full: bool) -> dict[str, Any]:
     return out
 
 
-SECTIONS = {"rtf": bench_rtf, "materials": bench_materials, "dataset": bench_dataset}
+def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
+    """Cycle time of the streaming spectrum detector, and its detection delay per material."""
+    import numpy as np
+
+    from detection.spectrum import SpectrumDetector
+    from envs.protocol import ProtocolController
+    from scripts.evaluate_spectrum import MATERIALS, live_run
+
+    detector = SpectrumDetector.pretrained()
+    observations = []
+    with gym.make("ImpactGym/ImpactProtocol-v0", material="wood", speed_mps=0.2) as env:
+        obs, info = env.reset(seed=0)
+        ctl = ProtocolController(env.unwrapped)
+        done = False
+        while not done:
+            observations.append((obs, info))
+            obs, _, term, trunc, info = env.step(ctl.act(obs, info))
+            done = term or trunc
+        # Warm-up (compiled kernels load), then time each update on the recorded stream, looping it.
+        for o, i in observations[:500]:
+            detector.update(o, i)
+        detector.reset()
+        times = np.empty(cycles)
+        clock = time.perf_counter
+        n = len(observations)
+        for k in range(cycles):
+            o, i = observations[k % n]
+            if k % n == 0:
+                detector.reset()
+            t0 = clock()
+            detector.update(o, i)
+            times[k] = clock() - t0
+        delays: dict[str, Any] = {}
+        for j, material in enumerate(MATERIALS):
+            runs = [
+                live_run(
+                    env,
+                    detector,
+                    {"material": material, "location": "C2", "direction_deg": 90.0, "speed_mps": 0.2},
+                    seed=50_000 + 100 * j + r,
+                )
+                for r in range(delay_episodes)
+            ]
+            found = [r.delay_ms for r in runs if math.isfinite(r.delay_ms)]
+            delays[material] = float(statistics.median(found)) if found else None
+        missed = {m: d for m, d in delays.items() if d is None}
+    return {
+        "spectrum_cycle_us_mean": float(times.mean() * 1e6),
+        "spectrum_cycle_us_p99": float(np.percentile(times, 99) * 1e6),
+        "spectrum_cycles": cycles,
+        "spectrum_detection_delay_ms": delays,
+        "spectrum_delay_episodes": delay_episodes,
+        "spectrum_never_detected": sorted(missed),
+    }
+
+
+SECTIONS = {"rtf": bench_rtf, "materials": bench_materials, "spectrum": bench_spectrum, "dataset": bench_dataset}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -162,13 +225,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=3, help="episodes for the real-time factor (>= 1)")
     parser.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated, of {', '.join(SECTIONS)}")
     parser.add_argument("--dataset-full", action="store_true", help="also time the full Table I dataset (long)")
+    parser.add_argument("--spectrum-cycles", type=int, default=20_000, help="detector updates timed (default 20000)")
+    parser.add_argument("--delay-episodes", type=int, default=3, help="episodes per material for the delay (3)")
     args = parser.parse_args(argv)
     sections = [s for s in args.sections.split(",") if s]
     unknown = sorted(set(sections) - set(SECTIONS))
     if unknown:
         parser.error(f"unknown sections {unknown}; allowed: {', '.join(SECTIONS)}")
-    if args.episodes < 1:
-        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    for flag, value in (("--episodes", args.episodes), ("--spectrum-cycles", args.spectrum_cycles)):
+        if value < 1:
+            parser.error(f"{flag} must be >= 1, got {value}")
+    if args.delay_episodes < 1:
+        parser.error(f"--delay-episodes must be >= 1, got {args.delay_episodes}")
     allowed = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     result: dict[str, Any] = {"machine": _machine()}
     start = time.perf_counter()
@@ -178,7 +246,12 @@ def main(argv: list[str] | None = None) -> int:
             continue
         result["pinned_core"] = _pin_to_one_core()  # single-env figures: one core
         try:
-            result.update(bench_rtf(args.episodes) if name == "rtf" else bench_materials())
+            if name == "rtf":
+                result.update(bench_rtf(args.episodes))
+            elif name == "spectrum":
+                result.update(bench_spectrum(args.spectrum_cycles, args.delay_episodes))
+            else:
+                result.update(bench_materials())
         finally:
             if allowed is not None:
                 os.sched_setaffinity(0, allowed)

@@ -17,9 +17,15 @@ Example with tiny settings::
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread per process: labelling runs one process per core, and threads only contend
+# (measured: two workers with default threads spent half their time in the kernel). Set before numpy loads.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import argparse
 import json
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path

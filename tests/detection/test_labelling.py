@@ -42,6 +42,15 @@ def test_the_collision_cluster_is_the_windows_holding_the_impact(onset_s, freq_h
     assert chosen.no_collision.size == chosen.collision.size
     assert not np.isin(chosen.no_collision, chosen.collision).any()
     assert np.all(chosen.clusters[chosen.no_collision] != chosen.collision_cluster)
+    # Leaving out the transition windows: "no collision" windows share no sample with the collision ones.
+    clear = label_experiment(
+        feats, mean_mag, collision=True, rng=np.random.default_rng(1), ends=ends, window_samples=S.window_samples
+    )
+    assert np.all(holds_impact[clear.collision])
+    span = ends[clear.collision].min() - S.window_samples + 1, ends[clear.collision].max()
+    starts = ends[clear.no_collision] - S.window_samples + 1
+    assert np.all((ends[clear.no_collision] < span[0]) | (starts > span[1]))
+    assert not np.all((ends[chosen.no_collision] < span[0]) | (ends[chosen.no_collision] - 4095 > span[1]))
     idx, labels = chosen.labels("wood")
     assert labels.count("wood") == chosen.collision.size and labels.count("no_collision") == chosen.no_collision.size
     assert len(idx) == len(labels)

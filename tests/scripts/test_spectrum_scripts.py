@@ -1,0 +1,89 @@
+"""Training and evaluating the spectrum classifier end to end on a tiny dataset, and its benchmark."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from detection.model import load_model
+from detection.training import TrainingSet, build_training_set
+from scripts import evaluate_spectrum, generate_dataset, train_spectrum
+
+# 2 materials x 5 repetitions split 3 / 1 / 1, and one collision-free run.
+GRID = [
+    "--materials", "foam,metal", "--locations", "C2", "--directions", "90", "--speeds", "0.2",
+    "--repetitions", "5", "--no-collision-repetitions", "1", "--workers", "1", "--no-progress",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    tmp = tmp_path_factory.mktemp("spectrum")
+    data = tmp / "tiny.h5"
+    assert generate_dataset.main([*GRID, "--out", str(data), "--json"]) == 0
+    model = tmp / "model.pt"
+    args = ["--dataset", str(data), "--out", str(model), "--split", "3,1,1", "--workers", "1"]
+    assert train_spectrum.main([*args, "--eval-every", "5", "--patience", "3", "--max-epochs", "3", "--json"]) == 0
+    return data, model
+
+
+def test_training_writes_a_loadable_model_and_labels(trained, capsys):
+    _data, model = trained
+    m = load_model(model)
+    assert m.metadata["n_experiments"] == 11 and m.metadata["training"]["n_train"] > 0
+    labels = TrainingSet.load(model.with_suffix(".labels.npz"))
+    counts = m.metadata["windows_per_class"]
+    assert counts["foam"] > 0 and counts["metal"] > 0 and counts["no_collision"] > counts["foam"]
+    assert set(np.unique(labels.split)) == {0, 1, 2}
+    # Repetitions 0-2 train, 3 validation, 4 test: every window of an experiment is in one split.
+    for e in np.unique(labels.experiment):
+        assert len(np.unique(labels.split[labels.experiment == e])) == 1
+
+
+def test_labelled_collision_windows_hold_the_contact(trained):
+    data, _ = trained
+    ts = build_training_set(data, split=(3, 1, 1))
+    from detection.datasets import ImpactDataset
+
+    with ImpactDataset(data) as ds:
+        onsets = {n: ds.info(n).onset_time_s for n in ds.names}
+    material = ts.labels > 0
+    for i in np.flatnonzero(material)[::25]:
+        onset = onsets[ts.experiments[ts.experiment[i]]]
+        # A window labelled with a material ends after the onset and starts before its ringing is over.
+        assert ts.time_s[i] >= onset
+        assert ts.time_s[i] - 0.4096 <= onset + 0.5
+
+
+def test_evaluate_prints_the_papers_figures(trained, tmp_path, capsys):
+    _, model = trained
+    capsys.readouterr()
+    argv = ["--model", str(model), "--out-dir", str(tmp_path), "--materials", "metal", "--reps", "1", "--json"]
+    assert evaluate_spectrum.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    classes = out["confusion_test"]["classes"]
+    assert classes[0] == "no_collision" and len(classes) == 9
+    matrix = np.array(out["confusion_test"]["matrix"])
+    assert matrix.shape == (9, 9) and matrix.sum() == out["test_windows"] > 0
+    for split in ("train", "val", "test"):
+        assert set(out["per_class_precision"][split]) == set(classes)
+    low = out["lowest_test_precision"]
+    assert 0.0 <= low <= 1.0 and out["per_class_precision"]["test"][out["lowest_test_precision_class"]] == low
+    speeds = out["extrapolation"]["speeds"]
+    assert set(speeds) == {"0.05", "0.10", "0.20", "0.30", "0.45"}
+    assert out["extrapolation"]["other_axis"]["metal"]["episodes"] == 1
+    assert {Path(f).name for f in out["figures"]} == {"confusion_test.png", "precision.png", "timeline_metal.png"}
+    assert all(Path(f).stat().st_size > 1000 for f in out["figures"])
+
+
+def test_bad_arguments_are_refused(trained, tmp_path):
+    _, model = trained
+    with pytest.raises(SystemExit, match="unknown --materials"):
+        evaluate_spectrum.main(["--model", str(model), "--materials", "steel", "--no-figures"])
+    with pytest.raises(SystemExit, match="no labelled windows"):
+        evaluate_spectrum.main(["--model", str(model), "--labels", str(tmp_path / "none.npz")])
+    with pytest.raises(SystemExit, match="--split"):
+        train_spectrum.main(["--dataset", "x.h5", "--split", "14,3"])

@@ -291,6 +291,7 @@ def save_model(model: SpectrumModel, path: str | os.PathLike[str]) -> Path:
     os.close(fd)
     try:
         torch.save(payload, tmp)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600; a saved model is an ordinary file
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -328,3 +329,10 @@ def load_model(path: str | os.PathLike[str]) -> SpectrumModel:
         raise ModelError(f"{path}: inconsistent model contents: {exc}") from exc
     net.eval()
     return SpectrumModel(settings=settings, classes=classes, net=net, metadata=dict(payload.get("metadata") or {}))
+
+
+def _umask() -> int:
+    """The process's file-creation mask (read by setting and restoring it)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -108,6 +108,7 @@ class TrainingSet:
                 classes=np.array(self.classes, dtype=str),
                 settings=np.array(json.dumps(self.settings.to_dict())),
             )
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -251,3 +252,10 @@ def build_training_set(
         classes=CLASSES,
         settings=settings,
     )
+
+
+def _umask() -> int:
+    """The process's file-creation mask (read by setting and restoring it)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask

@@ -22,7 +22,9 @@ from numpy.typing import NDArray
 
 from detection.base import NO_COLLISION
 
-__all__ = ["Labelled", "kmeans", "label_experiment"]
+__all__ = ["LABELLINGS", "Labelled", "kmeans", "label_by_contact", "label_experiment"]
+
+LABELLINGS: tuple[str, ...] = ("kmeans", "contact")
 
 
 @dataclass(frozen=True)
@@ -146,3 +148,41 @@ def label_experiment(
         others = others[clear[others]]
     pick = np.sort(rng.choice(others, size=min(hits.size, others.size), replace=False))
     return Labelled(collision=hits, no_collision=pick.astype(np.int64), clusters=clusters, collision_cluster=hit)
+
+
+def label_by_contact(
+    ends: NDArray[np.integer],
+    contact: NDArray[np.bool_],
+    *,
+    window_samples: int,
+    rng: np.random.Generator,
+    min_contact_samples: int = 10,
+) -> Labelled:
+    """Label windows from the simulator's ground truth instead of K-means (an alternative to Sec. III-C.1).
+
+    A window holding at least ``min_contact_samples`` samples of contact gets the material, from the
+    first millisecond of the contact on, so the network also learns the start of a collision,
+    which the paper's K-means labelling leaves out (Sec. V: misclassifications "mainly at the start
+    of a classification period"). As many windows that hold no contact at all become "no collision".
+
+    Args:
+        ends: (W,) index of each window's last sample.
+        contact: (N,) whether the true contact force is positive at each sample.
+        window_samples: samples per window.
+        rng: draws the "no collision" windows.
+        min_contact_samples: contact samples a material window must hold (10: 1 ms at 10 kHz).
+    """
+    e = np.asarray(ends, dtype=np.int64)
+    c = np.concatenate(([0], np.cumsum(np.asarray(contact, dtype=np.int64))))
+    if e.size and (e.max() >= c.size - 1 or e.min() < window_samples - 1):
+        raise ValueError(f"window ends must lie in [{window_samples - 1}, {c.size - 2}], got [{e.min()}, {e.max()}]")
+    held = c[e + 1] - c[e + 1 - window_samples]
+    hits = np.flatnonzero(held >= min_contact_samples)
+    free = np.flatnonzero(held == 0)
+    pick = np.sort(rng.choice(free, size=min(hits.size, free.size), replace=False)) if hits.size else free[:0]
+    return Labelled(
+        collision=hits.astype(np.int64),
+        no_collision=pick.astype(np.int64),
+        clusters=np.zeros(e.size, dtype=np.int64),
+        collision_cluster=-1,
+    )

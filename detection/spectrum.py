@@ -43,6 +43,9 @@ class SpectrumDetector:
     Args:
         model: a trained :class:`detection.model.SpectrumModel`.
         frame: the IMU frame of the instrumented URDF.
+        confirm_cycles: consecutive network outputs of a material before it is reported (1: at
+            once, as in the paper). A few cycles suppress single-cycle misclassifications at the
+            start of a contact, which the 50 ms hold would otherwise stretch to 50 ms.
 
     ``update`` returns a :class:`Detection` whose label is a material while one is detected (or
     held), and None while the class is "no collision" or the first window is still filling
@@ -50,7 +53,10 @@ class SpectrumDetector:
     class was first decided and its ``confidence`` the network's probability then.
     """
 
-    def __init__(self, model: SpectrumModel, *, frame: str = "imu_link") -> None:
+    def __init__(self, model: SpectrumModel, *, frame: str = "imu_link", confirm_cycles: int = 1) -> None:
+        if not (isinstance(confirm_cycles, int) and confirm_cycles >= 1):
+            raise ValueError(f"confirm_cycles must be an integer >= 1, got {confirm_cycles!r}")
+        self.confirm_cycles = confirm_cycles
         self.model = model
         s = self.settings = model.settings
         if tuple(model.classes[:1]) != (NO_COLLISION,):
@@ -98,12 +104,12 @@ class SpectrumDetector:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str]) -> SpectrumDetector:
+    def from_file(cls, path: str | os.PathLike[str], *, confirm_cycles: int = 1) -> SpectrumDetector:
         """A detector from a model file (see :func:`detection.model.load_model`)."""
-        return cls(load_model(path))
+        return cls(load_model(path), confirm_cycles=confirm_cycles)
 
     @classmethod
-    def pretrained(cls) -> SpectrumDetector:
+    def pretrained(cls, *, confirm_cycles: int = 1) -> SpectrumDetector:
         """The small default model shipped in the package (Panda, 10 kHz IMU, 1 ms steps)."""
         ref = resources.files("detection") / "weights" / PRETRAINED_MODEL
         with resources.as_file(ref) as path:
@@ -112,7 +118,7 @@ class SpectrumDetector:
                     f"the shipped model {PRETRAINED_MODEL} is missing from the package; "
                     "make it with `python -m scripts.train_spectrum`"
                 )
-            return cls.from_file(path)
+            return cls.from_file(path, confirm_cycles=confirm_cycles)
 
     def check_env(self, env: Any) -> None:
         """Refuse an env whose sensors or robot differ from the model's settings.
@@ -152,6 +158,7 @@ class SpectrumDetector:
         self._held: int = 0
         self._held_until = -math.inf
         self._detection: Detection | None = None
+        self._streak_class, self._streak = 0, 0
         self.last_class: int | None = None
 
     @property
@@ -185,8 +192,11 @@ class SpectrumDetector:
             self._exact()
         t = info.get("time_s")
         now = float(t) if t is not None else self._state[0] / self._rate
-        if cls > 0:
+        if cls >= 0:  # a window ended: the network's class, and how many cycles in a row it has said it
             self.last_class = cls
+            self._streak = self._streak + 1 if cls == self._streak_class else 1
+            self._streak_class = cls
+        if cls > 0 and self._streak >= self.confirm_cycles:
             if cls == self._held:
                 self._held_until = now + self._hold_s
             elif now >= self._held_until:
@@ -194,8 +204,6 @@ class SpectrumDetector:
                 self._detection = Detection(
                     time_s=now, label=self.model.classes[cls], confidence=float(self._probs[cls])
                 )
-        elif cls == 0:
-            self.last_class = 0
         if self._held and now < self._held_until + 1e-12:
             return self._detection
         self._held, self._detection = 0, None

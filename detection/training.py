@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from detection.datasets import DatasetError, Experiment, ImpactDataset
 from detection.features import SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation, magnitude
-from detection.labelling import label_experiment
+from detection.labelling import LABELLINGS, label_by_contact, label_experiment
 from detection.model import CLASSES
 
 __all__ = ["SPLITS", "TrainingSet", "build_training_set", "experiment_features", "split_of"]
@@ -72,6 +72,7 @@ class TrainingSet:
         experiments: names of the source experiments.
         classes: class names.
         settings: feature settings.
+        labelling: how the windows were labelled ("kmeans" or "contact").
     """
 
     features: NDArray[np.float32]
@@ -82,6 +83,7 @@ class TrainingSet:
     experiments: tuple[str, ...]
     classes: tuple[str, ...]
     settings: SpectrumSettings
+    labelling: str = "kmeans"
 
     def part(self, split: str) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
         """``(features, labels)`` of one split ("train", "val" or "test")."""
@@ -107,6 +109,7 @@ class TrainingSet:
                 experiments=np.array(self.experiments, dtype=str),
                 classes=np.array(self.classes, dtype=str),
                 settings=np.array(json.dumps(self.settings.to_dict())),
+                labelling=np.array(self.labelling),
             )
             os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600
             os.replace(tmp, path)
@@ -134,28 +137,33 @@ class TrainingSet:
                     experiments=tuple(str(s) for s in z["experiments"]),
                     classes=tuple(str(s) for s in z["classes"]),
                     settings=settings,
+                    labelling=str(z["labelling"]) if "labelling" in z.files else "kmeans",
                 )
         except (OSError, KeyError, ValueError) as exc:
             raise DatasetError(f"{path} is not a training set written by TrainingSet.save: {exc}") from exc
 
 
-def _label_one(args: tuple[str, str, SpectrumSettings, int, int, tuple[int, int, int]]) -> dict[str, Any]:
-    path, name, settings, seed, n_clusters, split = args
+def _label_one(args: tuple[str, str, SpectrumSettings, int, int, tuple[int, int, int], str]) -> dict[str, Any]:
+    path, name, settings, seed, n_clusters, split, labelling = args
     compensation = _compensation(settings.robot)
     exp = _dataset(path).load(name)
     feats, mean_mag, times = experiment_features(exp, settings, compensation)
     info = exp.info
     rng = np.random.default_rng([seed, info.index])
     ends = np.round((times - exp.imu_t0_s) * exp.imu_rate_hz).astype(np.int64)
-    chosen = label_experiment(
-        feats,
-        mean_mag,
-        collision=info.collision,
-        rng=rng,
-        n_clusters=n_clusters,
-        ends=ends,
-        window_samples=settings.window_samples,
-    )
+    if labelling == "contact" and info.collision:
+        contact = np.asarray(exp["contact_force_n"]) > 0.0
+        chosen = label_by_contact(ends, contact, window_samples=settings.window_samples, rng=rng)
+    else:
+        chosen = label_experiment(
+            feats,
+            mean_mag,
+            collision=info.collision,
+            rng=rng,
+            n_clusters=n_clusters,
+            ends=ends,
+            window_samples=settings.window_samples,
+        )
     idx, labels = chosen.labels(info.label)
     return {
         "name": name,
@@ -191,6 +199,7 @@ def build_training_set(
     seed: int = 0,
     n_clusters: int = 24,
     split: tuple[int, int, int] = (14, 3, 3),
+    labelling: str = "kmeans",
     workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> TrainingSet:
@@ -204,6 +213,8 @@ def build_training_set(
         n_clusters: K-means clusters per experiment (24).
         split: repetitions of each scenario for training, validation and test, in that order of
             repetition index (Sec. III-C.1: 14, 3, 3 of 20; indices wrap modulo their sum).
+        labelling: "kmeans" (the paper's, Sec. III-C.1) or "contact" (the simulator's true contact
+            force: every window holding 1 ms of contact; see :func:`detection.labelling.label_by_contact`).
         workers: processes.
         progress: called with (done, total) after each experiment.
 
@@ -222,7 +233,9 @@ def build_training_set(
                 raise DatasetError(f"experiment {name} ran the {info.robot}; the settings are for the {settings.robot}")
     if len(split) != 3 or any(not isinstance(n, int) or n < 0 for n in split) or split[0] < 1:
         raise ValueError(f"split must be 3 counts (train >= 1, val, test), got {split!r}")
-    tasks = [(path, name, settings, seed, n_clusters, tuple(split)) for name in chosen]
+    if labelling not in LABELLINGS:
+        raise ValueError(f"unknown labelling {labelling!r}; allowed: {', '.join(LABELLINGS)}")
+    tasks = [(path, name, settings, seed, n_clusters, tuple(split), labelling) for name in chosen]
     results: list[dict[str, Any]] = []
     if workers <= 1:
         try:
@@ -251,6 +264,7 @@ def build_training_set(
         experiments=tuple(r["name"] for r in results),
         classes=CLASSES,
         settings=settings,
+        labelling=labelling,
     )
 
 

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import ctypes
+import os
+import sys
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +26,29 @@ class BoxPart:
     position_m: tuple[float, float, float]
 
 
+@contextlib.contextmanager
+def _c_stdout_to_stderr() -> Iterator[None]:
+    """Send what C code prints on the process's stdout to stderr meanwhile.
+
+    PyBullet's connect prints "argv[0]=" on file descriptor 1; scripts' ``--json`` output owns
+    stdout, so the banner goes to stderr with PyBullet's other messages.
+    """
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (AttributeError, OSError, ValueError):  # no real stdout (embedded, closed): nothing to guard
+        yield
+        return
+    libc = ctypes.CDLL(None)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        libc.fflush(None)  # C's own stdout buffer, before fd 1 is restored
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 class Simulation:
     """A PyBullet world stepped at a fixed ``dt``.
 
@@ -38,7 +65,8 @@ class Simulation:
         self.render_mode = render_mode
         self.render_size = render_size
         mode = p.GUI if render_mode == "human" else p.DIRECT
-        self.client = BulletClient(connection_mode=mode)
+        with _c_stdout_to_stderr():
+            self.client = BulletClient(connection_mode=mode)
         if render_mode == "human":
             self.client.configureDebugVisualizer(self.client.COV_ENABLE_GUI, 0)
         self.client.setAdditionalSearchPath(pybullet_data.getDataPath())

@@ -47,6 +47,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--labels", default=None, help="labelled-window cache (.npz; default: <out>.labels.npz)")
     p.add_argument("--relabel", action="store_true", help="ignore an existing label cache")
     p.add_argument("--max-freq", type=float, default=512.0, help="highest feature frequency, Hz (default 512)")
+    p.add_argument(
+        "--labelling",
+        choices=("kmeans", "contact"),
+        default="kmeans",
+        help="kmeans: the paper's unsupervised labelling (default); contact: the true contact force",
+    )
     p.add_argument("--clusters", type=int, default=24, help="K-means clusters per experiment (default 24)")
     p.add_argument("--split", default="14,3,3", help="repetitions for train,val,test (default 14,3,3 of 20)")
     p.add_argument("--batch-size", type=int, default=256)
@@ -79,9 +85,9 @@ def train(args: argparse.Namespace, log: Any = None) -> dict[str, Any]:
     data = None
     if cache.is_file() and not args.relabel:
         data = TrainingSet.load(cache)
-        if data.settings != settings:
+        if data.settings != settings or data.labelling != args.labelling:
             if log:
-                log(f"{cache} was labelled with other settings; relabelling")
+                log(f"{cache} was labelled with other settings or another labelling; relabelling")
             data = None
     if data is None:
         progress = None
@@ -93,6 +99,7 @@ def train(args: argparse.Namespace, log: Any = None) -> dict[str, Any]:
             seed=args.seed,
             n_clusters=args.clusters,
             split=_split(args.split),
+            labelling=args.labelling,
             workers=args.workers,
             progress=progress,
         )
@@ -117,6 +124,7 @@ def train(args: argparse.Namespace, log: Any = None) -> dict[str, Any]:
             "n_experiments": len(data.experiments),
             "windows_per_class": counts,
             "clusters": args.clusters,
+            "labelling": args.labelling,
         }
     )
     save_model(model, out)

@@ -201,3 +201,19 @@ def test_wrapper_puts_the_detection_in_info_and_resets_the_detector():
         DetectionWrapper(_StubEnv(), object())
     custom = DetectionWrapper(_StubEnv(), _Scripted(), info_key="imu_detection")
     assert "imu_detection" in custom.reset()[1]
+
+
+def test_confirmation_suppresses_single_cycle_outputs():
+    det1 = SpectrumDetector(_line_model())
+    det5 = SpectrumDetector(_line_model(), confirm_cycles=5)
+    blocks, times = _blocks(2.0, onset_s=0.8, stop_s=1.2)
+    # A steady line: the confirmed detector reports it four cycles after the plain one.
+    first1 = first5 = None
+    for b, t in zip(blocks, times, strict=True):
+        o1 = det1.update({"imu_acc": b, "joint_pos": Q}, {"time_s": float(t)})
+        o5 = det5.update({"imu_acc": b, "joint_pos": Q}, {"time_s": float(t)})
+        first1 = first1 if first1 is not None or o1 is None else t
+        first5 = first5 if first5 is not None or o5 is None else t
+    assert first5 - first1 == pytest.approx(0.004, abs=1e-6)  # four more cycles of the same class
+    with pytest.raises(ValueError, match="confirm_cycles"):
+        SpectrumDetector(_line_model(), confirm_cycles=0)

@@ -76,3 +76,19 @@ def test_kmeans_separates_well_separated_blobs():
 def test_mismatched_inputs_are_refused():
     with pytest.raises(ValueError, match="mean_magnitude"):
         label_experiment(np.zeros((10, 3)), np.zeros(9), collision=True, rng=np.random.default_rng())
+
+
+def test_contact_labelling_takes_every_window_holding_a_millisecond_of_contact():
+    from detection.labelling import label_by_contact
+
+    n, size = 20_000, S.window_samples
+    contact = np.zeros(n, dtype=bool)
+    contact[9_000:9_300] = True  # a 30 ms contact
+    from detection.features import window_ends
+
+    ends = window_ends(n, S)
+    chosen = label_by_contact(ends, contact, window_samples=size, rng=np.random.default_rng(0))
+    held = np.array([contact[e - size + 1 : e + 1].sum() for e in ends])
+    np.testing.assert_array_equal(chosen.collision, np.flatnonzero(held >= 10))
+    assert ends[chosen.collision[0]] == 9_009 and chosen.no_collision.size == chosen.collision.size
+    assert np.all(held[chosen.no_collision] == 0)

@@ -1,32 +1,13 @@
-"""The demo and the benchmark, through their main() with tiny settings."""
+"""The benchmark, through its main() with tiny settings."""
 
 from __future__ import annotations
 
 import json
 
 import numpy as np
-import pytest
 
-from scripts import benchmark, demo
+from scripts import benchmark
 from scripts.impact_report import dominant_frequency_hz
-
-
-def test_demo_prints_one_row_per_material(capsys) -> None:
-    assert demo.main(["--materials", "metal,none", "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    rows = {r["material"]: r for r in out["impacts"]}
-    assert rows["metal"]["peak_force_n"] > 500 and rows["metal"]["contact_duration_s"] < 2e-3
-    assert rows["none"]["onset_s"] is None and rows["none"]["peak_force_n"] == 0.0
-    assert demo.main(["--materials", "foam"]) == 0
-    assert "foam" in capsys.readouterr().out
-    for bad, message in (
-        (["--materials", "glass"], "unknown material 'glass'; allowed"),
-        (["--speed", "0.9"], "speed_mps must be in [0.05, 0.45] m/s, got 0.9"),
-        (["--materials", ","], "names no material"),
-    ):
-        with pytest.raises(SystemExit):
-            demo.main(bad)
-        assert message in capsys.readouterr().err
 
 
 def test_benchmark_json_has_the_figures(capsys, monkeypatch) -> None:

@@ -683,6 +683,11 @@ class PlacingPolicy:
             retry shift, below the distance to the lid's handle).
         gain_per_s: the P gain on position errors, 1/s.
         align_tolerance_m: the x-y error below which it starts descending.
+        max_accel_mps2: the commanded velocity stays within ``max_accel_mps2`` x ``accel_horizon_s``
+            of the measured one (``ee_vel``), so the arm accelerates smoothly (the IMU paper's protocol
+            and a real arm's motion generator do; a velocity step rings the IMU at 10 m/s^2, which the
+            classifier has never seen without a contact).
+        accel_horizon_s: the look-ahead of that limit.
     """
 
     def __init__(
@@ -693,6 +698,8 @@ class PlacingPolicy:
         realign_radius_m: float = 0.06,
         gain_per_s: float = 8.0,
         align_tolerance_m: float = 0.002,
+        max_accel_mps2: float = 3.0,
+        accel_horizon_s: float = 0.02,
     ) -> None:
         for name, value in (
             ("descent_speed_mps", descent_speed_mps),
@@ -700,6 +707,8 @@ class PlacingPolicy:
             ("realign_radius_m", realign_radius_m),
             ("gain_per_s", gain_per_s),
             ("align_tolerance_m", align_tolerance_m),
+            ("max_accel_mps2", max_accel_mps2),
+            ("accel_horizon_s", accel_horizon_s),
         ):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -710,9 +719,10 @@ class PlacingPolicy:
         self.realign_radius_m = float(realign_radius_m)
         self.gain_per_s = float(gain_per_s)
         self.align_tolerance_m = float(align_tolerance_m)
+        self._max_dv = float(max_accel_mps2) * float(accel_horizon_s)
 
     def act(self, obs: Mapping[str, NDArray[np.float32]]) -> NDArray[np.float32]:
-        """The action for observation ``obs`` (only ``ee_pos`` and ``goal_pos`` are read)."""
+        """The action for observation ``obs`` (only ``ee_pos``, ``ee_vel`` and ``goal_pos`` are read)."""
         px, py, pz = (float(v) for v in obs["ee_pos"])
         gx, gy, gz = (float(v) for v in obs["goal_pos"])
         k, speed = self.gain_per_s, self.descent_speed_mps
@@ -730,6 +740,12 @@ class PlacingPolicy:
             vz = speed
         else:
             vz = min(max(k * (gz - pz), -speed), speed)
+        # Acceleration limit: no further than max_accel x horizon from the measured velocity.
+        cur = np.asarray(obs["ee_vel"], dtype=np.float64)[:3]
+        step = np.array([vx, vy, vz]) - cur
+        norm = float(np.linalg.norm(step))
+        if norm > self._max_dv:
+            step *= self._max_dv / norm
         out = np.zeros(6, np.float32)
-        out[0], out[1], out[2] = vx / MAX_LINEAR_SPEED_MPS, vy / MAX_LINEAR_SPEED_MPS, vz / MAX_LINEAR_SPEED_MPS
+        out[:3] = (cur + step) / MAX_LINEAR_SPEED_MPS
         return out

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from detection.base import Detection
 from reaction.policy import ReactionPolicy
-from reaction.strategies import Strategy
+from reaction.strategies import MAX_LINEAR_SPEED_MPS, Stop, Strategy
 
 __all__ = ["ReactionWrapper"]
 
@@ -82,6 +82,8 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info_key: str = "reaction",
         history_s: float = 0.05,
         max_history: int = 64,
+        max_accel_mps2: float = 3.0,
+        accel_horizon_s: float = 0.02,
     ) -> None:
         if policy is None:
             policy = ReactionPolicy()
@@ -93,16 +95,26 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"history_s must be a positive number of seconds, got {history_s!r}")
         if isinstance(max_history, bool) or not isinstance(max_history, int) or max_history < 1:
             raise ValueError(f"max_history must be a positive integer, got {max_history!r}")
+        for name, value in (("max_accel_mps2", max_accel_mps2), ("accel_horizon_s", accel_horizon_s)):
+            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value < math.inf:
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
         space = env.action_space
         if not isinstance(space, spaces.Box) or space.shape != (6,):
             raise ValueError(f"the env's action space must be a (6,) Box (a Cartesian twist), got {space!r}")
         gym.utils.RecordConstructorArgs.__init__(
-            self, policy=policy, info_key=info_key, history_s=history_s, max_history=max_history
+            self,
+            policy=policy,
+            info_key=info_key,
+            history_s=history_s,
+            max_history=max_history,
+            max_accel_mps2=max_accel_mps2,
+            accel_horizon_s=accel_horizon_s,
         )
         gym.Wrapper.__init__(self, env)
         self.policy = policy
         self.info_key = info_key
         self.history_s = float(history_s)
+        self._max_dv_mps = float(max_accel_mps2) * float(accel_horizon_s)
         self._events: deque[tuple[float, str, str]] = deque(maxlen=max_history)
         self._clear()
 
@@ -154,7 +166,7 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             if command is None:
                 self._log(t, "handed back")
             else:
-                applied, overriding = command, True
+                applied, overriding = self._smooth(command, obs), True
 
         obs2, reward, terminated, truncated, info2 = self.env.step(applied)
         if "detection" not in info2:
@@ -169,6 +181,23 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs2, reward, terminated, truncated, info2
 
     # --------------------------------------------------------------------------------- helpers
+    def _smooth(self, command: NDArray[np.float32], obs: Mapping[str, Any]) -> NDArray[np.float32]:
+        """Keep a moving strategy's linear command within ``max_accel x horizon`` of the measured velocity.
+
+        A velocity step makes the arm jerk and rings the flange IMU (about 10 m/s^2), which the
+        detector below can take for a contact; a Stop keeps its own braking profile.
+        """
+        if isinstance(self._strategy, Stop) or not (isinstance(obs, Mapping) and "ee_vel" in obs):
+            return command
+        cur = np.asarray(obs["ee_vel"], dtype=np.float64)[:3]
+        step = np.asarray(command[:3], dtype=np.float64) * MAX_LINEAR_SPEED_MPS - cur
+        norm = float(np.linalg.norm(step))
+        if norm <= self._max_dv_mps:
+            return command
+        out = np.array(command, dtype=np.float32)
+        out[:3] = (cur + step * (self._max_dv_mps / norm)) / MAX_LINEAR_SPEED_MPS
+        return out
+
     def _clear(self) -> None:
         self._strategy: Strategy | None = None
         self._strategy_key: str | None = None

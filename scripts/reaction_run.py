@@ -74,13 +74,21 @@ def check_scenes(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-def load_detector(model: str | None) -> SpectrumDetector:
+CONFIRM_CYCLES = 5  # the detector reports a material after 5 ms of the same class (see SpectrumDetector)
+
+
+def load_detector(model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES) -> SpectrumDetector:
     """The shipped detector (``model`` None) or one from a model file.
+
+    ``confirm_cycles`` (5 ms) keeps single-cycle misclassifications at a contact's start from
+    starting a strategy: the reaction acts on the first detection, which the 50 ms hold makes last.
 
     Raises:
         detection.ModelError: the file is missing or not a model file.
     """
-    return SpectrumDetector.pretrained() if model is None else SpectrumDetector.from_file(model)
+    if model is None:
+        return SpectrumDetector.pretrained(confirm_cycles=confirm_cycles)
+    return SpectrumDetector.from_file(model, confirm_cycles=confirm_cycles)
 
 
 def make_env(

@@ -77,9 +77,10 @@ def test_footprint_meets_the_insert_but_not_the_slot() -> None:
 
 
 def test_placing_policy_aligns_above_and_never_moves_sideways_below() -> None:
-    policy = PlacingPolicy()
+    policy = PlacingPolicy(max_accel_mps2=1e6)  # the decisions alone (the limit is checked below)
     goal = np.array([0.5, 0.0, 0.16], np.float32)
-    obs = lambda x, z: {"ee_pos": np.array([x, 0.0, z], np.float32), "goal_pos": goal}
+    still = np.zeros(3, np.float32)
+    obs = lambda x, z, v=still: {"ee_pos": np.array([x, 0.0, z], np.float32), "ee_vel": v, "goal_pos": goal}
     above_off = policy.act(obs(0.53, 0.40))
     assert above_off[0] < 0.0 and above_off[2] < 0.0  # aligns, comes down to the approach height
     above_on = policy.act(obs(0.5, 0.40))
@@ -91,6 +92,11 @@ def test_placing_policy_aligns_above_and_never_moves_sideways_below() -> None:
     assert np.abs(policy.act(obs(0.5, 0.16))).max() == 0.0  # at the place point: stop
     with pytest.raises(ValueError, match="descent_speed_mps must be a positive number"):
         PlacingPolicy(descent_speed_mps=0.0)
+    # From rest the command leads the measured velocity by at most 3 m/s^2 x 20 ms.
+    smooth = PlacingPolicy().act(obs(0.5, 0.40))
+    assert smooth[2] * MAX_LINEAR_SPEED_MPS == pytest.approx(-0.06)
+    moving = PlacingPolicy().act(obs(0.5, 0.40, np.array([0.0, 0.0, -0.19], np.float32)))
+    assert moving[2] * MAX_LINEAR_SPEED_MPS == pytest.approx(-0.2)
 
 
 def test_a_free_path_places_the_item() -> None:

@@ -45,7 +45,10 @@ def test_agent_action_before_the_detection_and_the_strategy_after() -> None:
         assert first["started_s"] == pytest.approx(0.050) and first["latency_s"] == pytest.approx(0.0)
         assert first["detection_label"] == "hand"
         assert np.allclose(first["details"]["normal"], (0.0, 0.0, 1.0))  # against the downward approach
-        assert applied[50][2] > 0.0 and np.all(applied[50:, 3:] == 0.0)
+        # The retract turns the command upward no faster than max_accel x horizon (0.06 m/s) away
+        # from the measured velocity (the point follows its command at once).
+        assert applied[50][2] == pytest.approx((-0.1 + 0.06) / 0.5, abs=1e-6)
+        assert applied[52][2] > 0.0 and np.all(applied[50:, 3:] == 0.0)
         assert reports[-1]["state"] == "holding" and reports[-1]["overriding"] is True
         z0 = 0.15 - 0.1 * 0.050
         assert env.unwrapped.pos[2] == pytest.approx(z0 + 0.03, abs=1e-3)
@@ -131,6 +134,8 @@ def test_step_before_reset_and_bad_constructor_arguments() -> None:
         ReactionWrapper(inner, history_s=0)
     with pytest.raises(ValueError, match=r"max_history.*0"):
         ReactionWrapper(inner, max_history=0)
+    with pytest.raises(ValueError, match=r"max_accel_mps2.*-1"):
+        ReactionWrapper(inner, max_accel_mps2=-1.0)
     inner.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
     with pytest.raises(ValueError, match=r"\(6,\) Box"):
         ReactionWrapper(inner)

@@ -133,7 +133,7 @@ class PackGeometry:
 
     @property
     def start_m(self) -> NDArray[np.float64]:
-        """The start pose of the sphere centre."""
+        """The start pose of the sphere centre (the packaging scene adds its positioning error)."""
         x, y = self.center_xy_m
         return np.array([x, y, self.rim_z_m + self.start_above_rim_m])
 
@@ -429,12 +429,16 @@ class PackItemEnv(gym.Env):
         self.episode, self._rng = episode, rng
         self.specimen = None if episode.scene == "free" else sample_specimen(MATERIALS[episode.material], rng)
         self._build_scene(episode)
-        self._belief = (self._goal + np.array([episode.positioning_error_m, 0.0, 0.0])).astype(np.float32)
+        error = np.array([episode.positioning_error_m, 0.0, 0.0])
+        self._belief = (self._goal + error).astype(np.float32)
+        # The arm starts at rest above where it believes the slot is (it brought the item there), so
+        # the only motion before the contact is the descent, as in the IMU paper's protocol.
+        q0 = self._q0 if not error.any() else world.start_configuration(self.geometry.start_m + error)
         self._onset = math.inf
         self._peak = 0.0
         self._is_body = episode.scene == "human"
         self._success_possible = episode.scene != "human"
-        reading = world.reset(self._q0, rng)
+        reading = world.reset(q0, rng)
         return self._obs(reading), self._info(reading, False)
 
     def step(self, action: NDArray[np.float32]):

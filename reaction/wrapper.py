@@ -60,6 +60,16 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
       by LABEL", each new state, "notified by LABEL", "ignored LABEL", "preempted by NAME", "handed
       back"), the last ``max_history``.
 
+    Deciding (``decision_s`` > 0): a material classifier's first class at the start of a contact is
+    often wrong (the IMU paper, Sec. V), so the wrapper may brake at once (a category 1 stop) on the
+    first detection and choose the strategy ``decision_s`` later from the detection reported then
+    (waiting up to ``max_decision_s`` for one; if none comes, the last one seen). ``started_s`` is
+    then the braking's start: the reaction began there. A preemptive detection while a strategy
+    runs pauses that strategy the same way; if the detection is gone at the deadline, the strategy
+    resumes (a false alarm), else the preemptive strategy replaces it. While deciding, the report's
+    ``state`` is "deciding" and ``overriding`` is True; the events "deciding on LABEL" and "decided
+    LABEL -> NAME" go into ``history``.
+
     Args:
         env: the env, wrapped by a detection wrapper.
         policy: the detection -> strategy mapping; None: ``ReactionPolicy()``.
@@ -67,6 +77,11 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         history_s: length of the ``ee_vel`` history handed to a starting strategy (its estimate of
             the approach direction), s.
         max_history: most events kept in ``history``.
+        max_accel_mps2: a moving strategy's linear command stays within ``max_accel_mps2 x
+            accel_horizon_s`` of the measured velocity (a Stop brakes on its own profile).
+        accel_horizon_s: the look-ahead of that limit, s.
+        decision_s: time from the first detection to the choice of strategy (0: act at once).
+        max_decision_s: the longest wait for a detection to decide on.
 
     Raises:
         TypeError: ``policy`` is not a :class:`ReactionPolicy`.
@@ -84,6 +99,8 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         max_history: int = 64,
         max_accel_mps2: float = 3.0,
         accel_horizon_s: float = 0.02,
+        decision_s: float = 0.0,
+        max_decision_s: float = 0.6,
     ) -> None:
         if policy is None:
             policy = ReactionPolicy()
@@ -95,6 +112,14 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"history_s must be a positive number of seconds, got {history_s!r}")
         if isinstance(max_history, bool) or not isinstance(max_history, int) or max_history < 1:
             raise ValueError(f"max_history must be a positive integer, got {max_history!r}")
+        if isinstance(decision_s, bool) or not isinstance(decision_s, int | float) or not 0.0 <= decision_s < math.inf:
+            raise ValueError(f"decision_s must be a number of seconds >= 0, got {decision_s!r}")
+        if (
+            isinstance(max_decision_s, bool)
+            or not isinstance(max_decision_s, int | float)
+            or max_decision_s < decision_s
+        ):
+            raise ValueError(f"max_decision_s must be a number of seconds >= decision_s, got {max_decision_s!r}")
         for name, value in (("max_accel_mps2", max_accel_mps2), ("accel_horizon_s", accel_horizon_s)):
             if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value < math.inf:
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
@@ -109,12 +134,16 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             max_history=max_history,
             max_accel_mps2=max_accel_mps2,
             accel_horizon_s=accel_horizon_s,
+            decision_s=decision_s,
+            max_decision_s=max_decision_s,
         )
         gym.Wrapper.__init__(self, env)
         self.policy = policy
         self.info_key = info_key
         self.history_s = float(history_s)
         self._max_dv_mps = float(max_accel_mps2) * float(accel_horizon_s)
+        self.decision_s = float(decision_s)
+        self.max_decision_s = float(max_decision_s)
         self._events: deque[tuple[float, str, str]] = deque(maxlen=max_history)
         self._clear()
 
@@ -154,12 +183,16 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if detection is not None and not isinstance(detection, Detection):
             raise TypeError(f"info['detection'] must be a detection.base.Detection or None, got {detection!r}")
         label = None if detection is None else detection.label
-        if detection is not None and label != self._held_label:
+        if detection is not None and label != self._held_label and self._pause is None:
             self._on_onset(detection, obs, info, t)
         self._held_label = label
 
         applied, overriding = action, False
-        if self._strategy is not None:
+        if self._pause is not None:
+            command = self._deliberate(detection, obs, info, t)
+            if command is not None:
+                applied, overriding = command, True
+        if self._pause is None and self._strategy is not None:
             before = self._strategy.state
             command = self._strategy.act(obs, info)
             self._log_state(t, before)
@@ -175,6 +208,8 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"the env's info has keys {sorted(info2)}"
             )
         info2[self.info_key] = self._report(overriding)
+        if self._pause is not None:
+            info2[self.info_key]["state"] = "deciding"
         if self._strategy is not None and self._strategy.done:
             self._end()
         self._remember(obs2, info2)
@@ -199,6 +234,8 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return out
 
     def _clear(self) -> None:
+        self._pause: Stop | None = None
+        self._suspended = False
         self._strategy: Strategy | None = None
         self._strategy_key: str | None = None
         self._started_s: float | None = None
@@ -230,26 +267,93 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if name is None:
             return
         running = self._strategy
-        if running is None:
+        if running is None and self.decision_s > 0.0:
+            self._begin_pause(detection, obs, info, t, suspended=False)
+        elif running is None:
             self._start(name, detection, obs, info, t)
         elif name == self._strategy_key:
             used = running.notify(detection, obs, info)
             self._log(t, ("notified by " if used else "ignored ") + detection.label)
         elif self.policy.preempts(name) and not self.policy.preempts(self._strategy_key):
+            if self.decision_s > 0.0:  # stop at once, then decide whether to give the task up
+                self._begin_pause(detection, obs, info, t, suspended=True)
+                return
             self._log(t, f"preempted by {name}")
             self._start(name, detection, obs, info, t)
         else:
             self._log(t, f"ignored {detection.label}")
 
-    def _start(self, name: str, detection: Detection, obs: Mapping[str, Any], info: dict[str, Any], t: float) -> None:
+    def _start(
+        self,
+        name: str,
+        detection: Detection,
+        obs: Mapping[str, Any],
+        info: dict[str, Any],
+        t: float,
+        *,
+        history: NDArray[np.float64] | None = None,
+        started_s: float | None = None,
+        first: Detection | None = None,
+    ) -> None:
         strategy = self.policy.strategies[name].fresh()
-        history = np.array([v for _, v in self._vel]).reshape(-1, 3)
+        if history is None:
+            history = np.array([v for _, v in self._vel]).reshape(-1, 3)
         strategy.start(detection, obs, info, ee_vel_history=history)
         self._strategy, self._strategy_key = strategy, name
-        self._started_s, self._latency_s = t, t - float(detection.time_s)
+        t0 = t if started_s is None else started_s
+        self._started_s, self._latency_s = t0, t0 - float((first or detection).time_s)
         self._detection_label = detection.label
         self._log(t, f"started by {detection.label}")
         self._log_state(t, None)
+
+    def _begin_pause(
+        self,
+        detection: Detection,
+        obs: Mapping[str, Any],
+        info: dict[str, Any],
+        t: float,
+        *,
+        suspended: bool,
+    ) -> None:
+        """Brake at once (category 1 stop) and collect detections for ``decision_s``.
+
+        ``suspended``: a running strategy is paused (it resumes unless the decision preempts it).
+        """
+        pause = Stop(category=1)
+        history = np.array([v for _, v in self._vel]).reshape(-1, 3)
+        pause.start(detection, obs, info, ee_vel_history=history)
+        self._pause, self._pause_since, self._pause_first = pause, t, detection
+        self._pause_last, self._pause_history, self._suspended = detection, history, suspended
+        self._events.append((t, None, f"deciding on {detection.label}"))
+        self._history = tuple(self._events)
+
+    def _deliberate(
+        self, detection: Detection | None, obs: Mapping[str, Any], info: dict[str, Any], t: float
+    ) -> NDArray[np.float32] | None:
+        """While deciding: the braking command, or, once decided, start the strategy (None: apply it)."""
+        if detection is not None:
+            self._pause_last = detection
+        elapsed = t - self._pause_since
+        if not ((elapsed >= self.decision_s - 1e-9 and detection is not None) or elapsed >= self.max_decision_s - 1e-9):
+            return self._pause.act(obs, info)
+        suspended, first, since, history = self._suspended, self._pause_first, self._pause_since, self._pause_history
+        # No detection left at the deadline: for a strategy that was running, the alarm was false (a
+        # real contact stays in the 0.41 s window); otherwise act on the last class seen.
+        chosen = detection if detection is not None else (None if suspended else self._pause_last)
+        name = None if chosen is None else self.policy.strategy_name(chosen)
+        self._pause, self._suspended = None, False
+        self._events.append((t, None, f"decided {chosen.label if chosen else 'nothing'} -> {name}"))
+        self._history = tuple(self._events)
+        if suspended:
+            if name is not None and self.policy.preempts(name):
+                self._log(t, f"preempted by {name}")
+                self._start(name, chosen, obs, info, t, history=history, started_s=since, first=first)
+            else:
+                self._log(t, "resumed")  # a false alarm: the suspended strategy goes on
+        elif name is not None:
+            self._start(name, chosen, obs, info, t, history=history, started_s=since, first=first)
+        self._held_label = None if detection is None else detection.label
+        return None
 
     def _log_state(self, t: float, before: str | None) -> None:
         if self._strategy is not None and self._strategy.state != before:

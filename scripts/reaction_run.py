@@ -74,6 +74,11 @@ def check_scenes(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
+# ReactionWrapper's decision_s: 0 acts on the first detection. Braking at once and choosing the
+# strategy 0.3 s later was measured (evaluate_reaction, 100 episodes): correct strategy 0.68
+# instead of 0.67, median stop time 838 ms instead of 589 ms, since the shipped classifier keeps
+# calling pressed cardboard and plastic "hand"; so the scripts act at once.
+DECISION_S = 0.0
 CONFIRM_CYCLES = 5  # the detector reports a material after 5 ms of the same class (see SpectrumDetector)
 
 
@@ -107,7 +112,7 @@ def make_env(
         render_mode=render_mode,
     )
     try:
-        return ReactionWrapper(DetectionWrapper(base, detector), policy)
+        return ReactionWrapper(DetectionWrapper(base, detector), policy, decision_s=DECISION_S)
     except BaseException:  # a detector or policy that refuses the env: do not leak its PyBullet client
         base.close()
         raise

@@ -627,6 +627,7 @@ class _OpenLidRun:
     opening_t0_s: float = math.nan
     commanded_rad: float = 0.0
     angle_rad: float | None = None
+    reason: str | None = None
 
 
 _LID_KEYS = ("hinge_m", "axis", "handle_m", "open_angle_rad")
@@ -640,8 +641,10 @@ class OpenLid(Strategy):
     the point the tool centre pushes at (under the handle), ``open_angle_rad`` the open angle. The
     lid angle is the right-hand rotation about ``axis`` from closed, positive when opening (so for a
     horizontal lid, ``axis x (handle - hinge)`` points up). Give all four as arguments, or none: then
-    ``start`` reads them from ``info["lid"]`` (the same keys, plus ``angle_rad``, the current angle),
-    and raises ValueError when it is absent.
+    ``start`` reads them from ``info["lid"]`` (the same keys, plus ``angle_rad``, the current angle);
+    when that is absent (a lid material detected where there is no lid) it gives up at once and holds
+    still ("gave_up", with the reason in :meth:`report`): stopping is the safe answer to a contact it
+    cannot resolve.
 
     Waypoints, each followed by P control saturated at ``speed_mps``: "backing_off" ``backoff_m`` up
     (+z) from the contact; "approaching" to in front of the handle (``pregrasp_out_m`` away from the
@@ -730,7 +733,11 @@ class OpenLid(Strategy):
 
     def _start(self, detection, obs, info, history) -> None:
         run = self._run
-        lid = run.lid = self._lid(info)
+        try:
+            lid = run.lid = self._lid(info)
+        except ValueError as exc:  # nothing to open (a lid material detected where there is no lid): hold still
+            run.state, run.reason = "gave_up", str(exc)
+            return
         run.angle_rad = lid.start_angle_rad
         if lid.start_angle_rad >= lid.open_angle_rad:
             run.state = _DONE
@@ -761,6 +768,8 @@ class OpenLid(Strategy):
     def _act(self, obs, info) -> NDArray[np.float32] | None:
         run = self._run
         lid = run.lid
+        if lid is None:  # gave up at the start: no lid geometry
+            return _action()
         pos = _vec3(obs, "ee_pos")
         t = _time_s(info)
         while run.waypoints is not None and np.linalg.norm(run.target_m - pos) < self.tolerance_m:
@@ -794,13 +803,15 @@ class OpenLid(Strategy):
         return _action(_toward(pos, run.target_m, self.gain_per_s, self.speed_mps))
 
     def report(self) -> dict[str, Any]:
-        """``lid_angle_rad`` (last measured, or commanded), ``commanded_angle_rad`` and ``open_angle_rad``."""
+        """``lid_angle_rad`` (last measured, or commanded), ``commanded_angle_rad``, ``open_angle_rad``,
+        and ``reason`` (why it gave up at the start, else None)."""
         run = self._run
         lid = run.lid
         return {
             "lid_angle_rad": run.angle_rad,
             "commanded_angle_rad": None if lid is None else lid.start_angle_rad + run.commanded_rad,
             "open_angle_rad": None if lid is None else lid.open_angle_rad,
+            "reason": run.reason,
         }
 
 

@@ -194,9 +194,12 @@ def test_open_lid_gives_up_and_holds_when_the_lid_does_not_follow() -> None:
     assert lid.angle_rad == 0.0 and s.report()["commanded_angle_rad"] == pytest.approx(1.85)
 
 
-def test_open_lid_without_geometry_says_what_it_needs() -> None:
-    with pytest.raises(ValueError, match=r"info\['lid'\]"):
-        _start(OpenLid(), (0.0, 0.0, 0.1), (0.0, 0.0, -0.1))
+def test_open_lid_without_geometry_gives_up_holding_still_and_says_why() -> None:
+    # A lid material detected where there is no lid: nothing to open, the arm holds still.
+    s = _start(OpenLid(), (0.0, 0.0, 0.1), (0.0, 0.0, -0.1))
+    assert s.state == "gave_up" and "info['lid']" in s.report()["reason"]
+    obs = {"ee_pos": np.zeros(3), "ee_vel": np.zeros(3)}
+    assert np.all(s.act(obs, {"time_s": 0.6}) == 0.0) and not s.done
 
 
 # --------------------------------------------------------------------------------------- Continue

@@ -325,7 +325,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="draws the episodes (default 0)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="processes (default: one per core)")
     p.add_argument("--scenes", default=",".join(SCENES), help=f"scenes to draw from (default {','.join(SCENES)})")
-    p.add_argument("--model", default=None, help="spectrum model file (default: the shipped model)")
+    p.add_argument(
+        "--model",
+        default=None,
+        help='spectrum model file (default: the shipped model); "oracle": a ground-truth stand-in (diagnosis)',
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     return p
 

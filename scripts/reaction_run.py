@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -31,7 +32,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from detection import DetectionWrapper, SpectrumDetector
+from detection import Detection, DetectionWrapper, SpectrumDetector
 from detection.gravity import GravityCompensation, magnitude
 from envs.pack_item import SCENES, PlacingPolicy
 from reaction import ReactionPolicy, ReactionWrapper
@@ -82,8 +83,40 @@ DECISION_S = 0.0
 CONFIRM_CYCLES = 5  # the detector reports a material after 5 ms of the same class (see SpectrumDetector)
 
 
-def load_detector(model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES) -> SpectrumDetector:
-    """The shipped detector (``model`` None) or one from a model file.
+ORACLE = "oracle"  # load_detector's name for the ground-truth stand-in
+
+
+class GroundTruthDetector:
+    """A diagnostic stand-in, not a detector: it reads the ground truth in ``info``.
+
+    From 5 ms after the first true contact it reports the true material (``info["material"]``,
+    confidence 1) while a contact lasts and 50 ms after, like the spectrum detector's hold. Running
+    the reaction stack with it separates what the reaction and the task can do from what the
+    classifier gets wrong (DESIGN.md: real detectors never read ground truth).
+    """
+
+    def __init__(self, *, delay_s: float = 0.005, hold_s: float = 0.05) -> None:
+        self.delay_s, self.hold_s = delay_s, hold_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._first: float | None = None
+        self._last = -math.inf
+
+    def update(self, obs: Any, info: Mapping[str, Any]) -> Detection | None:
+        t = float(info["time_s"])
+        if info.get("in_contact"):
+            self._last = t
+            if self._first is None:
+                self._first = t
+        if self._first is not None and t - self._first >= self.delay_s - 1e-9 and t - self._last <= self.hold_s:
+            return Detection(time_s=t, label=str(info["material"]), confidence=1.0)
+        return None
+
+
+def load_detector(model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES) -> SpectrumDetector | GroundTruthDetector:
+    """The shipped detector (``model`` None), one from a model file, or ``"oracle"``: the
+    :class:`GroundTruthDetector` stand-in.
 
     ``confirm_cycles`` (5 ms) keeps single-cycle misclassifications at a contact's start from
     starting a strategy: the reaction acts on the first detection, which the 50 ms hold makes last.
@@ -91,6 +124,8 @@ def load_detector(model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES) ->
     Raises:
         detection.ModelError: the file is missing or not a model file.
     """
+    if model == ORACLE:
+        return GroundTruthDetector()
     if model is None:
         return SpectrumDetector.pretrained(confirm_cycles=confirm_cycles)
     return SpectrumDetector.from_file(model, confirm_cycles=confirm_cycles)

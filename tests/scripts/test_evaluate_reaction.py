@@ -62,6 +62,14 @@ def _result(scene: str, **kw) -> EpisodeResult:
     return EpisodeResult(**{**base, **kw})
 
 
+def test_the_ground_truth_stand_in_meets_the_targets_on_a_packaging_episode(capsys) -> None:
+    # The reaction and the task alone: with the true material the Retry gets the item placed.
+    argv = ["--episodes", "1", "--json", "--workers", "1", "--scenes", "packaging", "--model", "oracle"]
+    assert evaluate_reaction.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["model"] == "oracle" and out["correct_strategy_rate"] == 1.0 and out["success_rate"] == 1.0
+
+
 def test_the_figures_of_made_up_results() -> None:
     retry = {"first_strategy": "retry", "first_detection": "foam", "reaction_latency_s": 0.02}
     results = [

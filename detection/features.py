@@ -148,6 +148,8 @@ def amplitude_spectra(
     size, bins = settings.window_samples, settings.n_bins
     out = np.empty((ends.size, bins), dtype=np.float32)
     scale = _scale(settings)
+    if ends.size == 0:  # shorter than one window
+        return out, ends
     view = np.lib.stride_tricks.sliding_window_view(x, size)
     for a in range(0, ends.size, chunk_windows):
         starts = ends[a : a + chunk_windows] - size + 1

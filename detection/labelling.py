@@ -8,9 +8,10 @@ A collision-free experiment gives "no collision" windows only.
 
 The paper leaves the transition windows out of training (Sec. V: "the transition phases were
 excluded for training the ANN"): windows that hold part of the collision but fell into another
-cluster. Here a "no collision" window shares no sample with any collision window, which is what
-the window ends alone can tell (``window_samples``); without them every other cluster's window is
-a candidate, as in the paper's one-line description.
+cluster. Here a "no collision" window lies wholly outside the span of samples that the collision
+windows cover together (from the first one's start to the last one's end), which the window ends
+alone can tell (``window_samples``); without them every other cluster's window is a candidate, as
+in the paper's one-line description.
 """
 
 from __future__ import annotations
@@ -111,7 +112,7 @@ def label_experiment(
         no_collision_count: "no collision" windows of a collision-free run (default: as many as a
             collision run would give, W / n_clusters).
         ends: (W,) index of each window's last sample; with ``window_samples``, "no collision" windows
-            are drawn only from windows sharing no sample with a collision window.
+            are drawn only from windows wholly outside the collision windows' span.
         window_samples: samples per window.
 
     Returns:

@@ -11,9 +11,10 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ from detection.gravity import GravityCompensation, magnitude
 from detection.labelling import LABELLINGS, label_by_contact, label_experiment
 from detection.model import CLASSES
 
-__all__ = ["SPLITS", "TrainingSet", "build_training_set", "experiment_features", "split_of"]
+__all__ = ["SPLITS", "TrainingSet", "build_training_set", "experiment_features", "provenance", "split_of"]
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 
@@ -73,6 +74,7 @@ class TrainingSet:
         classes: class names.
         settings: feature settings.
         labelling: how the windows were labelled ("kmeans" or "contact").
+        provenance: what made them: dataset file, clusters, split and seed (see :func:`provenance`).
     """
 
     features: NDArray[np.float32]
@@ -84,6 +86,7 @@ class TrainingSet:
     classes: tuple[str, ...]
     settings: SpectrumSettings
     labelling: str = "kmeans"
+    provenance: dict[str, Any] = field(default_factory=dict)
 
     def part(self, split: str) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
         """``(features, labels)`` of one split ("train", "val" or "test")."""
@@ -110,6 +113,7 @@ class TrainingSet:
                 classes=np.array(self.classes, dtype=str),
                 settings=np.array(json.dumps(self.settings.to_dict())),
                 labelling=np.array(self.labelling),
+                provenance=np.array(json.dumps(self.provenance)),
             )
             os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it 0600
             os.replace(tmp, path)
@@ -138,8 +142,9 @@ class TrainingSet:
                     classes=tuple(str(s) for s in z["classes"]),
                     settings=settings,
                     labelling=str(z["labelling"]) if "labelling" in z.files else "kmeans",
+                    provenance=json.loads(str(z["provenance"])) if "provenance" in z.files else {},
                 )
-        except (OSError, KeyError, ValueError) as exc:
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
             raise DatasetError(f"{path} is not a training set written by TrainingSet.save: {exc}") from exc
 
 
@@ -191,6 +196,19 @@ def _compensation(robot: str) -> GravityCompensation:
     return _COMPENSATION[robot]
 
 
+def provenance(
+    dataset: str | os.PathLike[str], *, n_clusters: int, split: tuple[int, int, int], seed: int, labelling: str
+) -> dict[str, Any]:
+    """What a labelled set depends on besides the feature settings (a cache is reused only if equal)."""
+    return {
+        "dataset": str(Path(dataset).resolve()),
+        "n_clusters": int(n_clusters),
+        "split": [int(n) for n in split],
+        "seed": int(seed),
+        "labelling": labelling,
+    }
+
+
 def build_training_set(
     dataset: str | os.PathLike[str],
     settings: SpectrumSettings | None = None,
@@ -233,6 +251,8 @@ def build_training_set(
                 raise DatasetError(f"experiment {name} ran the {info.robot}; the settings are for the {settings.robot}")
     if len(split) != 3 or any(not isinstance(n, int) or n < 0 for n in split) or split[0] < 1:
         raise ValueError(f"split must be 3 counts (train >= 1, val, test), got {split!r}")
+    if isinstance(n_clusters, bool) or not isinstance(n_clusters, int) or n_clusters < 1:
+        raise ValueError(f"n_clusters must be an integer >= 1, got {n_clusters!r}")
     if labelling not in LABELLINGS:
         raise ValueError(f"unknown labelling {labelling!r}; allowed: {', '.join(LABELLINGS)}")
     tasks = [(path, name, settings, seed, n_clusters, tuple(split), labelling) for name in chosen]
@@ -265,6 +285,7 @@ def build_training_set(
         classes=CLASSES,
         settings=settings,
         labelling=labelling,
+        provenance=provenance(path, n_clusters=n_clusters, split=split, seed=seed, labelling=labelling),
     )
 
 

@@ -65,8 +65,9 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     first detection and choose the strategy ``decision_s`` later from the detection reported then
     (waiting up to ``max_decision_s`` for one; if none comes, the last one seen). ``started_s`` is
     then the braking's start: the reaction began there. A preemptive detection while a strategy
-    runs pauses that strategy the same way; if the detection is gone at the deadline, the strategy
-    resumes (a false alarm), else the preemptive strategy replaces it. While deciding, the report's
+    runs pauses that strategy the same way; the decision waits for a detection up to
+    ``max_decision_s``: if none is reported by then, the strategy resumes (a false alarm), else the
+    detection then reported decides (a preemptive one replaces the strategy). While deciding, the report's
     ``state`` is "deciding" and ``overriding`` is True; the events "deciding on LABEL" and "decided
     LABEL -> NAME" go into ``history``.
 

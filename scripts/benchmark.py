@@ -192,6 +192,7 @@ def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
             detector.update(o, i)
             times[k] = clock() - t0
         delays: dict[str, Any] = {}
+        detected: dict[str, int] = {}
         for j, material in enumerate(MATERIALS):
             runs = [
                 live_run(
@@ -204,6 +205,7 @@ def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
             ]
             found = [r.delay_ms for r in runs if math.isfinite(r.delay_ms)]
             delays[material] = float(statistics.median(found)) if found else None
+            detected[material] = len(found)
         missed = {m: d for m, d in delays.items() if d is None}
     return {
         "spectrum_cycle_us_mean": float(times.mean() * 1e6),
@@ -211,6 +213,7 @@ def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
         "spectrum_cycles": cycles,
         "spectrum_detection_delay_ms": delays,
         "spectrum_delay_episodes": delay_episodes,
+        "spectrum_detected_episodes": detected,  # of spectrum_delay_episodes, per material: the median's sample
         "spectrum_never_detected": sorted(missed),
     }
 

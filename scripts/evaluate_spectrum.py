@@ -10,7 +10,7 @@ surface, the location shifted 80 mm in y), and speeds from 0.05 to 0.45 m/s. Eac
 its first detection after the contact onset, the delay to the first correct class, and detections
 before the onset (false alarms).
 
-    python -m scripts.evaluate_spectrum --json                      # the shipped model
+    python -m scripts.evaluate_spectrum --labels spectrum_panda.labels.npz --json   # the shipped model
     python -m scripts.evaluate_spectrum --model m.pt --labels m.labels.npz --out-dir eval/ --json
 """
 
@@ -120,7 +120,7 @@ def live_run(env: gym.Env, detector: SpectrumDetector, options: dict[str, Any], 
         labels.append(label)
         mags.append(magnitude(gc.compensate(obs["imu_acc"], obs["joint_pos"])))
         if det is not None:
-            if t < onset:
+            if t < onset or det.time_s < onset:  # decided before the contact (and perhaps still held)
                 false_alarm = True
             else:
                 if first_label is None:
@@ -315,7 +315,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             )
         data = TrainingSet.load(labels)
     if data.settings != model.settings or tuple(data.classes) != tuple(classes):
-        raise SystemExit("the labelled windows were made with other feature settings or classes than the model's")
+        raise SystemExit(
+            f"the labelled windows ({data.settings}, classes {list(data.classes)}) do not match the model "
+            f"({model.settings}, classes {list(classes)})"
+        )
     per_split, matrices = {}, {}
     for split in SPLITS:
         x, y = data.part(split)
@@ -356,7 +359,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     for c in result["confusion_test"]["classes"]:
         row = [result["per_class_precision"][s][c] for s in SPLITS]
         print(f"{c:<14}" + "".join(f"{(v * 100 if v is not None else float('nan')):8.2f}" for v in row))
-    print(f"lowest test precision {result['lowest_test_precision']:.4f} ({result['lowest_test_precision_class']})")
+    low = result["lowest_test_precision"]
+    print(
+        f"lowest test precision {low:.4f} ({result['lowest_test_precision_class']})"
+        if low is not None
+        else "no test windows"
+    )
     for case, summary in result.get("extrapolation", {}).get("speeds", {}).items():
         print(
             f"speed {case} m/s: first detection correct {summary['first_detection_correct']}, "

@@ -16,8 +16,9 @@ Definitions used by both scripts:
 * stop time: from the contact onset until the tool is at rest (``|ee_vel|`` < 5 mm/s) and stays at
   rest until the episode ends;
 * outcome: "placed" (terminated with success), "stopped" (a Stop or Retract holds the arm still at
-  the end), "gave up" (a Retry or OpenLid gave up), "timeout" (truncated otherwise) or "error" (the
-  reaction raised, e.g. an OpenLid started where there is no lid; the message is kept).
+  the end), "gave up" (a Retry or OpenLid gave up), "timeout" (truncated otherwise) or "error" (a
+  ValueError escaped the step: the episode ends there and its message is kept, and
+  ``evaluate_reaction`` counts and lists such episodes rather than stopping the run).
 """
 
 from __future__ import annotations
@@ -350,7 +351,7 @@ def run_episode(
     while not (terminated or truncated):
         try:
             obs, _, terminated, truncated, info = env.step(agent.act(obs))
-        except ValueError as exc:  # the reaction could not start (e.g. OpenLid where there is no lid)
+        except ValueError as exc:  # reported as outcome "error" with its message, never hidden
             error = str(exc)
             break
         detection, reaction = info["detection"], info["reaction"]

@@ -35,7 +35,7 @@ import numpy as np
 
 from detection.features import SpectrumSettings
 from detection.model import TrainingSettings, save_model, train_classifier
-from detection.training import TrainingSet, build_training_set
+from detection.training import TrainingSet, build_training_set, provenance
 
 __all__ = ["main", "train"]
 
@@ -85,9 +85,12 @@ def train(args: argparse.Namespace, log: Any = None) -> dict[str, Any]:
     data = None
     if cache.is_file() and not args.relabel:
         data = TrainingSet.load(cache)
-        if data.settings != settings or data.labelling != args.labelling:
+        wanted = provenance(
+            args.dataset, n_clusters=args.clusters, split=_split(args.split), seed=args.seed, labelling=args.labelling
+        )
+        if data.settings != settings or data.provenance != wanted:
             if log:
-                log(f"{cache} was labelled with other settings or another labelling; relabelling")
+                log(f"{cache} was labelled from other data or settings ({data.provenance}); relabelling")
             data = None
     if data is None:
         progress = None
@@ -125,6 +128,10 @@ def train(args: argparse.Namespace, log: Any = None) -> dict[str, Any]:
             "windows_per_class": counts,
             "clusters": args.clusters,
             "labelling": args.labelling,
+            "split": list(_split(args.split)),
+            "seed": args.seed,
+            "max_epochs": args.max_epochs,
+            "max_seconds": args.max_seconds,
         }
     )
     save_model(model, out)

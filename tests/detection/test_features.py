@@ -82,3 +82,8 @@ def test_bad_settings_and_signals_are_refused():
         SpectrumSettings.from_dict({"window": 10})
     with pytest.raises(ValueError, match="1-D"):
         amplitude_spectra(np.zeros((10, 3)), S)
+
+
+def test_a_record_shorter_than_a_window_has_no_features():
+    f, ends = amplitude_spectra(np.zeros(100), S)
+    assert f.shape == (0, S.n_bins) and ends.size == 0

@@ -87,3 +87,12 @@ def test_bad_arguments_are_refused(trained, tmp_path):
         evaluate_spectrum.main(["--model", str(model), "--labels", str(tmp_path / "none.npz")])
     with pytest.raises(SystemExit, match="--split"):
         train_spectrum.main(["--dataset", "x.h5", "--split", "14,3"])
+
+
+def test_a_rerun_with_other_labelling_settings_relabels(trained, tmp_path):
+    data, model = trained
+    out = tmp_path / "again.pt"
+    cache = model.with_suffix(".labels.npz")
+    args = ["--dataset", str(data), "--out", str(out), "--labels", str(cache), "--split", "3,1,1", "--workers", "1"]
+    assert train_spectrum.main([*args, "--clusters", "12", "--eval-every", "5", "--patience", "1", "--json"]) == 0
+    assert TrainingSet.load(cache).provenance["n_clusters"] == 12 and load_model(out).metadata["clusters"] == 12

@@ -119,13 +119,14 @@ def _saturate(v_mps: NDArray[np.float64], speed_mps: float) -> NDArray[np.float6
     return v_mps * (speed_mps / speed) if speed > speed_mps else v_mps
 
 
-def _time_s(info: Mapping[str, Any]) -> float:
+def _time_s(info: Mapping[str, Any], who: str = "strategies need") -> float:
+    """``info["time_s"]``; a ValueError, starting with ``who``, when it is missing or not finite."""
     try:
         t = float(info["time_s"])
     except (KeyError, TypeError, ValueError):
         t = math.nan
     if not math.isfinite(t):
-        raise ValueError(f"strategies need a finite info['time_s'] (s), got {info.get('time_s')!r}")
+        raise ValueError(f"{who} a finite info['time_s'] (s), got {info.get('time_s')!r}")
     return t
 
 

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from detection.base import Detection
 from reaction.policy import ReactionPolicy
-from reaction.strategies import MAX_LINEAR_SPEED_MPS, Stop, Strategy
+from reaction.strategies import MAX_LINEAR_SPEED_MPS, Stop, Strategy, _time_s
 
 __all__ = ["ReactionWrapper"]
 
@@ -179,7 +179,7 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
         obs, info = self._obs, self._info
-        t = _time_s(info)
+        t = _time_s(info, "ReactionWrapper needs")
         detection = info.get("detection")
         if detection is not None and not isinstance(detection, Detection):
             raise TypeError(f"info['detection'] must be a detection.base.Detection or None, got {detection!r}")
@@ -257,7 +257,7 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if not isinstance(obs, Mapping) or "ee_pos" not in obs or "ee_vel" not in obs:
             keys = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
             raise ValueError(f"ReactionWrapper needs a Dict observation with 'ee_pos' and 'ee_vel', got {keys}")
-        t = _time_s(info)
+        t = _time_s(info, "ReactionWrapper needs")
         self._obs, self._info = obs, info
         self._vel.append((t, np.asarray(obs["ee_vel"], dtype=np.float64).reshape(3)))
         while self._vel[0][0] < t - self.history_s - 1e-9:
@@ -376,13 +376,3 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "details": {} if s is None else s.report(),
             "history": self._history,
         }
-
-
-def _time_s(info: Mapping[str, Any]) -> float:
-    try:
-        t = float(info["time_s"])
-    except (KeyError, TypeError, ValueError):
-        t = math.nan
-    if not math.isfinite(t):
-        raise ValueError(f"ReactionWrapper needs a finite info['time_s'] (s), got {info.get('time_s')!r}")
-    return t

@@ -14,19 +14,17 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from numba import njit
 from numpy.typing import NDArray
 
 from envs.materials import MATERIALS, sample_specimen
+from envs.observations import action_space, sensor_observation, sensor_spaces, twist_of
 from envs.robots import check_robot
 from envs.scenario import ImpactScenario, ProtocolPlan
-from envs.sensors import G0, ImuSpec, JointSensorSpec
-from envs.world import EE_SPEED_RANGE_MPS, WORLD_DT_S, ImpactWorld
+from envs.sensors import ImuSpec, JointSensorSpec
+from envs.world import WORLD_DT_S, ImpactWorld
 
 __all__ = ["ImpactProtocolEnv"]
 
-MAX_LINEAR_SPEED_MPS = 0.5  # action 1.0 on a linear axis
-MAX_ANGULAR_SPEED_RADPS = 1.0  # action 1.0 on an angular axis
 MIN_EPISODE_S = 3.0  # IMU paper Sec. III-B: each experiment lasts about 3 s
 _SCENARIO_OPTIONS = (
     "seed",
@@ -119,25 +117,16 @@ class ImpactProtocolEnv(gym.Env):
         self.plan: ProtocolPlan | None = None
         self.specimen = None
         self.episode_scenario = self.scenario
-        k = round(self.imu_spec.sample_rate_hz * self.control_dt_s)
-        imu_shape = (3 * k,) if self.flatten_imu else (k, 3)
-        dof = check_robot(robot).dof
-        acc_hi = self.imu_spec.accel_range_g * G0
-        gyro_hi = math.radians(self.imu_spec.gyro_range_dps)
-        box = lambda lo, hi, shape: spaces.Box(np.float32(lo), np.float32(hi), shape=shape, dtype=np.float32)
         self.observation_space = spaces.Dict(
-            {
-                "imu_acc": box(-acc_hi, acc_hi, imu_shape),
-                "imu_gyro": box(-gyro_hi, gyro_hi, imu_shape),
-                "joint_pos": box(-2 * math.pi, 2 * math.pi, (dof,)),
-                "joint_vel": box(-joints.velocity_range_radps, joints.velocity_range_radps, (dof,)),
-                "joint_torque": box(-joints.torque_range_nm, joints.torque_range_nm, (dof,)),
-                "ee_pos": box(-2.0, 2.0, (3,)),
-                "ee_vel": box(-EE_SPEED_RANGE_MPS, EE_SPEED_RANGE_MPS, (3,)),
-            }
+            sensor_spaces(
+                self.imu_spec,
+                joints,
+                dof=check_robot(robot).dof,
+                control_dt_s=self.control_dt_s,
+                flatten_imu=self.flatten_imu,
+            )
         )
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
-        self._twist_scale = np.array([MAX_LINEAR_SPEED_MPS] * 3 + [MAX_ANGULAR_SPEED_RADPS] * 3)
+        self.action_space = action_space()
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -212,13 +201,7 @@ class ImpactProtocolEnv(gym.Env):
         world = self._world
         if world is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (6,):
-            raise ValueError(f"action must have shape (6,), got {a.shape}")
-        twist = _twist(a, self._twist_scale)
-        if twist is None:
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        reading = world.step(twist, self._rng)
+        reading = world.step(twist_of(action), self._rng)
         step_peak = 0.0
         if not math.isnan(reading.first_contact_s) or reading.in_contact or self._peak > 0.0:
             if math.isinf(self._onset) and not math.isnan(reading.first_contact_s):
@@ -255,16 +238,7 @@ class ImpactProtocolEnv(gym.Env):
         return self._duration_s
 
     def _obs(self, r) -> dict[str, NDArray[np.float32]]:
-        # The world's readings are float32 and within their sensors' ranges already.
-        return {
-            "imu_acc": r.imu_acc.reshape(-1) if self.flatten_imu else r.imu_acc,
-            "imu_gyro": r.imu_gyro.reshape(-1) if self.flatten_imu else r.imu_gyro,
-            "joint_pos": r.joint_pos,
-            "joint_vel": r.joint_vel,
-            "joint_torque": r.joint_torque,
-            "ee_pos": r.ee_pos,
-            "ee_vel": r.ee_vel,
-        }
+        return sensor_observation(r, flatten_imu=self.flatten_imu)
 
     def _info(self, r) -> dict[str, Any]:
         info = {
@@ -290,18 +264,6 @@ def _check_control_dt(control_dt_s: Any) -> int:
     if not (1 <= steps <= 100 and abs(steps * WORLD_DT_S - dt) < 1e-9):
         raise ValueError(f"control_dt_s must be a whole number of milliseconds in [0.001, 0.1] s, got {control_dt_s!r}")
     return steps
-
-
-@njit(cache=True)
-def _twist(action, scale):  # pragma: no cover - compiled
-    """The clipped, scaled command, or None when the action is not finite."""
-    out = np.empty(6)
-    for i in range(6):
-        x = action[i]
-        if not np.isfinite(x):
-            return None
-        out[i] = min(max(x, -1.0), 1.0) * scale[i]
-    return out
 
 
 def _offset(value: Any) -> tuple[float, ...]:

@@ -27,13 +27,13 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from envs.impact_protocol import MAX_ANGULAR_SPEED_RADPS, MAX_LINEAR_SPEED_MPS, _twist
 from envs.materials import MATERIALS, Specimen, sample_specimen
+from envs.observations import MAX_LINEAR_SPEED_MPS, action_space, box, sensor_observation, sensor_spaces, twist_of
 from envs.pybullet_sim import BoxPart
 from envs.robots import check_robot
 from envs.scenario import ProtocolPlan
-from envs.sensors import G0, ImuSpec, JointSensorSpec
-from envs.world import EE_SPEED_RANGE_MPS, WORLD_DT_S, ImpactWorld, SurfaceFootprint, WorldStep
+from envs.sensors import ImuSpec, JointSensorSpec
+from envs.world import WORLD_DT_S, ImpactWorld, SurfaceFootprint, WorldStep
 
 __all__ = [
     "BODIES",
@@ -377,25 +377,11 @@ class PackItemEnv(gym.Env):
         )
         self._goal = geo.goal_m
         self._belief = self._goal.astype(np.float32)
-        k = round(self.imu_spec.sample_rate_hz * self.control_dt_s)
-        imu_shape = (3 * k,) if self.flatten_imu else (k, 3)
-        acc_hi = self.imu_spec.accel_range_g * G0
-        gyro_hi = math.radians(self.imu_spec.gyro_range_dps)
-        box = lambda lo, hi, shape: spaces.Box(np.float32(lo), np.float32(hi), shape=shape, dtype=np.float32)
-        self.observation_space = spaces.Dict(
-            {
-                "imu_acc": box(-acc_hi, acc_hi, imu_shape),
-                "imu_gyro": box(-gyro_hi, gyro_hi, imu_shape),
-                "joint_pos": box(-2 * math.pi, 2 * math.pi, (spec.dof,)),
-                "joint_vel": box(-joints.velocity_range_radps, joints.velocity_range_radps, (spec.dof,)),
-                "joint_torque": box(-joints.torque_range_nm, joints.torque_range_nm, (spec.dof,)),
-                "ee_pos": box(-2.0, 2.0, (3,)),
-                "ee_vel": box(-EE_SPEED_RANGE_MPS, EE_SPEED_RANGE_MPS, (3,)),
-                "goal_pos": box(-2.0, 2.0, (3,)),
-            }
+        sensors = sensor_spaces(
+            self.imu_spec, joints, dof=spec.dof, control_dt_s=self.control_dt_s, flatten_imu=self.flatten_imu
         )
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
-        self._twist_scale = np.array([MAX_LINEAR_SPEED_MPS] * 3 + [MAX_ANGULAR_SPEED_RADPS] * 3)
+        self.observation_space = spaces.Dict({**sensors, "goal_pos": box(-2.0, 2.0, (3,))})
+        self.action_space = action_space()
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -451,13 +437,7 @@ class PackItemEnv(gym.Env):
         world = self._world
         if world is None or self.episode is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (6,):
-            raise ValueError(f"action must have shape (6,), got {a.shape}")
-        twist = _twist(a, self._twist_scale)
-        if twist is None:
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        reading = world.step(twist, self._rng)
+        reading = world.step(twist_of(action), self._rng)
         if self._lid_angle is not None:
             self._update_lid()
         step_peak = 0.0
@@ -626,16 +606,7 @@ class PackItemEnv(gym.Env):
         )
 
     def _obs(self, r: WorldStep) -> dict[str, NDArray[np.float32]]:
-        return {
-            "imu_acc": r.imu_acc.reshape(-1) if self.flatten_imu else r.imu_acc,
-            "imu_gyro": r.imu_gyro.reshape(-1) if self.flatten_imu else r.imu_gyro,
-            "joint_pos": r.joint_pos,
-            "joint_vel": r.joint_vel,
-            "joint_torque": r.joint_torque,
-            "ee_pos": r.ee_pos,
-            "ee_vel": r.ee_vel,
-            "goal_pos": self._belief.copy(),
-        }
+        return {**sensor_observation(r, flatten_imu=self.flatten_imu), "goal_pos": self._belief.copy()}
 
     def _info(self, r: WorldStep, success: bool) -> dict[str, Any]:
         info = {

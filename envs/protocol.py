@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from envs.impact_protocol import MAX_LINEAR_SPEED_MPS
+from envs.observations import MAX_LINEAR_SPEED_MPS
 
 __all__ = ["ProtocolController"]
 

@@ -11,8 +11,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import envs
-from envs.impact_protocol import MAX_LINEAR_SPEED_MPS
 from envs.materials import MATERIALS
+from envs.observations import MAX_LINEAR_SPEED_MPS
 from envs.pack_item import PlacingPolicy
 from envs.world import SurfaceFootprint
 

@@ -1,0 +1,103 @@
+"""The sensor observations and the twist action that every ImpactGym env shares.
+
+DESIGN.md's observation keys (``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``,
+``joint_torque``, ``ee_pos``, ``ee_vel``) with their finite bounds, the observation dict built from
+a :class:`envs.world.WorldStep`, and the action: a Cartesian twist of the tool in ``[-1, 1]``,
+scaled to :data:`MAX_LINEAR_SPEED_MPS` and :data:`MAX_ANGULAR_SPEED_RADPS`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from gymnasium import spaces
+from numba import njit
+from numpy.typing import NDArray
+
+from envs.sensors import G0, ImuSpec, JointSensorSpec
+from envs.world import EE_SPEED_RANGE_MPS, WorldStep
+
+__all__ = [
+    "MAX_ANGULAR_SPEED_RADPS",
+    "MAX_LINEAR_SPEED_MPS",
+    "TWIST_SCALE",
+    "action_space",
+    "box",
+    "sensor_observation",
+    "sensor_spaces",
+    "twist_of",
+]
+
+MAX_LINEAR_SPEED_MPS = 0.5  # action 1.0 on a linear axis
+MAX_ANGULAR_SPEED_RADPS = 1.0  # action 1.0 on an angular axis
+TWIST_SCALE = np.array([MAX_LINEAR_SPEED_MPS] * 3 + [MAX_ANGULAR_SPEED_RADPS] * 3)
+
+
+def box(lo: float, hi: float, shape: tuple[int, ...]) -> spaces.Box:
+    """A float32 Box with scalar bounds."""
+    return spaces.Box(np.float32(lo), np.float32(hi), shape=shape, dtype=np.float32)
+
+
+def sensor_spaces(
+    imu: ImuSpec, joints: JointSensorSpec, *, dof: int, control_dt_s: float, flatten_imu: bool
+) -> dict[str, spaces.Box]:
+    """The sensor keys' spaces: IMU blocks of K = rate x control period samples ((K, 3) or (3K,))."""
+    k = round(imu.sample_rate_hz * control_dt_s)
+    imu_shape = (3 * k,) if flatten_imu else (k, 3)
+    acc_hi = imu.accel_range_g * G0
+    gyro_hi = math.radians(imu.gyro_range_dps)
+    return {
+        "imu_acc": box(-acc_hi, acc_hi, imu_shape),
+        "imu_gyro": box(-gyro_hi, gyro_hi, imu_shape),
+        "joint_pos": box(-2 * math.pi, 2 * math.pi, (dof,)),
+        "joint_vel": box(-joints.velocity_range_radps, joints.velocity_range_radps, (dof,)),
+        "joint_torque": box(-joints.torque_range_nm, joints.torque_range_nm, (dof,)),
+        "ee_pos": box(-2.0, 2.0, (3,)),
+        "ee_vel": box(-EE_SPEED_RANGE_MPS, EE_SPEED_RANGE_MPS, (3,)),
+    }
+
+
+def sensor_observation(r: WorldStep, *, flatten_imu: bool) -> dict[str, NDArray[np.float32]]:
+    """The sensor keys from a world step (its readings are float32 and within range already)."""
+    return {
+        "imu_acc": r.imu_acc.reshape(-1) if flatten_imu else r.imu_acc,
+        "imu_gyro": r.imu_gyro.reshape(-1) if flatten_imu else r.imu_gyro,
+        "joint_pos": r.joint_pos,
+        "joint_vel": r.joint_vel,
+        "joint_torque": r.joint_torque,
+        "ee_pos": r.ee_pos,
+        "ee_vel": r.ee_vel,
+    }
+
+
+def action_space() -> spaces.Box:
+    """``Box(-1, 1, (6,), float32)``: the tool twist ``[v, w]``, base frame."""
+    return spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
+
+
+def twist_of(action: NDArray[np.floating]) -> NDArray[np.float64]:
+    """The clipped, scaled twist (m/s, rad/s) of an action.
+
+    Raises:
+        ValueError: the action does not have shape (6,) or is not finite.
+    """
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != (6,):
+        raise ValueError(f"action must have shape (6,), got {a.shape}")
+    twist = _twist(a, TWIST_SCALE)
+    if twist is None:
+        raise ValueError(f"action must be finite, got {a.tolist()}")
+    return twist
+
+
+@njit(cache=True)
+def _twist(action, scale):  # pragma: no cover - compiled
+    """The clipped, scaled command, or None when the action is not finite."""
+    out = np.empty(6)
+    for i in range(6):
+        x = action[i]
+        if not np.isfinite(x):
+            return None
+        out[i] = min(max(x, -1.0), 1.0) * scale[i]
+    return out

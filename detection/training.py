@@ -25,7 +25,7 @@ from detection.datasets import DatasetError, Experiment, ImpactDataset
 from detection.features import SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation, magnitude
 from detection.labelling import LABELLINGS, label_by_contact, label_experiment
-from detection.model import CLASSES
+from detection.model import CLASSES, _umask
 
 __all__ = ["SPLITS", "TrainingSet", "build_training_set", "experiment_features", "provenance", "split_of"]
 
@@ -287,10 +287,3 @@ def build_training_set(
         labelling=labelling,
         provenance=provenance(path, n_clusters=n_clusters, split=split, seed=seed, labelling=labelling),
     )
-
-
-def _umask() -> int:
-    """The process's file-creation mask (read by setting and restoring it)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask

@@ -36,14 +36,14 @@ from numpy.typing import NDArray
 
 import envs  # noqa: F401 - registers the ids
 from detection.gravity import GravityCompensation, magnitude
-from detection.model import SpectrumModel
+from detection.model import CLASSES, SpectrumModel
 from detection.spectrum import PRETRAINED_MODEL, SpectrumDetector
 from detection.training import SPLITS, TrainingSet, build_training_set
 from envs.protocol import ProtocolController
 
 __all__ = ["LiveRun", "confusion", "live_run", "main", "precisions"]
 
-MATERIALS = ("foam", "cardboard", "wood", "metal", "plastic", "hand", "lower_arm", "upper_arm")
+MATERIALS = CLASSES[1:]  # the classifier's materials, in Fig. 7's order
 EXTRAPOLATION_SPEEDS_MPS = (0.05, 0.1, 0.2, 0.3, 0.45)  # Fig. 12: below and up to ~2x the training range
 OTHER_AXIS = {"azimuth_deg": 90.0, "direction_deg": 30.0, "location_offset_m": (0.0, 0.08, 0.0), "speed_mps": 0.2}
 

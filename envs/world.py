@@ -387,6 +387,7 @@ class ImpactWorld:
             bin_dt_s=BIN_DT_S,
         )
         self._no_force = np.zeros(_BINS)
+        self._no_friction = np.zeros(3)
         self._no_rate = np.zeros((3, len(self.structure.local_freqs_hz)))
         dof = self.robot.dof
         self._idle_ring_args = (
@@ -507,23 +508,16 @@ class ImpactWorld:
                     impact.relax_target(_BINS)  # only the surrogate settles
             else:
                 n = self.plan.normal
-                # Coulomb friction along the surface (regularised at 1 mm/s), from the last step's mean
-                # normal force: it is applied in this step, so its pull on the normal motion through the
-                # arm's coupled dynamics belongs in the subsystem's free acceleration too.
-                v_tool = self._tool_vel
-                v_tan = v_tool - (n @ v_tool) * n
-                friction = (
-                    -self.material.friction * self._last_normal_n * v_tan / math.sqrt(float(v_tan @ v_tan) + 1e-6)
-                )
                 # Reflected mass along the normal and the free acceleration along it (ABA, no contact).
                 jn = n @ jac_tool
                 m_inv_jn = self.dyn.solve_mass(q, jn)
                 reflected = 1.0 / float(jn @ m_inv_jn)
-                free_acc = -float(
-                    jn @ self.dyn.free_acceleration(q, dq, tau)
-                    + m_inv_jn @ (jac_tool.T @ friction)
-                    + n @ self.dyn.drift_acceleration(q, dq, "tool_sphere")
-                )
+                ddq_free = self.dyn.free_acceleration(q, dq, tau)
+                drift = self.dyn.drift_acceleration(q, dq, "tool_sphere")
+                friction = self._friction(q, n, jac_tool, ddq_free + m_inv_jn * self._last_normal_n, drift)
+                # The friction is applied in this step, so its pull on the normal motion through the
+                # arm's coupled dynamics belongs in the subsystem's free acceleration too.
+                free_acc = -float(jn @ ddq_free + m_inv_jn @ (jac_tool.T @ friction) + n @ drift)
                 out = self.impact.step(
                     n_bins=_BINS, s_arm_m=s, v_arm_mps=v, reflected_mass_kg=reflected, free_acc_mps2=free_acc
                 )
@@ -548,6 +542,39 @@ class ImpactWorld:
         if f_bins is not None or self._joint_modes is not None or self._local_active:
             self._structural(f_bins, jac_tool, self._imu_rot, imu_out)
         return f_bins, in_contact, None
+
+    def _friction(
+        self,
+        q: NDArray[np.float64],
+        n: NDArray[np.float64],
+        jac_tool: NDArray[np.float64],
+        ddq: NDArray[np.float64],
+        drift: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """Coulomb friction on the tool for this step, from the last step's mean normal force.
+
+        ``ddq`` is the joint acceleration under the drive torques and that normal force.
+
+        Velocity-level Coulomb friction with stiction, as a time-stepping contact solver has it: the
+        force that would bring the tool's tangential velocity at the end of the step to zero, capped
+        at ``mu N``. It acts against the tangential velocity the tool would have without it (now plus
+        one step of acceleration), through the arm's reflected mass along that direction. (An
+        explicit, velocity-regularised law is unstable at 1 ms: with ``mu N / v_reg`` far above
+        ``2 m / dt`` a slowly sliding pressed tool chatters.)
+        """
+        limit = self.material.friction * self._last_normal_n
+        if limit <= 0.0:
+            return self._no_friction
+        a_tool = jac_tool @ ddq + drift
+        v_pred = self._tool_vel + a_tool * WORLD_DT_S
+        v_pred = v_pred - (n @ v_pred) * n
+        speed = math.sqrt(float(v_pred @ v_pred))
+        if speed < 1e-12:
+            return self._no_friction
+        direction = v_pred / speed
+        jt = direction @ jac_tool
+        tangential_mass = 1.0 / float(jt @ self.dyn.solve_mass(q, jt))
+        return -min(limit, tangential_mass * speed / WORLD_DT_S) * direction
 
     def _follow_subsystem(
         self, q: NDArray[np.float64], dq: NDArray[np.float64]

@@ -136,6 +136,36 @@ def test_metal_impact_is_short_hard_and_loses_energy() -> None:
     assert np.abs(acc).max() >= 16 * G0 * 0.99  # the flange IMU clips at +-16 g on metal (PHYSICS.md 4)
 
 
+@pytest.mark.parametrize("direction", [90.0, 45.0])
+def test_friction_of_a_pressed_tool_never_chatters(direction: float) -> None:
+    """Velocity-level Coulomb friction: while the tool is pressed on the surface the friction force
+    stays within mu N and does not flip its direction from one step to the next (an explicit,
+    regularised law flips it every step once the sliding slows down)."""
+    with gym.make(ENV_ID, material="wood", speed_mps=0.2, direction_deg=direction, specimen_spread=False) as env:
+        env.reset(seed=0)
+        world = env.unwrapped.world
+        applied, limits = [], []
+        original = world._friction
+
+        def recording(*args):
+            force = original(*args)
+            applied.append(force.copy())
+            limits.append(world.material.friction * world._last_normal_n)
+            return force
+
+        world._friction = recording
+        _run(env, seed=0)
+    forces = np.array(applied)
+    magnitude = np.linalg.norm(forces, axis=1)
+    assert np.all(magnitude <= np.array(limits) + 1e-9)
+    pressed = np.flatnonzero(magnitude > 1.0)
+    assert pressed.size > 200  # a press of hundreds of milliseconds
+    pairs = pressed[np.diff(pressed, prepend=-2) == 1]  # consecutive steps that both rub
+    cosines = np.einsum("ij,ij->i", forces[pairs], forces[pairs - 1]) / (magnitude[pairs] * magnitude[pairs - 1])
+    # The first impact's bounce may reverse the slip once; the explicit law flipped 170-200 times.
+    assert np.count_nonzero(cosines < 0.0) <= 2
+
+
 def test_body_surrogate_reports_iso_figures() -> None:
     with gym.make(ENV_ID, material="hand", speed_mps=0.25) as env:
         run = _run(env, seed=2)

@@ -13,8 +13,9 @@ chain, from the robot side:
 * The tool (sphere, IMU and mount) hangs on the flange by a stiff mount mode. A sub-millisecond
   metal contact is over before the mount has moved, so only the tool's mass takes part; a 0.2 s
   foam contact carries the whole reflected mass (PHYSICS.md 2, "effectively coupled mass").
-* The target is a fixed plate (no states), or a PRMS-like surrogate: a pad on a light face plate, a
-  spring to the ISO body mass, a soft support to ground.
+* The target is a fixed plate (no states); a box wall, whose first bending mode is the face (the
+  wall's modal mass on the panel spring, the body grounded); or a PRMS-like surrogate: a pad on a
+  light face plate, a spring to the ISO body mass, a soft support to ground.
 
 The contact law is Hunt-Crossley (``envs.contact``). The integration (compiled with numba) is symplectic Euler with a
 sub-step chosen from the current contact's time scale (about 150 sub-steps per contact) and from
@@ -123,9 +124,25 @@ class TargetDynamics:
         )
 
     @classmethod
+    def panel(cls, *, stiffness_n_per_m: float, modal_mass_kg: float, damping_ratio: float) -> TargetDynamics:
+        """A box wall's first bending mode: its modal mass on the panel spring to ground."""
+        return cls(
+            face_mass_kg=modal_mass_kg,
+            link_stiffness_n_per_m=stiffness_n_per_m,
+            link_damping_ns_per_m=2.0 * damping_ratio * math.sqrt(stiffness_n_per_m * modal_mass_kg),
+        )
+
+    @classmethod
     def for_specimen(cls, specimen: Specimen) -> TargetDynamics:
-        """The target of a drawn specimen: a fixed plate, or the PRMS-like surrogate of its body region."""
+        """The target of a drawn specimen: a fixed plate, a box wall's bending panel, or the PRMS-like
+        surrogate of its body region."""
         body = specimen.material.body
+        if specimen.panel_mass_kg is not None:
+            return cls.panel(
+                stiffness_n_per_m=specimen.panel_stiffness_n_per_m,
+                modal_mass_kg=specimen.panel_mass_kg,
+                damping_ratio=specimen.panel_damping_ratio,
+            )
         if body is None:
             return cls()
         return cls.surrogate(
@@ -426,7 +443,7 @@ def simulate_impact(
         forces.append(out.force_n)
         t += chunk * bin_dt_s
         started = started or out.impulse_ns > 0.0
-        if started and not out.in_contact and out.force_n[-1] == 0.0:
+        if started and not out.in_contact and out.force_n[-1] == 0.0 and _left_for_good(sub):
             break
     force = np.concatenate(forces)
     touching = np.flatnonzero(force > 0.0)
@@ -439,6 +456,21 @@ def simulate_impact(
         force_n=force,
         bin_dt_s=bin_dt_s,
     )
+
+
+def _left_for_good(sub: ImpactSubsystem) -> bool:
+    """Whether a separated tool can no longer meet the target (for :func:`simulate_impact`).
+
+    A fixed plate or a body surrogate: the first separation ends the impact. A box wall's face rings
+    on its panel spring after a tap and can meet the tool again: the impact ends once the tool moves
+    away beyond the face's reach (the amplitude its energy allows).
+    """
+    tgt, st = sub.target, sub.state
+    if tgt.is_fixed or math.isfinite(tgt.body_mass_kg):
+        return True
+    moving_away = st.v_arm + sub._tool_share * st.du < 0.0
+    reach = math.sqrt(st.w_face**2 + tgt.face_mass_kg * st.v_face**2 / tgt.link_stiffness_n_per_m)
+    return moving_away and st.s_arm + st.u < -reach
 
 
 @njit(cache=True)

@@ -21,6 +21,7 @@ __all__ = [
     "MATERIAL_NAMES",
     "BodyRegion",
     "Material",
+    "Panel",
     "Specimen",
     "check_material",
     "sample_specimen",
@@ -51,6 +52,54 @@ class BodyRegion:
 
 
 @dataclass(frozen=True, kw_only=True)
+class Panel:
+    """The bending wall of a box: the structure behind the contact for cardboard and PP walls.
+
+    PHYSICS.md 2.1 and 6: for thin box walls "bending of the wall dominates, not Hertz", with a
+    structural panel stiffness and a post-impact ringing frequency. The wall is its first bending
+    mode: a modal mass on the panel spring to ground, with modal damping. The tool meets it through
+    the material's local contact law (the ``Material``'s own law), so a press is as stiff as the
+    panel and local contact in series, and the struck wall rings (and chatters against the tool) at
+    its own frequency. Each specimen draws the stiffness log-uniformly over its spread, the
+    frequency and damping uniformly over their ranges; the modal mass follows as ``k / (2 pi f)^2``.
+
+    Attributes:
+        stiffness_n_per_m: nominal panel stiffness at the struck point, N/m.
+        stiffness_factor_range: (low, high) multipliers on it for the specimen spread.
+        freq_range_hz: first bending (ringing) frequency of the wall, Hz.
+        damping_ratio_range: modal damping ratio of that mode.
+    """
+
+    stiffness_n_per_m: float
+    stiffness_factor_range: tuple[float, float]
+    freq_range_hz: tuple[float, float]
+    damping_ratio_range: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        if not self.stiffness_n_per_m > 0.0:
+            raise ValueError(f"stiffness_n_per_m must be positive, got {self.stiffness_n_per_m!r}")
+        lo, hi = self.stiffness_factor_range
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError(f"stiffness_factor_range must bracket 1, got {self.stiffness_factor_range!r}")
+        lo, hi = self.freq_range_hz
+        if not 0.0 < lo <= hi:
+            raise ValueError(f"freq_range_hz must be positive and ordered, got {self.freq_range_hz!r}")
+        lo, hi = self.damping_ratio_range
+        if not 0.0 < lo <= hi < 1.0:
+            raise ValueError(f"damping_ratio_range must lie in (0, 1) and be ordered, got {self.damping_ratio_range!r}")
+
+    @property
+    def nominal_freq_hz(self) -> float:
+        """The middle of the frequency range."""
+        return 0.5 * (self.freq_range_hz[0] + self.freq_range_hz[1])
+
+    @property
+    def nominal_damping_ratio(self) -> float:
+        """The middle of the damping range."""
+        return 0.5 * (self.damping_ratio_range[0] + self.damping_ratio_range[1])
+
+
+@dataclass(frozen=True, kw_only=True)
 class Material:
     """A target material: nominal contact law, its spread, friction and look.
 
@@ -65,6 +114,9 @@ class Material:
         rgba: colour of the rendered target.
         body: the ISO body region for human surrogates, else None; ``exponent``, ``stiffness`` and
             ``restitution`` are then the surrogate's damping pad.
+        panel: the bending wall behind the contact for box walls, else None (a rigidly backed
+            plate or block); ``exponent``, ``stiffness`` and ``restitution`` are then the local
+            contact between the sphere and the wall.
     """
 
     name: str
@@ -76,8 +128,11 @@ class Material:
     friction: float
     rgba: tuple[float, float, float, float]
     body: BodyRegion | None = None
+    panel: Panel | None = None
 
     def __post_init__(self) -> None:
+        if self.body is not None and self.panel is not None:
+            raise ValueError(f"material {self.name!r}: a body surrogate has no panel")
         lo, hi = self.stiffness_factor_range
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"stiffness_factor_range must bracket 1, got {self.stiffness_factor_range!r}")
@@ -119,16 +174,25 @@ MATERIALS: dict[str, Material] = {
         friction=0.6,
         rgba=(0.95, 0.85, 0.3, 1.0),
     ),
-    # PHYSICS.md 6: corrugated box panel, linear panel bending, k 2.5e3-5e4, e 0.15-0.40.
+    # PHYSICS.md 2.1 / 6: corrugated box panel. Local contact: plastic flute crush at 150-250 kPa
+    # over the sphere's cap (area 2 pi R delta for R = 25 mm: F = 2 pi R p delta, linear,
+    # k = 2.4e4-3.9e4 N/m) [D], e 0.15-0.40 (highly dissipative). Behind it the panel: bending
+    # stiffness 1e4 N/m x0.3-3, ringing 10-40 Hz; modal damping 0.10-0.20 [R] (board loss factor).
     "cardboard": Material(
         name="cardboard",
         exponent=1.0,
-        stiffness=1.0e4,
-        stiffness_factor_range=(0.3, 3.0),
+        stiffness=2.0 * math.pi * 0.025 * 2.0e5,
+        stiffness_factor_range=(0.75, 1.25),
         restitution=0.30,
         restitution_range=(0.15, 0.40),
         friction=0.5,
         rgba=(0.72, 0.55, 0.35, 1.0),
+        panel=Panel(
+            stiffness_n_per_m=1.0e4,
+            stiffness_factor_range=(0.3, 3.0),
+            freq_range_hz=(10.0, 40.0),
+            damping_ratio_range=(0.10, 0.20),
+        ),
     ),
     # PHYSICS.md 6: beech plank face, Hertz n = 1.5, k x0.5-2, e 0.45-0.70.
     "wood": Material(
@@ -152,16 +216,25 @@ MATERIALS: dict[str, Material] = {
         friction=0.4,
         rgba=(0.7, 0.72, 0.75, 1.0),
     ),
-    # PHYSICS.md 6: PP thin box wall (2 mm), wall bending, linear, k = 6e3 x0.3-3, e 0.4-0.7.
+    # PHYSICS.md 2.1 / 6: PP thin box wall (2 mm). Local contact: Hertz on PP, k = 3.8e8 N/m^1.5
+    # (the PP row, x0.5-2), with the thin wall's e 0.4-0.7. Behind it the wall's bending: panel
+    # stiffness 6e3 N/m x0.3-3, ringing 30-70 Hz (2.3: a 300 mm PP plate, 2-3 mm, 29-43 Hz); modal
+    # damping 0.02-0.05 [R] (PP loss factor 0.04-0.1).
     "plastic": Material(
         name="plastic",
-        exponent=1.0,
-        stiffness=6.0e3,
-        stiffness_factor_range=(0.3, 3.0),
+        exponent=1.5,
+        stiffness=3.8e8,
+        stiffness_factor_range=(0.5, 2.0),
         restitution=0.60,
         restitution_range=(0.40, 0.70),
         friction=0.35,
         rgba=(0.2, 0.45, 0.85, 1.0),
+        panel=Panel(
+            stiffness_n_per_m=6.0e3,
+            stiffness_factor_range=(0.3, 3.0),
+            freq_range_hz=(30.0, 70.0),
+            damping_ratio_range=(0.02, 0.05),
+        ),
     ),
     # ISO/TS 15066 Table A.2 / A.3: hands and fingers.
     "hand": Material(
@@ -207,19 +280,32 @@ class Specimen:
         contact: the contact law (pad law for body surrogates).
         body_stiffness_n_per_m: surrogate spring, for body surrogates (else None).
         body_mass_kg: surrogate effective mass, for body surrogates (else None).
+        panel_stiffness_n_per_m: the wall's bending stiffness, for box walls (else None).
+        panel_mass_kg: the wall's modal mass, ``k / (2 pi f)^2``, for box walls (else None).
+        panel_damping_ratio: the wall's modal damping ratio, for box walls (else None).
     """
 
     material: Material
     contact: HuntCrossley
     body_stiffness_n_per_m: float | None = None
     body_mass_kg: float | None = None
+    panel_stiffness_n_per_m: float | None = None
+    panel_mass_kg: float | None = None
+    panel_damping_ratio: float | None = None
+
+    @property
+    def panel_freq_hz(self) -> float | None:
+        """The wall's ringing frequency, for box walls (else None)."""
+        if self.panel_mass_kg is None:
+            return None
+        return math.sqrt(self.panel_stiffness_n_per_m / self.panel_mass_kg) / (2.0 * math.pi)
 
 
 def sample_specimen(material: Material, rng: np.random.Generator | None) -> Specimen:
     """Draw a specimen; ``rng=None`` gives the nominal one.
 
     Body surrogates keep the ISO spring and mass within +-5 % (spring-set tolerance [R]); their pad
-    varies like a material.
+    varies like a material. A box wall draws its panel (see :class:`Panel`).
     """
     if rng is None:
         k_factor, e = 1.0, material.restitution
@@ -230,6 +316,22 @@ def sample_specimen(material: Material, rng: np.random.Generator | None) -> Spec
         e = float(rng.uniform(*material.restitution_range))
         body_k_factor, body_m_factor = rng.uniform(0.95, 1.05, size=2)
     contact = HuntCrossley(stiffness=material.stiffness * k_factor, exponent=material.exponent, restitution=e)
+    panel = material.panel
+    if panel is not None:
+        if rng is None:
+            k_panel, freq, zeta = panel.stiffness_n_per_m, panel.nominal_freq_hz, panel.nominal_damping_ratio
+        else:
+            lo, hi = panel.stiffness_factor_range
+            k_panel = panel.stiffness_n_per_m * math.exp(rng.uniform(math.log(lo), math.log(hi)))
+            freq = float(rng.uniform(*panel.freq_range_hz))
+            zeta = float(rng.uniform(*panel.damping_ratio_range))
+        return Specimen(
+            material=material,
+            contact=contact,
+            panel_stiffness_n_per_m=float(k_panel),
+            panel_mass_kg=float(k_panel / (2.0 * math.pi * freq) ** 2),
+            panel_damping_ratio=zeta,
+        )
     if material.body is None:
         return Specimen(material=material, contact=contact)
     return Specimen(

@@ -414,6 +414,9 @@ def run_experiment(task: ExperimentTask, env: Any) -> ExperimentRecord:
             "restitution": float(specimen.contact.restitution),
             "body_stiffness_n_per_m": specimen.body_stiffness_n_per_m,
             "body_mass_kg": specimen.body_mass_kg,
+            "panel_stiffness_n_per_m": specimen.panel_stiffness_n_per_m,
+            "panel_mass_kg": specimen.panel_mass_kg,
+            "panel_damping_ratio": specimen.panel_damping_ratio,
         }
     attrs = {
         "index": task.index,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from envs.contact import linear_peak_force, reduced_mass
-from envs.impact import TargetDynamics, simulate_impact
+from envs.impact import ImpactSubsystem, TargetDynamics, ToolMount, simulate_impact
 from envs.materials import BODY_REGIONS, MATERIALS, check_material, sample_specimen
 
 
@@ -58,3 +58,74 @@ def test_unknown_material_names_the_allowed_ones() -> None:
     assert check_material("none") == "none"
     with pytest.raises(ValueError, match="none"):
         check_material("none", allow_none=False)
+
+
+PANELS = [name for name, m in MATERIALS.items() if m.panel is not None]
+
+
+def test_box_walls_are_panels_and_the_rest_are_not() -> None:
+    assert PANELS == ["cardboard", "plastic"]
+    assert TargetDynamics.for_specimen(sample_specimen(MATERIALS["wood"], None)).is_fixed
+
+
+def test_panel_specimens_ring_within_their_documented_range() -> None:
+    rng = np.random.default_rng(1)
+    for name in PANELS:
+        panel = MATERIALS[name].panel
+        draws = [sample_specimen(MATERIALS[name], rng) for _ in range(200)]
+        freqs = np.array([d.panel_freq_hz for d in draws])
+        ks = np.array([d.panel_stiffness_n_per_m for d in draws]) / panel.stiffness_n_per_m
+        zetas = np.array([d.panel_damping_ratio for d in draws])
+        assert panel.freq_range_hz[0] - 1e-9 <= freqs.min() and freqs.max() <= panel.freq_range_hz[1] + 1e-9
+        assert freqs.std() > 0 and ks.std() > 0
+        lo, hi = panel.stiffness_factor_range
+        assert ks.min() >= lo - 1e-12 and ks.max() <= hi + 1e-12
+        assert zetas.min() >= panel.damping_ratio_range[0] and zetas.max() <= panel.damping_ratio_range[1]
+    nominal = sample_specimen(MATERIALS["plastic"], None)
+    assert nominal.panel_freq_hz == pytest.approx(50.0)
+    assert nominal.panel_stiffness_n_per_m == MATERIALS["plastic"].panel.stiffness_n_per_m
+
+
+@pytest.mark.parametrize("name", ["cardboard", "plastic"])
+def test_a_released_panel_rings_at_its_damped_frequency_and_decays(name: str) -> None:
+    """The integrator's free wall: zero crossings give f sqrt(1 - z^2); peaks decay as exp(-z w t)."""
+    specimen = sample_specimen(MATERIALS[name], None)
+    target = TargetDynamics.for_specimen(specimen)
+    sub = ImpactSubsystem(contact=specimen.contact, target=target, mount=ToolMount(tool_mass_kg=0.6))
+    sub.reset()
+    sub.state.w_face = 1e-3
+    dt, n = 1e-3, 400
+    w = np.empty(n)
+    for i in range(n):
+        sub.relax_target(40)  # 40 bins of 25 us
+        w[i] = sub.state.w_face
+    zeta, f = specimen.panel_damping_ratio, specimen.panel_freq_hz
+    crossings = np.flatnonzero(np.diff(np.sign(w)) != 0)
+    measured = (crossings.size - 1) / (2.0 * (crossings[-1] - crossings[0]) * dt)
+    assert measured == pytest.approx(f * np.sqrt(1.0 - zeta**2), rel=0.03)
+    t_half = crossings[2] * dt
+    envelope = np.abs(w[crossings[-3] : crossings[-1]]).max()
+    assert envelope < 1e-3 * np.exp(-zeta * 2 * np.pi * f * (crossings[-3] * dt - t_half)) * 1.2
+
+
+def test_a_plastic_wall_tap_chatters_and_a_fixed_plate_does_not() -> None:
+    """A light tap on the PP wall: the face is kicked away and returns, so the contact breaks and re-forms."""
+    specimen = sample_specimen(MATERIALS["plastic"], None)
+
+    def contacts(target: TargetDynamics) -> int:
+        r = simulate_impact(contact=specimen.contact, target=target, mass_kg=2.0, speed_mps=0.1, bin_dt_s=5e-6)
+        touching = (r.force_n > 0.0).astype(int)
+        return int(np.count_nonzero(np.diff(touching) == 1)) + int(touching[0])
+
+    assert contacts(TargetDynamics.for_specimen(specimen)) >= 2
+    assert contacts(TargetDynamics()) == 1
+
+
+@pytest.mark.parametrize("name", ["cardboard", "plastic"])
+def test_a_wall_yields_more_than_its_local_contact_on_a_rigid_backing(name: str) -> None:
+    specimen = sample_specimen(MATERIALS[name], None)
+    kwargs = {"contact": specimen.contact, "mass_kg": 2.0, "speed_mps": 0.2, "bin_dt_s": 5e-6}
+    wall = simulate_impact(target=TargetDynamics.for_specimen(specimen), **kwargs)
+    backed = simulate_impact(target=TargetDynamics(), **kwargs)
+    assert wall.peak_force_n < backed.peak_force_n
+    assert wall.contact_duration_s > backed.contact_duration_s

@@ -25,7 +25,10 @@ from detection.base import NO_COLLISION
 
 __all__ = ["LABELLINGS", "Labelled", "kmeans", "label_by_contact", "label_experiment"]
 
-LABELLINGS: tuple[str, ...] = ("kmeans", "contact")
+# kmeans: the collision cluster is the one with the highest mean acceleration magnitude of its
+# windows' signal (time domain); kmeans_spectrum: the highest mean amplitude of its windows' spectra
+# (the clustered samples themselves). contact: the simulator's true contact force.
+LABELLINGS: tuple[str, ...] = ("kmeans", "kmeans_spectrum", "contact")
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,7 @@ def label_experiment(
     no_collision_count: int | None = None,
     ends: NDArray[np.integer] | None = None,
     window_samples: int | None = None,
+    rank_by: str = "magnitude",
 ) -> Labelled:
     """Choose and label windows of one experiment.
 
@@ -114,6 +118,10 @@ def label_experiment(
         ends: (W,) index of each window's last sample; with ``window_samples``, "no collision" windows
             are drawn only from windows wholly outside the collision windows' span.
         window_samples: samples per window.
+        rank_by: what makes the collision cluster: "magnitude", the highest mean of
+            ``mean_magnitude`` (the acceleration magnitude over each window), or "spectrum", the
+            highest mean amplitude of the cluster's spectra (the clustered samples themselves, which
+            a slow, large robot motion does not dominate).
 
     Returns:
         The chosen windows; "no collision" windows never come from the collision cluster.
@@ -122,6 +130,10 @@ def label_experiment(
     m = np.asarray(mean_magnitude, dtype=np.float64)
     if f.ndim != 2 or m.shape != (f.shape[0],):
         raise ValueError(f"features {f.shape} must be (W, F) and mean_magnitude {m.shape} must be (W,)")
+    if rank_by not in ("magnitude", "spectrum"):
+        raise ValueError(f"rank_by must be 'magnitude' or 'spectrum', got {rank_by!r}")
+    if rank_by == "spectrum":
+        m = f.mean(axis=1, dtype=np.float64)
     w = f.shape[0]
     if not collision:
         count = min(w, no_collision_count if no_collision_count is not None else max(1, w // n_clusters))

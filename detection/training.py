@@ -168,6 +168,7 @@ def _label_one(args: tuple[str, str, SpectrumSettings, int, int, tuple[int, int,
             n_clusters=n_clusters,
             ends=ends,
             window_samples=settings.window_samples,
+            rank_by="spectrum" if labelling == "kmeans_spectrum" else "magnitude",
         )
     idx, labels = chosen.labels(info.label)
     return {
@@ -231,8 +232,10 @@ def build_training_set(
         n_clusters: K-means clusters per experiment (24).
         split: repetitions of each scenario for training, validation and test, in that order of
             repetition index (Sec. III-C.1: 14, 3, 3 of 20; indices wrap modulo their sum).
-        labelling: "kmeans" (the paper's, Sec. III-C.1) or "contact" (the simulator's true contact
-            force: every window holding 1 ms of contact; see :func:`detection.labelling.label_by_contact`).
+        labelling: "kmeans" (the paper's, Sec. III-C.1: the collision cluster has the highest mean
+            acceleration magnitude), "kmeans_spectrum" (the same clusters, ranked by the mean
+            amplitude of their spectra) or "contact" (the simulator's true contact force: every window
+            holding 1 ms of contact; see :func:`detection.labelling.label_by_contact`).
         workers: processes.
         progress: called with (done, total) after each experiment.
 

@@ -305,7 +305,14 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     model: SpectrumModel = detector.model
     classes = model.classes
     if args.dataset:
-        data = build_training_set(args.dataset, model.settings, workers=args.workers)
+        # Labelled as the model's own training windows were (its metadata, else the defaults).
+        data = build_training_set(
+            args.dataset,
+            model.settings,
+            labelling=str(model.metadata.get("labelling", "kmeans")),
+            n_clusters=int(model.metadata.get("clusters", 24)),
+            workers=args.workers,
+        )
     else:
         labels = Path(args.labels) if args.labels else model_path.with_suffix(".labels.npz")
         if not labels.is_file():

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from detection.features import SpectrumSettings
+from detection.labelling import LABELLINGS
 from detection.model import TrainingSettings, save_model, train_classifier
 from detection.training import TrainingSet, build_training_set, provenance
 
@@ -49,9 +50,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-freq", type=float, default=512.0, help="highest feature frequency, Hz (default 512)")
     p.add_argument(
         "--labelling",
-        choices=("kmeans", "contact"),
+        choices=LABELLINGS,
         default="kmeans",
-        help="kmeans: the paper's unsupervised labelling (default); contact: the true contact force",
+        help="kmeans: the paper's unsupervised labelling, the collision cluster being the one with the "
+        "highest mean acceleration magnitude (default); kmeans_spectrum: the same K-means, ranked by "
+        "the mean amplitude of the clusters' spectra; contact: the true contact force",
     )
     p.add_argument("--clusters", type=int, default=24, help="K-means clusters per experiment (default 24)")
     p.add_argument("--split", default="14,3,3", help="repetitions for train,val,test (default 14,3,3 of 20)")

@@ -92,3 +92,26 @@ def test_contact_labelling_takes_every_window_holding_a_millisecond_of_contact()
     np.testing.assert_array_equal(chosen.collision, np.flatnonzero(held >= 10))
     assert ends[chosen.collision[0]] == 9_009 and chosen.no_collision.size == chosen.collision.size
     assert np.all(held[chosen.no_collision] == 0)
+
+
+def test_ranking_by_spectrum_finds_the_impact_where_a_larger_motion_outweighs_it():
+    """A soft impact whose ringing is weaker on average than a long, large return motion: the
+    time-domain ranking labels the motion, the spectral ranking the impact."""
+    rng = np.random.default_rng(3)
+    t = np.arange(int(3.0 * FS)) / FS
+    x = 0.05 + 0.02 * rng.standard_normal(t.size)
+    ret = (t > 2.0) & (t < 2.5)
+    x[ret] += 8.0 * np.sin(np.pi * (t[ret] - 2.0) / 0.5) ** 2  # a long, smooth, hard return
+    onset = int(1.0 * FS)
+    tau = t[onset:] - 1.0
+    x[onset:] += np.abs(20.0 * np.exp(-tau / 0.05) * np.sin(2 * np.pi * 150.0 * tau))
+    feats, ends = amplitude_spectra(x, S)
+    csum = np.concatenate(([0.0], np.cumsum(x)))
+    mean_mag = (csum[ends + 1] - csum[ends + 1 - S.window_samples]) / S.window_samples
+    holds_impact = (ends >= onset + 100) & (ends - S.window_samples + 1 <= onset + int(0.15 * FS))
+    by_magnitude = label_experiment(feats, mean_mag, collision=True, rng=np.random.default_rng(0))
+    by_spectrum = label_experiment(feats, mean_mag, collision=True, rng=np.random.default_rng(0), rank_by="spectrum")
+    assert not holds_impact[by_magnitude.collision].any()
+    assert by_spectrum.collision.size > 10 and np.all(holds_impact[by_spectrum.collision])
+    with pytest.raises(ValueError, match=r"rank_by.*'loudness'"):
+        label_experiment(feats, mean_mag, collision=True, rng=rng, rank_by="loudness")

@@ -91,6 +91,9 @@ class TrainingSettings:
         hidden: hidden units (25).
         seed: torch and shuffling seed.
         max_seconds: wall-clock cap on training (None: none).
+        class_weights: balance the classes by weighting the loss with their inverse frequency (an
+            addition); False trains with the paper's plain cross-entropy, under which a window that
+            looks like no class in particular goes to the frequent "no collision".
     """
 
     learning_rate: float = 1e-4
@@ -102,6 +105,7 @@ class TrainingSettings:
     hidden: int = 25
     seed: int = 0
     max_seconds: float | None = None
+    class_weights: bool = True
 
     def __post_init__(self) -> None:
         if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
@@ -201,11 +205,11 @@ def train_classifier(
     net = SpectrumNet(settings.n_bins, len(classes), tr.hidden)
     net.mean.copy_(xt.mean(dim=0))
     net.scale.copy_(xt.std(dim=0).clamp_min(1e-6))
-    # Classes are balanced by weighting the loss (the splits hold far more "no collision" windows
+    # Classes may be balanced by weighting the loss (the splits hold far more "no collision" windows
     # from collision-free runs than of some materials).
     counts = np.bincount(y_train, minlength=len(classes)).astype(np.float64)
     weights = torch.tensor(np.where(counts > 0, counts.sum() / np.maximum(counts, 1) / len(classes), 0.0)).float()
-    loss_fn = nn.CrossEntropyLoss(weight=weights)
+    loss_fn = nn.CrossEntropyLoss(weight=weights if tr.class_weights else None)
     opt = torch.optim.Adam(net.parameters(), lr=tr.learning_rate, betas=tr.betas)
     best_loss, best_state, best_eval, evals, batches = math.inf, None, 0, 0, 0
     start = time.perf_counter()

@@ -65,6 +65,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--max-seconds", type=float, default=None, help="wall-clock cap on training")
     p.add_argument("--learning-rate", type=float, default=1e-4)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--no-class-weights",
+        action="store_true",
+        help="plain cross-entropy, as the paper (default: classes weighted by their inverse frequency)",
+    )
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="labelling processes (default: all)")
     p.add_argument("--json", action="store_true", help="print one JSON object with the outcome")
     return p
@@ -120,6 +125,7 @@ def train(args: argparse.Namespace, log: Any = None) -> dict[str, Any]:
         max_epochs=args.max_epochs,
         seed=args.seed,
         max_seconds=args.max_seconds,
+        class_weights=not args.no_class_weights,
     )
     model = train_classifier(x_train, y_train, x_val, y_val, settings=settings, training=training, log=log)
     counts = {c: int(np.sum(data.labels == i)) for i, c in enumerate(data.classes)}
@@ -131,6 +137,7 @@ def train(args: argparse.Namespace, log: Any = None) -> dict[str, Any]:
             "windows_per_class": counts,
             "clusters": args.clusters,
             "labelling": args.labelling,
+            "class_weights": not args.no_class_weights,
             "split": list(_split(args.split)),
             "seed": args.seed,
             "max_epochs": args.max_epochs,

@@ -57,6 +57,33 @@ def test_tiny_training_learns_separable_classes_and_stops_early():
     np.testing.assert_array_equal(np.argmax(logits, axis=1), model.predict(xv[:50]))
 
 
+def test_class_weights_trade_a_rare_class_s_recall_for_its_precision():
+    """Two overlapping classes, one 20 times rarer: weighting the loss by inverse frequency predicts the
+    rare one more often (higher recall, lower precision) than the paper's plain cross-entropy."""
+    rng = np.random.default_rng(4)
+
+    def overlapping(n: int) -> tuple[np.ndarray, np.ndarray]:
+        y = (rng.random(n) < 0.05).astype(np.int64)
+        x = np.abs(rng.normal(scale=0.01, size=(n, SMALL.n_bins)))
+        x[:, 3] += rng.normal(loc=1.0 + 1.0 * y, scale=0.6, size=n).clip(0.0)
+        return x.astype(np.float32), y
+
+    xt, yt = overlapping(4000)
+    xv, yv = overlapping(2000)
+    predicted = {}
+    for weighted in (True, False):
+        training = TrainingSettings(
+            learning_rate=3e-2, batch_size=64, eval_every_batches=20, patience=5, max_epochs=10, class_weights=weighted
+        )
+        predicted[weighted] = train_classifier(xt, yt, xv, yv, settings=SMALL, training=training).predict(xv)
+    assert np.count_nonzero(predicted[True] == 1) > 2 * np.count_nonzero(predicted[False] == 1)
+
+    def precision(p: np.ndarray) -> float:
+        return float(np.mean(yv[p == 1] == 1)) if np.any(p == 1) else 1.0
+
+    assert precision(predicted[False]) > precision(predicted[True])
+
+
 def test_save_load_round_trip(tmp_path):
     rng = np.random.default_rng(1)
     model = SpectrumModel(settings=S, classes=CLASSES, net=SpectrumNet(S.n_bins), metadata={"note": "x", "n": [1, 2]})

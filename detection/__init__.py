@@ -4,6 +4,8 @@
 - :class:`SpectrumDetector`: the IMU paper's real-time material classifier (gravity-compensated
   acceleration magnitude, amplitude spectrum of a 4096-sample window every 1 ms, MLP);
   ``SpectrumDetector.pretrained()`` loads the model shipped in ``detection/weights``.
+- :class:`MomentumObserver`: the model-based generalised-momentum observer on the joint streams;
+  :class:`ContactGate` passes a classifier's detections only while it sees contact.
 - :class:`DetectionWrapper`: runs a detector on an env and puts its output in ``info["detection"]``.
 - ``detection.datasets`` reads the HDF5 files that ``impactgym-dataset`` writes;
   ``detection.training`` turns them into labelled windows, ``detection.model`` trains and saves.
@@ -16,12 +18,14 @@ from detection.datasets import DatasetError, Experiment, ExperimentInfo, ImpactD
 from detection.features import SlidingSpectrum, SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation
 from detection.model import CLASSES, ModelError, SpectrumModel, load_model, save_model
+from detection.observer import ContactGate, MomentumObserver
 from detection.spectrum import SpectrumDetector
 from detection.wrapper import DetectionWrapper
 
 __all__ = [
     "CLASSES",
     "NO_COLLISION",
+    "ContactGate",
     "DatasetError",
     "Detection",
     "DetectionWrapper",
@@ -31,6 +35,7 @@ __all__ = [
     "GravityCompensation",
     "ImpactDataset",
     "ModelError",
+    "MomentumObserver",
     "SlidingSpectrum",
     "SpectrumDetector",
     "SpectrumModel",

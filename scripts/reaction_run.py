@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from detection import Detection, DetectionWrapper, SpectrumDetector
+from detection import ContactGate, Detection, DetectionWrapper, MomentumObserver, SpectrumDetector
 from detection.gravity import GravityCompensation, magnitude
 from envs.pack_item import SCENES, PlacingPolicy
 from reaction import ReactionPolicy, ReactionWrapper
@@ -55,6 +55,12 @@ ENV_ID = "ImpactGym/PackItem-v0"
 # holds still from about 1.0 s (2.5 s leaves 1.5 s to see it stay still); a packaging retry
 # places by 3.0 s (first shift the right way) or 4.8 s (the second); opening the lid places by 8.7 s.
 EPISODE_S: dict[str, float] = {"packaging": 6.5, "closed_box": 10.0, "human": 2.5, "free": 3.0}
+# The contact gate (detection.ContactGate): the momentum observer's threshold and how long after its
+# last contact the classifier may still speak. Franka's own reflex thresholds are 10-20 Nm
+# (PHYSICS.md 5); the link-side torque ringing after a wood hit stays above 8 Nm for 0.3 s. The
+# classifier decides 50-60 ms after an onset (benchmark), the observer within 2 ms.
+GATE_THRESHOLD_NM = 10.0
+GATE_WINDOW_S = 0.1
 REST_SPEED_MPS = 0.005  # at rest below this tool speed (the Stop strategy's default threshold)
 _HOLDING = {"stop": "holding", "retract": "holding"}
 _GIVING_UP = {"retry": "gave_up", "open_lid": "gave_up"}
@@ -115,12 +121,16 @@ class GroundTruthDetector:
         return None
 
 
-def load_detector(model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES) -> SpectrumDetector | GroundTruthDetector:
+def load_detector(
+    model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES, gate: bool = True
+) -> SpectrumDetector | ContactGate | GroundTruthDetector:
     """The shipped detector (``model`` None), one from a model file, or ``"oracle"``: the
     :class:`GroundTruthDetector` stand-in.
 
     ``confirm_cycles`` (5 ms) keeps single-cycle misclassifications at a contact's start from
     starting a strategy: the reaction acts on the first detection, which the 50 ms hold makes last.
+    With ``gate`` the classifier speaks through a :class:`detection.ContactGate`: only while the
+    momentum observer (on the joint torques) has seen contact in the last :data:`GATE_WINDOW_S`.
 
     Raises:
         detection.ModelError: the file is missing or not a model file.
@@ -128,8 +138,13 @@ def load_detector(model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES) ->
     if model == ORACLE:
         return GroundTruthDetector()
     if model is None:
-        return SpectrumDetector.pretrained(confirm_cycles=confirm_cycles)
-    return SpectrumDetector.from_file(model, confirm_cycles=confirm_cycles)
+        spectrum = SpectrumDetector.pretrained(confirm_cycles=confirm_cycles)
+    else:
+        spectrum = SpectrumDetector.from_file(model, confirm_cycles=confirm_cycles)
+    if not gate:
+        return spectrum
+    observer = MomentumObserver(spectrum.settings.robot, threshold_nm=GATE_THRESHOLD_NM)
+    return ContactGate(spectrum, observer, window_s=GATE_WINDOW_S)
 
 
 def make_env(

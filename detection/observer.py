@@ -1,0 +1,179 @@
+"""The model-based momentum observer, and a gate that lets a classifier speak only during contact.
+
+The generalised-momentum observer (De Luca et al. 2006, PHYSICS.md 5; the fuzzy/time-series paper's baseline)
+estimates the external joint torque from the measured joint positions, velocities and link-side
+torques and the arm's model (Pinocchio, on the same instrumented URDF the simulator loads)::
+
+    p = M(q) dq,   r(t) = K_O (p(t) - p(0) - integral_0^t (tau + C(q, dq)^T dq - g(q) + r) ds)
+
+so that ``dr/dt = K_O (tau_ext - r)``: the residual ``r`` follows the external torque through a
+first-order filter of bandwidth ``K_O``, without joint accelerations. A collision is declared while
+any joint's ``|r|`` exceeds its threshold.
+
+The observer answers *whether* the arm touches something; the IMU classifier answers *with what*.
+:class:`ContactGate` combines them: it passes the classifier's detections only while the observer
+has seen contact within the last ``window_s``. The spectrum classifier decides on a 0.41 s window
+and was trained on the IMU paper's protocol motions only, so once an impact leaves its window a
+motion it never saw (a reaction's back-off and approach) can look like a material to it; the gate
+keeps such a window from starting a strategy when nothing touches the arm.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from detection.base import Detection, Detector
+from envs.robots import check_robot, urdf_path
+
+__all__ = ["ContactGate", "MomentumObserver"]
+
+COLLISION = "collision"  # the Detection label of a detector that knows no material (DESIGN.md)
+
+
+class MomentumObserver:
+    """Generalised-momentum observer on the measured joint streams (a :class:`Detector`).
+
+    Args:
+        robot: robot name (``envs.robots.ROBOTS``).
+        gain_per_s: observer gain ``K_O`` (the residual's bandwidth), 1/s.
+        threshold_nm: per-joint detection threshold on ``|r|``, Nm (one number or one per joint).
+
+    ``update`` returns ``Detection(label="collision", confidence=...)`` while any joint's residual
+    exceeds its threshold (the confidence grows from 0.5 at the threshold towards 1 at twice it), else
+    None; ``residual`` holds the latest ``r`` (Nm). The time step is taken from ``info["time_s"]``.
+
+    Raises:
+        ValueError: a bad gain or threshold, or joint streams of the wrong size or not finite.
+    """
+
+    def __init__(self, robot: str = "panda", *, gain_per_s: float = 50.0, threshold_nm: float | Any = 2.0) -> None:
+        spec = check_robot(robot)
+        if not (isinstance(gain_per_s, int | float) and math.isfinite(gain_per_s) and gain_per_s > 0.0):
+            raise ValueError(f"gain_per_s must be a positive number, got {gain_per_s!r}")
+        thr = np.broadcast_to(np.asarray(threshold_nm, dtype=np.float64), (spec.dof,)).copy()
+        if not np.all(np.isfinite(thr) & (thr > 0.0)):
+            raise ValueError(f"threshold_nm must be positive, one value or {spec.dof}, got {threshold_nm!r}")
+        text, _ = urdf_path(spec)
+        self.robot = spec.name
+        self.dof = spec.dof
+        self.gain_per_s = float(gain_per_s)
+        self.threshold_nm = thr
+        self.model = pin.buildModelFromXML(text)
+        self.data = self.model.createData()
+        if self.model.nv != self.dof:
+            raise ValueError(f"the {robot} model has {self.model.nv} joints, the robot spec {self.dof}")
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the episode: the next update starts the integral."""
+        self.residual = np.zeros(self.dof)
+        self._p0: NDArray[np.float64] | None = None
+        self._integral = np.zeros(self.dof)
+        self._last_t: float | None = None
+        self._last_rate = np.zeros(self.dof)
+
+    def _momentum_and_rate(
+        self, q: NDArray[np.float64], dq: NDArray[np.float64], tau: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``p = M dq`` and the integrand without ``r``: ``tau + C^T dq - g``."""
+        model, data = self.model, self.data
+        m = pin.crba(model, data, q)
+        m = np.triu(m) + np.triu(m, 1).T  # Pinocchio fills the upper triangle
+        c = pin.computeCoriolisMatrix(model, data, q, dq)
+        g = pin.computeGeneralizedGravity(model, data, q)
+        return m @ dq, tau + c.T @ dq - g
+
+    def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
+        """Advance the residual to this step's measurements; a Detection while it exceeds the threshold."""
+        q, dq, tau = (np.asarray(obs[k], dtype=np.float64) for k in ("joint_pos", "joint_vel", "joint_torque"))
+        for name, x in (("joint_pos", q), ("joint_vel", dq), ("joint_torque", tau)):
+            if x.shape != (self.dof,):
+                raise ValueError(f"{name} must have shape ({self.dof},) for {self.robot}, got {x.shape}")
+            if not np.all(np.isfinite(x)):
+                raise ValueError(f"{name} must be finite, got {x.tolist()}")
+        t = float(info["time_s"])
+        p, rate = self._momentum_and_rate(q, dq, tau)
+        if self._p0 is None or self._last_t is None:
+            self._p0 = p
+        else:
+            dt = t - self._last_t
+            if not dt > 0.0:
+                raise ValueError(f"time_s must increase between updates, got {self._last_t} then {t}")
+            # Trapezoidal integral of the model part; r enters at its last value (explicit, stable for K dt < 2).
+            self._integral += 0.5 * (rate + self._last_rate) * dt + self.residual * dt
+            self.residual = self.gain_per_s * (p - self._p0 - self._integral)
+        self._last_t, self._last_rate = t, rate
+        excess = float(np.max(np.abs(self.residual) / self.threshold_nm))
+        if excess <= 1.0:
+            return None
+        return Detection(time_s=t, label=COLLISION, confidence=min(1.0, 0.5 * excess))
+
+    def check_env(self, env: Any) -> None:
+        """Refuse an env with another robot (its joint streams would not fit the model)."""
+        base = getattr(env, "unwrapped", env)
+        space = getattr(base, "observation_space", None)
+        if space is not None and "joint_pos" in getattr(space, "spaces", {}):
+            n = int(np.prod(space["joint_pos"].shape))
+            if n != self.dof:
+                raise ValueError(f"the observer models the {self.robot} ({self.dof} joints); this env has {n}")
+
+
+class ContactGate:
+    """A classifier's detections, passed on only while the momentum observer sees contact (a :class:`Detector`).
+
+    Args:
+        classifier: the detector that names the material (for example :class:`SpectrumDetector`).
+        observer: the detector that decides whether anything touches (a :class:`MomentumObserver`).
+        window_s: how long after the observer's last collision the classifier's detections still
+            pass (its decision lags the contact by its confirmation and its window), s.
+
+    Both run on every step (so their windows and integrals stay current). ``last_contact_s`` is the
+    time of the observer's latest collision; ``suppressed`` counts the classifier's detections the
+    gate held back in this episode.
+    """
+
+    def __init__(self, classifier: Detector, observer: Detector, *, window_s: float = 0.15) -> None:
+        if not (isinstance(window_s, int | float) and math.isfinite(window_s) and window_s >= 0.0):
+            raise ValueError(f"window_s must be a non-negative number of seconds, got {window_s!r}")
+        self.classifier = classifier
+        self.observer = observer
+        self.window_s = float(window_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self.classifier.reset()
+        self.observer.reset()
+        self.last_contact_s = -math.inf
+        self.suppressed = 0
+
+    def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
+        contact = self.observer.update(obs, info)
+        detection = self.classifier.update(obs, info)
+        t = float(info["time_s"])
+        if contact is not None:
+            self.last_contact_s = t
+        if detection is None:
+            return None
+        if t - self.last_contact_s <= self.window_s + 1e-9:
+            return detection
+        self.suppressed += 1
+        return None
+
+    def check_env(self, env: Any) -> None:
+        """Both detectors' own checks."""
+        for part in (self.classifier, self.observer):
+            check = getattr(part, "check_env", None)
+            if check is not None:
+                check(env)
+
+    def __getattr__(self, name: str) -> Any:
+        # The classifier's own attributes (its model, settings) stay reachable through the gate.
+        if name in ("classifier", "observer"):
+            raise AttributeError(name)
+        return getattr(self.classifier, name)

@@ -82,12 +82,15 @@ def check_scenes(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(names))
 
 
-# ReactionWrapper's decision_s: 0 acts on the first detection. Braking at once and choosing the
-# strategy 0.3 s later was measured (evaluate_reaction, 100 episodes): correct strategy 0.68
-# instead of 0.67, median stop time 838 ms instead of 589 ms, since the shipped classifier keeps
-# calling pressed cardboard and plastic "hand"; so the scripts act at once.
+# ReactionWrapper's decision_s: 0 acts on the first detection (braking at once and choosing the
+# strategy 0.3 s later gained nothing with an earlier model: correct strategy 0.68 instead of 0.67).
 DECISION_S = 0.0
-CONFIRM_CYCLES = 5  # the detector reports a material after 5 ms of the same class (see SpectrumDetector)
+# The detector reports a material after 20 ms of the same class (SpectrumDetector's confirm_cycles).
+# Measured with evaluate_reaction (100 episodes, shipped model, gated): 5 / 10 / 20 / 40 cycles gave
+# success 0.73 / 0.73 / 0.75 / 0.74, correct strategy 0.80 / 0.82 / 0.85 / 0.85, median stop time
+# 610 / 665 / 711 / 793 ms, every human contact below the ISO limit in each; the first classes of
+# an impact are the least reliable (a lower arm's first milliseconds read as the plastic wall's tap).
+CONFIRM_CYCLES = 20
 
 
 ORACLE = "oracle"  # load_detector's name for the ground-truth stand-in
@@ -127,8 +130,8 @@ def load_detector(
     """The shipped detector (``model`` None), one from a model file, or ``"oracle"``: the
     :class:`GroundTruthDetector` stand-in.
 
-    ``confirm_cycles`` (5 ms) keeps single-cycle misclassifications at a contact's start from
-    starting a strategy: the reaction acts on the first detection, which the 50 ms hold makes last.
+    ``confirm_cycles`` (:data:`CONFIRM_CYCLES`, 20 ms) keeps the misclassifications of a contact's
+    first milliseconds from starting a strategy: the reaction acts on the first detection.
     With ``gate`` the classifier speaks through a :class:`detection.ContactGate`: only while the
     momentum observer (on the joint torques) has seen contact in the last :data:`GATE_WINDOW_S`.
 

@@ -301,6 +301,12 @@ class Specimen:
         return math.sqrt(self.panel_stiffness_n_per_m / self.panel_mass_kg) / (2.0 * math.pi)
 
 
+def _log_uniform(rng: np.random.Generator, factor_range: tuple[float, float]) -> float:
+    """A factor drawn log-uniformly over ``(low, high)``."""
+    lo, hi = factor_range
+    return math.exp(rng.uniform(math.log(lo), math.log(hi)))
+
+
 def sample_specimen(material: Material, rng: np.random.Generator | None) -> Specimen:
     """Draw a specimen; ``rng=None`` gives the nominal one.
 
@@ -311,8 +317,7 @@ def sample_specimen(material: Material, rng: np.random.Generator | None) -> Spec
         k_factor, e = 1.0, material.restitution
         body_k_factor = body_m_factor = 1.0
     else:
-        lo, hi = material.stiffness_factor_range
-        k_factor = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        k_factor = _log_uniform(rng, material.stiffness_factor_range)
         e = float(rng.uniform(*material.restitution_range))
         body_k_factor, body_m_factor = rng.uniform(0.95, 1.05, size=2)
     contact = HuntCrossley(stiffness=material.stiffness * k_factor, exponent=material.exponent, restitution=e)
@@ -321,8 +326,7 @@ def sample_specimen(material: Material, rng: np.random.Generator | None) -> Spec
         if rng is None:
             k_panel, freq, zeta = panel.stiffness_n_per_m, panel.nominal_freq_hz, panel.nominal_damping_ratio
         else:
-            lo, hi = panel.stiffness_factor_range
-            k_panel = panel.stiffness_n_per_m * math.exp(rng.uniform(math.log(lo), math.log(hi)))
+            k_panel = panel.stiffness_n_per_m * _log_uniform(rng, panel.stiffness_factor_range)
             freq = float(rng.uniform(*panel.freq_range_hz))
             zeta = float(rng.uniform(*panel.damping_ratio_range))
         return Specimen(

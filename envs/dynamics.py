@@ -63,6 +63,11 @@ class RobotDynamics:
         """``M(q)^-1 b`` by a Cholesky factorisation of the mass matrix (CRBA)."""
         pin.crba(self.model, self.data, q)
         pin.cholesky.decompose(self.model, self.data)
+        return self.solve_mass_again(b)
+
+    def solve_mass_again(self, b: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``M(q)^-1 b`` with the factorisation of the last :meth:`solve_mass` (same ``q``; no
+        Pinocchio call that refactorises may come between)."""
         return pin.cholesky.solve(self.model, self.data, np.array(b, dtype=float))
 
     def free_acceleration(

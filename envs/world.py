@@ -509,12 +509,12 @@ class ImpactWorld:
             else:
                 n = self.plan.normal
                 # Reflected mass along the normal and the free acceleration along it (ABA, no contact).
-                jn = n @ jac_tool
-                m_inv_jn = self.dyn.solve_mass(q, jn)
-                reflected = 1.0 / float(jn @ m_inv_jn)
                 ddq_free = self.dyn.free_acceleration(q, dq, tau)
                 drift = self.dyn.drift_acceleration(q, dq, "tool_sphere")
-                friction = self._friction(q, n, jac_tool, ddq_free + m_inv_jn * self._last_normal_n, drift)
+                jn = n @ jac_tool
+                m_inv_jn = self.dyn.solve_mass(q, jn)  # factorises M(q); _friction reuses it
+                reflected = 1.0 / float(jn @ m_inv_jn)
+                friction = self._friction(n, jac_tool, ddq_free + m_inv_jn * self._last_normal_n, drift)
                 # The friction is applied in this step, so its pull on the normal motion through the
                 # arm's coupled dynamics belongs in the subsystem's free acceleration too.
                 free_acc = -float(jn @ ddq_free + m_inv_jn @ (jac_tool.T @ friction) + n @ drift)
@@ -545,7 +545,6 @@ class ImpactWorld:
 
     def _friction(
         self,
-        q: NDArray[np.float64],
         n: NDArray[np.float64],
         jac_tool: NDArray[np.float64],
         ddq: NDArray[np.float64],
@@ -553,7 +552,8 @@ class ImpactWorld:
     ) -> NDArray[np.float64]:
         """Coulomb friction on the tool for this step, from the last step's mean normal force.
 
-        ``ddq`` is the joint acceleration under the drive torques and that normal force.
+        ``ddq`` is the joint acceleration under the drive torques and that normal force; the mass
+        matrix's factorisation is the one the caller's ``solve_mass`` left.
 
         Velocity-level Coulomb friction with stiction, as a time-stepping contact solver has it: the
         force that would bring the tool's tangential velocity at the end of the step to zero, capped
@@ -573,7 +573,7 @@ class ImpactWorld:
             return self._no_friction
         direction = v_pred / speed
         jt = direction @ jac_tool
-        tangential_mass = 1.0 / float(jt @ self.dyn.solve_mass(q, jt))
+        tangential_mass = 1.0 / float(jt @ self.dyn.solve_mass_again(jt))
         return -min(limit, tangential_mass * speed / WORLD_DT_S) * direction
 
     def _follow_subsystem(

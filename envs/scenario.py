@@ -105,8 +105,13 @@ class ProtocolPlan:
         normal: unit surface normal (out of the surface).
         surface_point_m: the impact location on the surface.
         speed_mps: path speed.
-        acceleration_mps2: acceleration to and from the path speed (3 m/s^2: the path speed is
-            reached within 34 mm even at 0.45 m/s, well before the surface).
+        acceleration_mps2: acceleration to and from the path speed. 1 m/s^2, a moderate motion as in
+            the IMU paper's protocol (Sec. III-A): the paper's unsupervised labelling takes the
+            cluster of highest acceleration magnitude for the collision, which holds only while the
+            robot's own accelerations stay below those its softest impacts cause. At 3 m/s^2 the
+            motion's own phases out-shook a foam contact (the tool pressed into foam and released
+            from it reads 3-4 m/s^2, the 3 m/s^2 ramps 2.8-4.6 m/s^2, 20 ms means), and the foam
+            labels landed on them.
         static_s: time at rest before the motion.
         overtravel_m: how far past the touching point the reference keeps the path speed; it brakes
             only after that, so the impact always happens at the nominal speed.
@@ -119,7 +124,7 @@ class ProtocolPlan:
     normal: NDArray[np.float64]
     surface_point_m: NDArray[np.float64]
     speed_mps: float
-    acceleration_mps2: float = 3.0
+    acceleration_mps2: float = 1.0
     static_s: float = 0.3
     overtravel_m: float = 0.015
     dwell_s: float = 0.2
@@ -132,9 +137,17 @@ class ProtocolPlan:
         *,
         location_m: NDArray[np.float64],
         sphere_radius_m: float,
-        standoff_m: float = 0.08,
+        standoff_m: float | None = None,
     ) -> ProtocolPlan:
-        """The plan for ``scenario`` at ``location_m`` (the robot's location table entry)."""
+        """The plan for ``scenario`` at ``location_m`` (the robot's location table entry).
+
+        ``standoff_m`` is the start's distance from the touching point along the path; by default 80 mm,
+        or the acceleration distance plus 50 mm where that is longer (above 0.245 m/s), so the speed
+        has settled on the nominal one by the impact.
+        """
+        if standoff_m is None:
+            accel = cls.__dataclass_fields__["acceleration_mps2"].default
+            standoff_m = max(0.08, scenario.speed_mps**2 / (2.0 * accel) + 0.05)
         theta = math.radians(scenario.direction_deg)
         psi = math.radians(scenario.azimuth_deg)
         direction = np.array([math.cos(theta) * math.cos(psi), math.cos(theta) * math.sin(psi), -math.sin(theta)])

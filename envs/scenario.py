@@ -197,10 +197,37 @@ class ProtocolPlan:
             return length - 0.5 * a * r * r, a * r
         return 0.5 * a * t_acc**2 + speed * (t - t_acc), speed
 
+    def _leg_table(self, t: NDArray[np.float64], speed: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`_leg` at every time of ``t``, element by element with the same operations (bit-identical)."""
+        a, length = self.acceleration_mps2, self.line_length_m
+        t_acc = speed / a
+        if speed * t_acc >= length:  # triangular profile
+            t_acc = math.sqrt(length / a)
+            speed = a * t_acc
+        total = self._leg_duration(speed)
+        t = np.where(0.0 > t, 0.0, t)  # Python's min(max(t, 0.0), total), argument order included
+        t = np.where(total < t, total, t)
+        r = total - t
+        cruise = 0.5 * a * t_acc**2 + speed * (t - t_acc)
+        s = np.where(t < t_acc, 0.5 * a * t * t, np.where(t > total - t_acc, length - 0.5 * a * r * r, cruise))
+        v = np.where(t < t_acc, a * t, np.where(t > total - t_acc, a * r, speed))
+        return s, v
+
     def table(self, dt_s: float, duration_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Reference positions and velocities, (n, 3) each, at ``t = 0, dt, 2 dt, ...`` up to ``duration_s``."""
-        rows = [self.reference(k * dt_s) for k in range(round(duration_s / dt_s) + 2)]
-        return np.array([r[0] for r in rows]), np.array([r[1] for r in rows])
+        """Reference positions and velocities, (n, 3) each, at ``t = 0, dt, 2 dt, ...`` up to ``duration_s``.
+
+        Row ``k`` is :meth:`reference` at ``k * dt_s``, bit for bit: the same operations, vectorised.
+        """
+        t1 = np.arange(round(duration_s / dt_s) + 2, dtype=float) * dt_s - self.static_s
+        leg1 = self._leg_duration(self.speed_mps)
+        s_out, v_out = self._leg_table(t1, self.speed_mps)
+        t2 = t1 - leg1 - self.dwell_s
+        s_back, v_back = self._leg_table(t2, self.return_speed_mps)
+        first, dwell = t1 <= leg1, t2 <= 0.0
+        s = np.where(first, s_out, np.where(dwell, self.line_length_m, self.line_length_m - s_back))
+        v = np.where(first, v_out, np.where(dwell, 0.0, -v_back))
+        start, d = np.array(self.start_m, dtype=float), np.array(self.direction, dtype=float)
+        return start[None, :] + s[:, None] * d[None, :], v[:, None] * d[None, :]
 
     def reference(self, t: float) -> tuple[list[float], list[float]]:
         """Reference position (m) and velocity (m/s) of the sphere centre at time ``t`` (s), as lists."""

@@ -303,3 +303,21 @@ def test_a_failed_reset_leaves_the_env_usable() -> None:
         obs, _ = env.reset(seed=1)
         obs, *_ = env.step(np.zeros(6, np.float32))
         assert np.isfinite(obs["imu_acc"]).all()
+
+
+@pytest.mark.parametrize(
+    ("speed", "direction", "acceleration"), [(0.25, 90.0, 3.0), (0.05, 45.0, 3.0), (0.45, 30.0, 0.05)]
+)
+def test_the_reference_table_is_the_reference_bit_for_bit(speed: float, direction: float, acceleration: float) -> None:
+    """The vectorised table (the protocol controller's) is ``reference()`` row by row (the last case is triangular)."""
+    import dataclasses
+
+    from envs.scenario import ImpactScenario, ProtocolPlan
+
+    scenario = ImpactScenario(speed_mps=speed, direction_deg=direction, azimuth_deg=30.0)
+    plan = ProtocolPlan.for_scenario(scenario, location_m=np.array([0.5, 0.1, 0.2]), sphere_radius_m=0.02)
+    plan = dataclasses.replace(plan, acceleration_mps2=acceleration)
+    p_ref, v_ref = plan.table(0.001, plan.duration_s + 1.0)
+    rows = [plan.reference(k * 0.001) for k in range(len(p_ref))]
+    assert p_ref.tobytes() == np.array([r[0] for r in rows]).tobytes()
+    assert v_ref.tobytes() == np.array([r[1] for r in rows]).tobytes()

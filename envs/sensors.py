@@ -310,22 +310,28 @@ def _fused_block(
     lsb: NDArray[np.float64],
     out: NDArray[np.float64],
 ) -> None:  # pragma: no cover - compiled
-    """Noise, filter and pick at whole-bin sample instants, clip, quantise; ``state`` updated in place."""
+    """Noise, filter and pick at whole-bin sample instants, clip, quantise; ``state`` updated in place.
+
+    Each output row is ``fused[r, :2] @ x0 + sum_j fused[r, 2 + j] u_j``, accumulated in that order;
+    the rows' sums advance together over the bins (independent chains, the same arithmetic each).
+    """
     n_out = out.shape[0]
     n_bins, n_ch = signal.shape
+    n_rows = n_out + 2
     sigma = np.sqrt(noise_sigma**2 + extra**2)
+    acc = np.empty(n_rows)
     for c in range(n_ch):
         x0, x1 = state[0, c], state[1, c]
+        for r in range(n_rows):
+            acc[r] = fused[r, 0] * x0 + fused[r, 1] * x1
+        for j in range(n_bins):
+            u = signal[j, c] + noise[j, c] * sigma[c]
+            for r in range(n_rows):
+                acc[r] += fused[r, 2 + j] * u
         lo, hi, q = -full_scale[c], full_scale[c] - lsb[c], lsb[c]
-        for r in range(n_out + 2):
-            acc = fused[r, 0] * x0 + fused[r, 1] * x1
-            for j in range(n_bins):
-                acc += fused[r, 2 + j] * (signal[j, c] + noise[j, c] * sigma[c])
-            if r < n_out:
-                acc = min(max(acc, lo), hi)
-                out[r, c] = np.rint(acc / q) * q
-            else:
-                state[r - n_out, c] = acc
+        for r in range(n_out):
+            out[r, c] = np.rint(min(max(acc[r], lo), hi) / q) * q
+        state[0, c], state[1, c] = acc[n_out], acc[n_out + 1]
 
 
 @njit(cache=True)

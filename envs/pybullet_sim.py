@@ -244,8 +244,8 @@ class Simulation:
             step(physicsClientId=cid)
 
         def states() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-            st = get_states(b, idx, physicsClientId=cid)
-            return np.array([x[0] for x in st]), np.array([x[1] for x in st])
+            pos, vel, _, _ = zip(*get_states(b, idx, physicsClientId=cid), strict=True)
+            return np.array(pos), np.array(vel)
 
         return set_torques, step_once, states
 

@@ -402,6 +402,8 @@ class ImpactWorld:
         self._local_gain = 1.0 / np.array(self.structure.local_modal_mass_kg)
         self._local_active = False
         self._ring_torque = np.zeros(self.robot.dof)
+        self._ring_out = np.zeros(dof)  # _ring_and_read's outputs besides the readings
+        self._added_out = np.zeros(2)
         # Kinematic state: IMU velocity before the step (in place), the last bin's IMU input.
         self._update_kinematics()
         self._imu_vel_before = self._jac_imu[:3] @ self._dq
@@ -467,6 +469,20 @@ class ImpactWorld:
 
     def step(self, twist: NDArray[np.float64], rng: np.random.Generator) -> WorldStep:
         """One control step under the commanded tool twist ``[v, w]`` (base frame, m/s and rad/s)."""
+        if self._fused:  # one world step per control step (the 1 kHz fast path)
+            f_bins, in_contact, packed = self._world_step(twist, self._imu_true, rng)
+            first = math.nan
+            if f_bins is not None:
+                self._forces[:] = f_bins
+                self._forces_dirty = True
+                hit = np.flatnonzero(f_bins > 0.0)
+                if hit.size:
+                    first = self.time_s - WORLD_DT_S + hit[0] * BIN_DT_S
+                return self._readings(in_contact, first, rng)
+            if self._forces_dirty:
+                self._forces[:] = 0.0
+                self._forces_dirty = False
+            return self._unpack(packed, in_contact, first)
         in_contact = False
         first = math.nan
         wrote = False
@@ -674,7 +690,8 @@ class ImpactWorld:
             )
         else:
             ring_args = self._idle_ring_args
-        packed, ring, added_joint, added_local = _ring_and_read(
+        ring, added = self._ring_out, self._added_out
+        packed = _ring_and_read(
             q,
             dq,
             tau,
@@ -693,13 +710,15 @@ class ImpactWorld:
             self.drive.spec.broadband_mps2_per_radps,
             *self.joint_sensors.compiled_args(rng),
             self._tool_pos,
+            ring,
+            added,
         )
         if active:
             self._ring_torque = ring
-            if added_joint < 1e-4:
+            if added[0] < 1e-4:
                 self._joint_modes = None
                 self._ring_torque = np.zeros(self.robot.dof)
-        self._local_active = self._local_active and added_local >= 1e-4
+        self._local_active = self._local_active and added[1] >= 1e-4
         return packed
 
     def _readings(self, in_contact: bool, first: float, rng: np.random.Generator) -> WorldStep:
@@ -750,7 +769,10 @@ class ImpactWorld:
         acc_sl, gyro_sl, q_sl, dq_sl, tau_sl, pos_sl, vel_sl = self._packed_slices
         acc = packed[acc_sl].reshape(n, 3)
         if self._forces_dirty:
-            force, peak = _resample(self._forces, n).astype(np.float32), float(self._forces.max())
+            force = np.empty(n, np.float32)
+            peak = _force_samples(self._forces, force) if self._forces.size % n == 0 else math.nan
+            if math.isnan(peak):
+                force[:], peak = _resample(self._forces, n), float(self._forces.max())
         else:
             force, peak = np.zeros(n, np.float32), 0.0
         return WorldStep(
@@ -786,6 +808,27 @@ def _resample(forces: NDArray[np.float64], count: int) -> NDArray[np.float64]:
         return forces.reshape(count, -1).mean(axis=1)
     edges = np.linspace(0, forces.size, count + 1).round().astype(int)
     return np.add.reduceat(forces, edges[:-1]) / np.diff(edges)
+
+
+@njit(cache=True)
+def _force_samples(forces, out):  # pragma: no cover - compiled
+    """:func:`_resample` for whole bins per sample, as float32 into ``out``; returns the largest bin force.
+
+    Each sample is the bins' sum in order, divided by their count, as ``numpy``'s mean of a short
+    contiguous row computes it (bit for bit); NaN (and ``out`` unwritten) if a force is NaN.
+    """
+    per = forces.size // out.size
+    peak = forces[0]
+    for r in range(out.size):
+        s = 0.0
+        for j in range(r * per, (r + 1) * per):
+            x = forces[j]
+            if np.isnan(x):
+                return math.nan
+            s += x
+            peak = max(peak, x)
+        out[r] = np.float32(s / per)
+    return peak
 
 
 @njit(cache=True)
@@ -963,10 +1006,13 @@ def _ring_and_read(
     vel_range,
     torque_range,
     tool_pos,
+    ring,
+    added,
 ):  # pragma: no cover - compiled
     """Free motion: rigid input, the modes still ringing (no force), the readings; in one call.
 
-    Returns the packed readings, the joint ringing torque, and the largest acceleration each bank added.
+    Returns the packed readings; writes the joint ringing torque into ``ring`` (zeros when the joint
+    bank is idle) and the largest acceleration each bank added into ``added`` (joint, local).
     """
     _sense_rigid(
         q,
@@ -990,16 +1036,15 @@ def _ring_and_read(
     )
     no_force = np.zeros(imu_true.shape[0])
     rot = frame_rot[0]
-    ring = np.zeros(q.size)
-    added_joint = 0.0
+    ring[:] = 0.0
+    added[:] = 0.0
     if joint_active:
-        added_joint = _modal_sensor_block(
+        added[0] = _modal_sensor_block(
             j_ad, j_bd, j_state, no_force, j_gain, dt / imu_true.shape[0], j_lin, j_ang, rot, imu_true
         )
-        ring = j_tau @ np.ascontiguousarray(j_state[:, 0])
-    added_local = 0.0
+        ring[:] = j_tau @ np.ascontiguousarray(j_state[:, 0])
     if local_active:
-        added_local = _modal_sensor_block(
+        added[1] = _modal_sensor_block(
             l_ad,
             l_bd,
             l_state,
@@ -1033,4 +1078,4 @@ def _ring_and_read(
         tool_pos,
         tool_vel,
     )
-    return packed, ring, added_joint, added_local
+    return packed

@@ -388,6 +388,7 @@ class ImpactWorld:
         )
         self._no_force = np.zeros(_BINS)
         self._no_friction = np.zeros(3)
+        self._friction_dir, self._friction_jt = np.zeros(3), np.zeros(self.robot.dof)  # _tangential's outputs
         self._no_rate = np.zeros((3, len(self.structure.local_freqs_hz)))
         dof = self.robot.dof
         self._idle_ring_args = (
@@ -475,9 +476,10 @@ class ImpactWorld:
             if f_bins is not None:
                 self._forces[:] = f_bins
                 self._forces_dirty = True
-                hit = np.flatnonzero(f_bins > 0.0)
-                if hit.size:
-                    first = self.time_s - WORLD_DT_S + hit[0] * BIN_DT_S
+                above = f_bins > 0.0
+                k = int(above.argmax())  # the first bin with a force, if any
+                if above[k]:
+                    first = self.time_s - WORLD_DT_S + k * BIN_DT_S
                 return self._readings(in_contact, first, rng)
             if self._forces_dirty:
                 self._forces[:] = 0.0
@@ -533,7 +535,7 @@ class ImpactWorld:
                 friction = self._friction(n, jac_tool, ddq_free + m_inv_jn * self._last_normal_n, drift)
                 # The friction is applied in this step, so its pull on the normal motion through the
                 # arm's coupled dynamics belongs in the subsystem's free acceleration too.
-                free_acc = -float(jn @ ddq_free + m_inv_jn @ (jac_tool.T @ friction) + n @ drift)
+                free_acc = _normal_free_acc(jn, ddq_free, m_inv_jn, jac_tool, friction, n, drift)
                 out = self.impact.step(
                     n_bins=_BINS, s_arm_m=s, v_arm_mps=v, reflected_mass_kg=reflected, free_acc_mps2=free_acc
                 )
@@ -581,14 +583,10 @@ class ImpactWorld:
         limit = self.material.friction * self._last_normal_n
         if limit <= 0.0:
             return self._no_friction
-        a_tool = jac_tool @ ddq + drift
-        v_pred = self._tool_vel + a_tool * WORLD_DT_S
-        v_pred = v_pred - (n @ v_pred) * n
-        speed = math.sqrt(float(v_pred @ v_pred))
+        direction, jt = self._friction_dir, self._friction_jt
+        speed = _tangential(self._tool_vel, jac_tool @ ddq + drift, n, jac_tool, WORLD_DT_S, direction, jt)
         if speed < 1e-12:
             return self._no_friction
-        direction = v_pred / speed
-        jt = direction @ jac_tool
         tangential_mass = 1.0 / float(jt @ self.dyn.solve_mass_again(jt))
         return -min(limit, tangential_mass * speed / WORLD_DT_S) * direction
 
@@ -808,6 +806,55 @@ def _resample(forces: NDArray[np.float64], count: int) -> NDArray[np.float64]:
         return forces.reshape(count, -1).mean(axis=1)
     edges = np.linspace(0, forces.size, count + 1).round().astype(int)
     return np.add.reduceat(forces, edges[:-1]) / np.diff(edges)
+
+
+@njit(cache=True)
+def _tangential(tool_vel, a_tool, n, jac, dt, direction, jt):  # pragma: no cover - compiled
+    """The tool's predicted tangential speed; its direction and ``direction @ jac`` into the outputs.
+
+    The prediction is ``v + a dt`` less its part along ``n``; every dot product sums in index order
+    from zero, as numpy's do for these short vectors (so the friction is bit for bit the same).
+    """
+    v = np.empty(3)
+    for i in range(3):
+        v[i] = tool_vel[i] + a_tool[i] * dt
+    along = 0.0
+    for i in range(3):
+        along += n[i] * v[i]
+    for i in range(3):
+        v[i] = v[i] - along * n[i]
+    sq = 0.0
+    for i in range(3):
+        sq += v[i] * v[i]
+    speed = math.sqrt(sq)
+    if speed < 1e-12:
+        return speed
+    for i in range(3):
+        direction[i] = v[i] / speed
+    for j in range(jac.shape[1]):
+        s = 0.0
+        for i in range(3):
+            s += direction[i] * jac[i, j]
+        jt[j] = s
+    return speed
+
+
+@njit(cache=True)
+def _normal_free_acc(jn, ddq_free, m_inv_jn, jac, friction, n, drift):  # pragma: no cover - compiled
+    """``-(jn . ddq_free + m_inv_jn . (jac^T friction) + n . drift)``, each sum in index order from zero."""
+    a = 0.0
+    for j in range(jn.size):
+        a += jn[j] * ddq_free[j]
+    b = 0.0
+    for j in range(jac.shape[1]):
+        jtf = 0.0
+        for i in range(3):
+            jtf += jac[i, j] * friction[i]
+        b += m_inv_jn[j] * jtf
+    c = 0.0
+    for i in range(3):
+        c += n[i] * drift[i]
+    return -(a + b + c)
 
 
 @njit(cache=True)

@@ -49,13 +49,19 @@ def test_labelled_collision_windows_hold_the_contact(trained):
     from detection.datasets import ImpactDataset
 
     with ImpactDataset(data) as ds:
-        onsets = {n: ds.info(n).onset_time_s for n in ds.names}
+        spans = {}
+        for n in ds.names:
+            exp = ds.load(n)
+            touching = np.flatnonzero(exp["contact_force_n"] > 0.0)
+            if touching.size:  # the collision-free run has no material windows
+                spans[n] = (ds.info(n).onset_time_s, exp.imu_t0_s + touching[-1] / exp.imu_rate_hz)
     material = ts.labels > 0
     for i in np.flatnonzero(material)[::25]:
-        onset = onsets[ts.experiments[ts.experiment[i]]]
-        # A window labelled with a material ends after the onset and starts before its ringing is over.
+        onset, last_contact = spans[ts.experiments[ts.experiment[i]]]
+        # A window labelled with a material overlaps the contact: it ends after the onset and starts
+        # before the tool leaves the surface (the cluster may be the impact or the release).
         assert ts.time_s[i] >= onset
-        assert ts.time_s[i] - 0.4096 <= onset + 0.5
+        assert ts.time_s[i] - 0.4096 <= last_contact
 
 
 def test_evaluate_prints_the_papers_figures(trained, tmp_path, capsys):

@@ -78,6 +78,7 @@ class Simulation:
         self._link_index: dict[str, dict[str, int]] = {}
         self._closed = False
         self._shapes: dict[tuple, tuple[int, int]] = {}
+        self._disabled_pairs: list[tuple[int, int, int, int]] = []  # (body_a, body_b, link_a, link_b)
         # The hot-path calls go straight to pybullet: BulletClient's per-call wrapper costs ~3 us.
         self._cid = self.client._client
 
@@ -218,9 +219,22 @@ class Simulation:
         return p.getJointState(self._bodies[body], self._joint_index[body][joint], physicsClientId=self._cid)[0]
 
     def remove_body(self, name: str) -> None:
-        """Remove body ``name`` if it exists."""
+        """Remove body ``name`` if it exists, with the collision filters set on its pairs.
+
+        PyBullet hands a removed body's unique id to the next body made, and keeps the pair filters
+        of that id: without this, a new body would inherit the old one's disabled contacts (a box made
+        after an insert whose robot contacts were disabled let the arm pass through its walls).
+        """
         if name in self._bodies:
-            self.client.removeBody(self._bodies.pop(name))
+            body = self._bodies.pop(name)
+            keep = []
+            for pair in self._disabled_pairs:
+                if body in (pair[0], pair[1]):
+                    self.client.setCollisionFilterPair(*pair, 1)
+                else:
+                    keep.append(pair)
+            self._disabled_pairs = keep
+            self.client.removeBody(body)
             self._joint_index.pop(name, None)
             self._link_index.pop(name, None)
 
@@ -256,15 +270,18 @@ class Simulation:
     def disable_collision(self, body_a: str, link_a: str, body_b: str, link_b: str | None = None) -> None:
         """No PyBullet contact between a link of ``body_a`` and the base of ``body_b`` (or its link ``link_b``)."""
         index_b = -1 if link_b is None else self.link_index(body_b, link_b)
-        self.client.setCollisionFilterPair(
-            self._bodies[body_a], self._bodies[body_b], self.link_index(body_a, link_a), index_b, 0
-        )
+        self._disable_pair(self._bodies[body_a], self._bodies[body_b], self.link_index(body_a, link_a), index_b)
 
     def disable_body_collision(self, body_a: str, body_b: str) -> None:
         """No PyBullet contact between any part of ``body_a`` (base and links) and the base of ``body_b``."""
         a, b = self._bodies[body_a], self._bodies[body_b]
         for link in (-1, *self._link_index.get(body_a, {}).values()):
-            self.client.setCollisionFilterPair(a, b, link, -1, 0)
+            self._disable_pair(a, b, link, -1)
+
+    def _disable_pair(self, body_a: int, body_b: int, link_a: int, link_b: int) -> None:
+        """Disable one pair's contact and remember it (:meth:`remove_body` enables it again)."""
+        self.client.setCollisionFilterPair(body_a, body_b, link_a, link_b, 0)
+        self._disabled_pairs.append((body_a, body_b, link_a, link_b))
 
     # ------------------------------------------------------------------ state and control
     def reset_joints(

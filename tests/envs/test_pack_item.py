@@ -271,3 +271,28 @@ def test_frames_show_the_obstacle(scene: str, options: dict, material: str) -> N
         frame = env.render().astype(float)
     colour = np.array(MATERIALS[material].rgba[:3]) * 255.0
     assert frame.shape == (360, 480, 3) and (np.linalg.norm(frame - colour, axis=2) < 30.0).sum() > 300
+
+
+def test_an_episode_does_not_depend_on_the_episodes_before_it() -> None:
+    """A seeded episode is the same fresh and after another scene's episode in the same env.
+
+    The bodies of a scene are made again on every reset, and PyBullet gives a removed body's id to
+    the next one made: the collision filters of the old body must not carry over to the new one (a
+    box that inherited an insert's disabled robot contacts let the arm through its walls).
+    """
+    options = {"scene": "packaging", "packaging_material": "foam", "positioning_error_m": 0.047}
+
+    def run(env: gym.Env) -> list[np.ndarray]:
+        obs, _ = env.reset(options={**options, "seed": 1440154964})
+        policy, rows = PlacingPolicy(), []
+        for _ in range(1700):  # through the sphere's touch of the box wall (about 1.6 s)
+            obs, *_ = env.step(policy.act(obs))
+            rows.append(np.concatenate([obs["imu_acc"].ravel(), obs["joint_pos"]]))
+        return rows
+
+    with gym.make(ENV_ID, episode_s=3.0) as env:
+        fresh = run(env)
+        env.reset(options={"scene": "packaging", "packaging_material": "cardboard", "seed": 3})
+        env.reset(options={"scene": "human", "body": "hand", "seed": 4})
+        again = run(env)
+    np.testing.assert_array_equal(np.array(again), np.array(fresh))

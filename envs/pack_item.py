@@ -659,7 +659,8 @@ class PlacingPolicy:
         gain_per_s: the P gain on position errors, 1/s.
         align_tolerance_m: the x-y error below which it starts descending.
         max_accel_mps2: the commanded velocity stays within ``max_accel_mps2`` x ``accel_horizon_s``
-            of the measured one (``ee_vel``), so the arm accelerates smoothly (the IMU paper's protocol
+            of the measured one (``ee_vel``) on every axis where it would speed the tool up (braking
+            is not limited), so the arm accelerates smoothly (the IMU paper's protocol
             and a real arm's motion generator do; a velocity step rings the IMU at 10 m/s^2, which the
             classifier has never seen without a contact).
         accel_horizon_s: the look-ahead of that limit.
@@ -715,12 +716,18 @@ class PlacingPolicy:
             vz = speed
         else:
             vz = min(max(k * (gz - pz), -speed), speed)
-        # Acceleration limit: no further than max_accel x horizon from the measured velocity.
+        # Acceleration limit: no further than max_accel x horizon from the measured velocity, on the
+        # axes where the command would speed the tool up or turn it round. Where it asks for less
+        # speed the same way (braking, or holding still against a drift) it is not limited: a limit
+        # there keeps the command next to a velocity the arm is pushed into (a tool pressed into an
+        # insert drifts sideways, and the command followed the drift, 5 cm in a second).
         cur = np.asarray(obs["ee_vel"], dtype=np.float64)[:3]
-        step = np.array([vx, vy, vz]) - cur
+        want = np.array([vx, vy, vz])
+        braking = (want * cur >= 0.0) & (np.abs(want) <= np.abs(cur))
+        step = np.where(braking, 0.0, want - cur)
         norm = float(np.linalg.norm(step))
         if norm > self._max_dv:
             step *= self._max_dv / norm
         out = np.zeros(6, np.float32)
-        out[:3] = (cur + step) / MAX_LINEAR_SPEED_MPS
+        out[:3] = np.where(braking, want, cur + step) / MAX_LINEAR_SPEED_MPS
         return out

@@ -97,6 +97,9 @@ def test_placing_policy_aligns_above_and_never_moves_sideways_below() -> None:
     assert smooth[2] * MAX_LINEAR_SPEED_MPS == pytest.approx(-0.06)
     moving = PlacingPolicy().act(obs(0.5, 0.40, np.array([0.0, 0.0, -0.19], np.float32)))
     assert moving[2] * MAX_LINEAR_SPEED_MPS == pytest.approx(-0.2)
+    # A tool pressed into the insert and drifting sideways is not followed: braking is not limited.
+    drifting = PlacingPolicy().act(obs(0.5, 0.25, np.array([0.07, 0.0, -0.01], np.float32)))
+    assert drifting[0] == 0.0 and drifting[2] < 0.0
 
 
 def test_a_free_path_places_the_item() -> None:

@@ -80,7 +80,10 @@ INCOMPLETE_GROUP = "_incomplete"
 # Byte shuffling helps the smooth 1 kHz streams and hurts the quantised IMU and force (measured on
 # protocol runs: gzip 4 gives about 0.48 MB per 3 s experiment this way, 0.60 MB with shuffle everywhere).
 _SHUFFLE = {"joint_vel", "joint_torque", "ee_pos", "ee_vel"}
-_GZIP_LEVEL = 4
+# gzip 1, not 4: writing one 3 s experiment costs 45 ms instead of 65 ms (the writer is the parent
+# process, which shares the cores with the workers) for 0.55 MB instead of 0.52 MB. lzf would
+# take 26 ms, but at 0.69 MB and readable only where h5py's own filter is installed.
+_GZIP_LEVEL = 1
 _CHUNK_ROWS = {"imu": 16384, "joint": 4096}
 _HEADER_KEYS = (
     "fingerprint",

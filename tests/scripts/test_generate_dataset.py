@@ -292,8 +292,16 @@ def _start(out: Path, workers: int) -> tuple[subprocess.Popen[bytes], Path, Path
     cmd = [sys.executable, "-m", "scripts.generate_dataset", *TINY, "--workers", str(workers), "--out", str(out)]
     stdout, stderr = out.with_suffix(".out"), out.with_suffix(".err")
     with stdout.open("wb") as o, stderr.open("wb") as e:
-        proc = subprocess.Popen([*cmd, "--verbose", "--json"], cwd=ROOT, env=env, stdout=o, stderr=e)
+        proc = subprocess.Popen(
+            [*cmd, "--verbose", "--json"], cwd=ROOT, env=env, stdout=o, stderr=e, preexec_fn=_default_sigint
+        )
     return proc, stdout, stderr
+
+
+def _default_sigint() -> None:
+    """Ctrl-C as at a terminal: a shell's background job inherits SIGINT ignored, and Python then
+    installs no KeyboardInterrupt handler (CI run in the background would fail the Ctrl-C case)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _wait_for_writes(proc: subprocess.Popen[bytes], stderr: Path, count: int) -> None:

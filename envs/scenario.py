@@ -194,14 +194,19 @@ class ProtocolPlan:
             + self._leg_duration(self.return_speed_mps)
         )
 
-    def _leg(self, t: float, speed: float) -> tuple[float, float]:
-        """Distance and speed along a trapezoidal leg, ``t`` seconds into it."""
+    def _profile(self, speed: float) -> tuple[float, float, float, float, float]:
+        """``(a, length, t_acc, speed, total)`` of a leg at ``speed``: a triangular profile where the
+        line is too short to reach it (then ``speed`` is the peak reached)."""
         a, length = self.acceleration_mps2, self.line_length_m
         t_acc = speed / a
         if speed * t_acc >= length:  # triangular profile
             t_acc = math.sqrt(length / a)
             speed = a * t_acc
-        total = self._leg_duration(speed)
+        return a, length, t_acc, speed, self._leg_duration(speed)
+
+    def _leg(self, t: float, speed: float) -> tuple[float, float]:
+        """Distance and speed along a trapezoidal leg, ``t`` seconds into it."""
+        a, length, t_acc, speed, total = self._profile(speed)
         t = min(max(t, 0.0), total)
         if t < t_acc:
             return 0.5 * a * t * t, a * t
@@ -212,12 +217,7 @@ class ProtocolPlan:
 
     def _leg_table(self, t: NDArray[np.float64], speed: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """:meth:`_leg` at every time of ``t``, element by element with the same operations (bit-identical)."""
-        a, length = self.acceleration_mps2, self.line_length_m
-        t_acc = speed / a
-        if speed * t_acc >= length:  # triangular profile
-            t_acc = math.sqrt(length / a)
-            speed = a * t_acc
-        total = self._leg_duration(speed)
+        a, length, t_acc, speed, total = self._profile(speed)
         t = np.where(0.0 > t, 0.0, t)  # Python's min(max(t, 0.0), total), argument order included
         t = np.where(total < t, total, t)
         r = total - t

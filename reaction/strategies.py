@@ -421,6 +421,8 @@ class _RetryRun:
     target_m: NDArray[np.float64] | None = None
     tries: int = 0
     giving_up: bool = False
+    checkpoint: tuple[float, float] | None = None  # (time, depth along the approach) of the stall check
+    stalls: int = 0
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -435,8 +437,11 @@ class Retry(Strategy):
     ``e2 = -u x e1``, so a vertical approach searches along base x and y); then approach along ``u``
     at ``approach_speed_mps`` ("approaching"). An approach that gets ``pass_depth_m`` beyond the
     contact point along ``u`` with no new detection ends the strategy ("done": control back to the
-    agent). A new detection during an approach (:meth:`notify`) fails the try; after ``max_tries``
-    failed tries it backs off once more and holds still ("gave_up"; it never hands back).
+    agent). A try fails on a new detection during its approach (:meth:`notify`), or when the approach
+    is blocked: over ``stall_s`` the tool advanced less than ``stall_fraction`` of the commanded
+    ``approach_speed_mps * stall_s`` (it presses on something the detector did not name, e.g. a
+    soft insert whose press has no vibration of its own). After ``max_tries`` failed tries it backs
+    off once more and holds still ("gave_up"; it never hands back).
 
     Args:
         backoff_m: back-off distance along the contact normal, m.
@@ -448,6 +453,8 @@ class Retry(Strategy):
         gain_per_s: proportional gain on the position error, 1/s.
         tolerance_m: a waypoint is reached within this distance, m.
         still_speed_mps: mean speed below which the approach direction is unknown, m/s.
+        stall_s: the interval over which an approach's progress is checked, s.
+        stall_fraction: the share of the commanded progress below which an approach is blocked, in (0, 1).
     """
 
     name: ClassVar[str] = "retry"
@@ -460,6 +467,8 @@ class Retry(Strategy):
     gain_per_s: float = 20.0
     tolerance_m: float = 0.001
     still_speed_mps: float = 0.005
+    stall_s: float = 0.2
+    stall_fraction: float = 0.25
 
     def __post_init__(self) -> None:
         _check_positive("backoff_m", self.backoff_m)
@@ -479,6 +488,10 @@ class Retry(Strategy):
         _check_positive("gain_per_s", self.gain_per_s)
         _check_positive("tolerance_m", self.tolerance_m)
         _check_positive("still_speed_mps", self.still_speed_mps)
+        _check_positive("stall_s", self.stall_s)
+        f = self.stall_fraction
+        if isinstance(f, bool) or not isinstance(f, int | float) or not 0.0 < f < 1.0:
+            raise ValueError(f"stall_fraction must be a number in (0, 1), got {f!r}")
         super().__post_init__()
 
     @property
@@ -504,12 +517,28 @@ class Retry(Strategy):
 
     def notify(self, detection, obs, info) -> bool:
         """A new detection fails the try when approaching (True); otherwise it is ignored (False)."""
-        run = self._run
-        if run.state != "approaching":
+        if self._run.state != "approaching":
             return False
-        run.giving_up = run.tries >= self.max_tries
-        self._back_off(_vec3(obs, "ee_pos"))
+        self._fail_try(_vec3(obs, "ee_pos"))
         return True
+
+    def _fail_try(self, pos_m: NDArray[np.float64]) -> None:
+        run = self._run
+        run.giving_up = run.tries >= self.max_tries
+        run.checkpoint = None
+        self._back_off(pos_m)
+
+    def _blocked(self, depth_m: float, t: float) -> bool:
+        """Whether the approach advanced less than its share over the last ``stall_s`` (checked at intervals)."""
+        run = self._run
+        if run.checkpoint is None:
+            run.checkpoint = (t, depth_m)
+            return False
+        t0, d0 = run.checkpoint
+        if t - t0 < self.stall_s - 1e-9:
+            return False
+        run.checkpoint = (t, depth_m)
+        return depth_m - d0 < self.stall_fraction * self.approach_speed_mps * (t - t0)
 
     def _act(self, obs, info) -> NDArray[np.float32] | None:
         run = self._run
@@ -526,9 +555,14 @@ class Retry(Strategy):
         if run.state == "shifting" and np.linalg.norm(run.target_m - pos) < self.tolerance_m:
             run.state = "approaching"
         if run.state == "approaching":
-            if (pos - run.contact_m) @ run.approach >= self.pass_depth_m:
+            depth = float((pos - run.contact_m) @ run.approach)
+            if depth >= self.pass_depth_m:
                 run.state = _DONE
                 return None
+            if self._blocked(depth, _time_s(info)):
+                run.stalls += 1
+                self._fail_try(pos)
+                return _action(_toward(pos, run.target_m, self.gain_per_s, self.speed_mps))
             off_line = (pos - run.target_m) - ((pos - run.target_m) @ run.approach) * run.approach
             v = self.approach_speed_mps * run.approach - self.gain_per_s * off_line
             return _action(_saturate(v, max(self.speed_mps, self.approach_speed_mps)))
@@ -537,11 +571,13 @@ class Retry(Strategy):
         return _action(_toward(pos, run.target_m, self.gain_per_s, self.speed_mps))
 
     def report(self) -> dict[str, Any]:
-        """``tries`` (begun), ``max_tries``, and ``approach`` (unit, base frame; None before ``start``)."""
+        """``tries`` (begun), ``max_tries``, ``blocked`` (tries failed by a blocked approach), and
+        ``approach`` (unit, base frame; None before ``start``)."""
         run = self._run
         return {
             "tries": run.tries,
             "max_tries": self.max_tries,
+            "blocked": run.stalls,
             "approach": None if run.approach is None else run.approach.tolist(),
         }
 

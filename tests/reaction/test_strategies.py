@@ -146,6 +146,30 @@ def test_retry_gives_up_after_max_tries_and_holds_still() -> None:
     assert states.count("gave_up") > 1000
 
 
+def test_retry_fails_a_blocked_approach_that_nothing_detects_and_tries_the_next_offset() -> None:
+    # A soft insert under the first offset (+x) stops the tool 2 mm above the contact depth, and no
+    # detection says so; the second offset (-x) is free.
+    r = _start(Retry(), (0.0, 0.0, 0.1), (0.0, 0.0, -0.1), history=np.tile([0.0, 0.0, -0.1], (50, 1)))
+    pos = np.array([0.0, 0.0, 0.1])
+    states, pressed = [], 0
+    for k in range(20000):
+        info = {"time_s": 0.5 + k * DT_S}
+        a = r.act({"ee_pos": pos, "ee_vel": np.zeros(3)}, info)
+        states.append(r.state)
+        if a is None:
+            break
+        new = pos + a[:3].astype(float) * SCALE_MPS * DT_S
+        if new[0] > 0.02 and new[2] < 0.102:  # blocked: the tool cannot go deeper here
+            new[2], pressed = 0.102, pressed + 1
+        pos = new
+    changes = [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]]
+    assert changes == ["backing_off", "shifting", "approaching", "backing_off", "shifting", "approaching", "done"]
+    assert r.tries == 2 and r.report()["blocked"] == 1
+    assert pos[:2] == pytest.approx(DEFAULT_RETRY_OFFSETS_M[1], abs=1e-3)
+    # it noticed within two checks of stall_s (0.2 s) of pressing
+    assert 0 < pressed <= 2 * 0.2 / DT_S + 1
+
+
 def test_retry_approach_speed_and_axes_follow_the_approach_direction() -> None:
     u = np.array([0.0, 1.0, 0.0])  # a horizontal approach along +y: the pattern lies in x-z
     r = _start(Retry(approach_speed_mps=0.05), (0.0, 0.0, 0.1), 0.1 * u, history=np.tile(0.1 * u, (50, 1)))
@@ -239,6 +263,8 @@ def test_protocol_start_act_reset_fresh(make) -> None:
         (lambda: Retry(offsets_m=()), "offsets_m"),
         (lambda: Retry(offsets_m=((0.1, 0.0, 0.0),)), "offsets_m"),
         (lambda: Retry(approach_speed_mps=math.nan), "approach_speed_mps.*nan"),
+        (lambda: Retry(stall_s=0.0), "stall_s.*0.0"),
+        (lambda: Retry(stall_fraction=1.0), r"stall_fraction.*\(0, 1\).*1.0"),
         (lambda: OpenLid(hinge_m=(0.0, 0.0, 0.0)), "missing.*axis"),
         (lambda: OpenLid(**{**LID, "handle_m": (0.3, 0.1, 0.1)}), "off the hinge axis"),
         (lambda: OpenLid(**{**LID, "axis": (0.0, 0.0, 0.0)}), "non-zero"),

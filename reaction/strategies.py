@@ -780,7 +780,14 @@ class OpenLid(Strategy):
             run.state = _DONE
             return
         up = _vec3(obs, "ee_pos") + self.backoff_m * _UP
-        height = max(float((up - lid.handle_m) @ lid.up), self.clearance_m)
+        # The height of the move out in front, along the opening direction at the handle. The push
+        # point lies below the lid's plane, so that direction leans outwards (7 deg for the PackItem
+        # lid) and the back-off point, far along the lid, projects lower on it than it stands: the
+        # straight move would sink towards the lid on its way (it grazed the lid top by 1 mm and
+        # pressed on past its edge). At least the back-off point's height above the handle in the
+        # base's vertical keeps the move level for a horizontal lid.
+        lift = (up - lid.handle_m) @ _UP
+        height = max(float((up - lid.handle_m) @ lid.up), float(lift), self.clearance_m)
         front = lid.handle_m + self.pregrasp_out_m * lid.out
         run.waypoints = [
             ("backing_off", up),

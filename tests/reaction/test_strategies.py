@@ -201,6 +201,20 @@ def test_open_lid_reaches_the_handle_and_opens_the_lid_then_hands_back() -> None
     assert descended[1] < -0.1 and descended[2] < 0.1
 
 
+def test_open_lid_moves_out_no_lower_than_it_backed_off_when_the_push_point_lies_below_the_lid() -> None:
+    # The push point 10 mm below the hinge's height (a handle touched from below): the opening
+    # direction at it leans outwards by 5.7 deg. The contact lies 150 mm along the lid from it.
+    geo = {**LID, "handle_m": (0.0, -0.1, 0.09)}
+    s = _start(OpenLid(**geo), (0.0, 0.05, 0.11), (0.0, 0.0, -0.1))
+    pos, actions, states = drive(s, pos_m=(0.0, 0.05, 0.11), vel_mps=(0.0, 0.0, -0.1), steps=15000)
+    assert states[-1] == "done"
+    out = pos[1:][[st == "approaching" for st in states[: len(actions)]]]
+    assert out[:, 2].max() == pytest.approx(0.14, abs=1e-3)  # backed off 30 mm up
+    # level to within the push point's own lean over the 30 mm pre-grasp distance (3 mm), never
+    # sinking towards the lid on the way out (the lid-tilted height alone gave 0.122 m)
+    assert out[:, 2].min() > 0.14 - 0.0035
+
+
 def test_open_lid_uses_explicit_geometry_and_the_commanded_arc_without_info() -> None:
     s = _start(OpenLid(**LID, angular_rate_radps=1.0), (0.0, 0.0, 0.1), (0.0, 0.0, -0.1))
     _, _, states = drive(s, pos_m=(0.0, 0.0, 0.1), vel_mps=(0.0, 0.0, -0.1), steps=15000)

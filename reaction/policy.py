@@ -10,6 +10,11 @@ prototypes. The default table (:func:`default_table`), in the order it is applie
 * "foam", "cardboard": "retry";
 * "wood", "plastic", "metal": "open_lid";
 * any other label (a generic detector's "collision"): ``unknown_strategy`` ("stop").
+
+While a strategy runs, :class:`reaction.ReactionWrapper` hands it a new detection whose label the
+table maps to it (:meth:`ReactionPolicy.label_strategy`), whatever the confidence: a low-confidence
+"cardboard" during a Retry is the contact the Retry is already handling (for example the release
+of its blocked approach), not an unknown one.
 """
 
 from __future__ import annotations
@@ -157,6 +162,16 @@ class ReactionPolicy:
         if detection.label in self.table:
             return self.table[detection.label]
         return self.unknown_strategy
+
+    def label_strategy(self, label: str) -> str | None:
+        """The name of the strategy the table gives ``label``, whatever the confidence (None: no reaction).
+
+        >>> ReactionPolicy().label_strategy("cardboard")
+        'retry'
+        """
+        if label == NO_COLLISION:
+            return None
+        return self.table[label] if label in self.table else self.unknown_strategy
 
     def choose(self, detection: Detection) -> Strategy | None:
         """A fresh (unstarted) instance of the strategy ``detection`` starts, or None for no reaction."""

@@ -39,9 +39,10 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     detection.time_s`` (0 when the wrapper reacts at the first step it can; the command then acts
     over the following control step).
 
-    An onset while a strategy runs: if the policy maps it to the running strategy's name, the
-    strategy is told (:meth:`reaction.strategies.Strategy.notify`: a :class:`Retry` that is
-    approaching starts its next try, an :class:`OpenLid` ignores detections of its lid); if it maps
+    An onset while a strategy runs: if the policy maps it, or its label whatever the confidence
+    (:meth:`ReactionPolicy.label_strategy`), to the running strategy's name, the strategy is told
+    (:meth:`reaction.strategies.Strategy.notify`: a :class:`Retry` that is approaching starts its
+    next try, an :class:`OpenLid` ignores detections of its lid); if it maps
     to a preemptive strategy (``policy.preemptive``, by default Stop and Retract) and the running one
     is not preemptive, the new strategy replaces it; otherwise it is ignored. A running Stop or
     Retract is never replaced. A strategy that answers None hands control back in that same step
@@ -272,7 +273,8 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             self._begin_pause(detection, obs, info, t, suspended=False)
         elif running is None:
             self._start(name, detection, obs, info, t)
-        elif name == self._strategy_key:
+        elif name == self._strategy_key or self.policy.label_strategy(detection.label) == self._strategy_key:
+            # the running strategy's own class (a low-confidence one too: the contact it handles)
             used = running.notify(detection, obs, info)
             self._log(t, ("notified by " if used else "ignored ") + detection.label)
         elif self.policy.preempts(name) and not self.policy.preempts(self._strategy_key):

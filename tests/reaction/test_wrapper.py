@@ -217,6 +217,25 @@ def test_low_confidence_stops() -> None:
         assert reports[-1]["strategy"] == "stop" and reports[-1]["detection_label"] == "foam"
 
 
+def test_a_low_confidence_detection_of_the_running_strategys_class_is_handed_to_it_not_a_stop() -> None:
+    # A Retry runs on cardboard; its class again at low confidence is its own contact (notified),
+    # a body part at low confidence is not (a Stop replaces the Retry).
+    phases = [(0.050, 0.060, "cardboard", 0.9), (0.200, 0.210, "cardboard", 0.3)]
+    with _make(TimedDetector(phases)) as env:
+        env.reset()
+        reports = _run(env, 250)
+        assert reports[-1]["strategy"] == "retry"
+        assert (pytest.approx(0.200), "retry", "ignored cardboard") in reports[-1]["history"]
+    phases = [(0.050, 0.060, "cardboard", 0.9), (0.200, 0.210, "hand", 0.3)]
+    with _make(TimedDetector(phases)) as env:
+        env.reset()
+        reports = _run(env, 250)
+        assert reports[-1]["strategy"] == "stop" and reports[-1]["detection_label"] == "hand"
+    assert ReactionPolicy().label_strategy("cardboard") == "retry"
+    assert ReactionPolicy().label_strategy("collision") == "stop"
+    assert ReactionPolicy().label_strategy(NO_COLLISION) is None
+
+
 def test_open_lid_end_to_end_opens_the_stub_lid_and_hands_back() -> None:
     lid = StubLid(**LID)
     box = RegionDetector("wood", (-0.15, -0.1, 0.0), (0.15, 0.1, 0.1))

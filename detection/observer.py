@@ -21,7 +21,7 @@ keeps such a window from starting a strategy when nothing touches the arm.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from typing import Any
 
 import numpy as np
@@ -46,7 +46,8 @@ class MomentumObserver:
 
     ``update`` returns ``Detection(label="collision", confidence=...)`` while any joint's residual
     exceeds its threshold (the confidence grows from 0.5 at the threshold towards 1 at twice it), else
-    None; ``residual`` holds the latest ``r`` (Nm). The time step is taken from ``info["time_s"]``.
+    None; ``residual`` holds the latest ``r`` (Nm) and ``level`` the latest ``max |r| / threshold``
+    (a detection above 1). The time step is taken from ``info["time_s"]``.
 
     Raises:
         ValueError: a bad gain or threshold, or joint streams of the wrong size or not finite.
@@ -73,6 +74,7 @@ class MomentumObserver:
     def reset(self) -> None:
         """Forget the episode: the next update starts the integral."""
         self.residual = np.zeros(self.dof)
+        self.level = 0.0
         self._p0: NDArray[np.float64] | None = None
         self._integral = np.zeros(self.dof)
         self._last_t: float | None = None
@@ -109,7 +111,7 @@ class MomentumObserver:
             self._integral += 0.5 * (rate + self._last_rate) * dt + self.residual * dt
             self.residual = self.gain_per_s * (p - self._p0 - self._integral)
         self._last_t, self._last_rate = t, rate
-        excess = float(np.max(np.abs(self.residual) / self.threshold_nm))
+        excess = self.level = float(np.max(np.abs(self.residual) / self.threshold_nm))
         if excess <= 1.0:
             return None
         return Detection(time_s=t, label=COLLISION, confidence=min(1.0, 0.5 * excess))
@@ -132,24 +134,54 @@ class ContactGate:
         observer: the detector that decides whether anything touches (a :class:`MomentumObserver`).
         window_s: how long after the observer's last collision the classifier's detections still
             pass (its decision lags the contact by its confirmation and its window), s.
+        priority_labels: labels that need less evidence of contact (the body parts, whose light
+            taps can stay below the observer's threshold while the classifier already names them):
+            they pass within ``window_s`` of the observer's ``level`` (``max |r| / threshold``, a
+            :class:`MomentumObserver` attribute) reaching ``priority_level``.
+        priority_level: that level, in (0, 1].
 
     Both run on every step (so their windows and integrals stay current). ``last_contact_s`` is the
-    time of the observer's latest collision; ``suppressed`` counts the classifier's detections the
-    gate held back in this episode.
+    time of the observer's latest collision, ``last_near_s`` of its latest level at or above
+    ``priority_level``; ``suppressed`` counts the classifier's detections the gate held back in this
+    episode.
+
+    Raises:
+        ValueError: a bad ``window_s`` or ``priority_level``, or ``priority_labels`` with an observer
+            that has no ``level``.
     """
 
-    def __init__(self, classifier: Detector, observer: Detector, *, window_s: float = 0.15) -> None:
+    def __init__(
+        self,
+        classifier: Detector,
+        observer: Detector,
+        *,
+        window_s: float = 0.15,
+        priority_labels: Collection[str] = (),
+        priority_level: float = 0.5,
+    ) -> None:
         if not (isinstance(window_s, int | float) and math.isfinite(window_s) and window_s >= 0.0):
             raise ValueError(f"window_s must be a non-negative number of seconds, got {window_s!r}")
+        if isinstance(priority_labels, str):
+            raise ValueError(f"priority_labels must be a collection of labels, got the string {priority_labels!r}")
+        lvl = priority_level
+        if isinstance(lvl, bool) or not isinstance(lvl, int | float) or not 0.0 < lvl <= 1.0:
+            raise ValueError(f"priority_level must be a number in (0, 1], got {priority_level!r}")
+        if priority_labels and not hasattr(observer, "level"):
+            raise ValueError(
+                f"priority_labels need an observer with a 'level' (such as MomentumObserver); got {observer!r}"
+            )
         self.classifier = classifier
         self.observer = observer
         self.window_s = float(window_s)
+        self.priority_labels = frozenset(priority_labels)
+        self.priority_level = float(lvl)
         self.reset()
 
     def reset(self) -> None:
         self.classifier.reset()
         self.observer.reset()
         self.last_contact_s = -math.inf
+        self.last_near_s = -math.inf
         self.suppressed = 0
 
     def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
@@ -158,9 +190,12 @@ class ContactGate:
         t = float(info["time_s"])
         if contact is not None:
             self.last_contact_s = t
+        if self.priority_labels and (contact is not None or self.observer.level >= self.priority_level):
+            self.last_near_s = t
         if detection is None:
             return None
-        if t - self.last_contact_s <= self.window_s + 1e-9:
+        last = self.last_near_s if detection.label in self.priority_labels else self.last_contact_s
+        if t - last <= self.window_s + 1e-9:
             return detection
         self.suppressed += 1
         return None

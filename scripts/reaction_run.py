@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from detection import ContactGate, Detection, DetectionWrapper, MomentumObserver, SpectrumDetector
 from detection.gravity import GravityCompensation, magnitude
 from envs.pack_item import SCENES, PlacingPolicy
-from reaction import ReactionPolicy, ReactionWrapper
+from reaction import HUMAN_LABELS, ReactionPolicy, ReactionWrapper
 
 __all__ = [
     "ENV_ID",
@@ -61,6 +61,13 @@ EPISODE_S: dict[str, float] = {"packaging": 6.5, "closed_box": 10.0, "human": 2.
 # classifier decides 50-60 ms after an onset (benchmark), the observer within 2 ms.
 GATE_THRESHOLD_NM = 10.0
 GATE_WINDOW_S = 0.1
+# A body part's light tap can stay below that threshold while the classifier already names it: in
+# 15 of seed 1's 20 hand episodes (evaluate_reaction) the residual peaked at about 9 Nm and the
+# gate held a correct "hand" back for 0.46 s, while the arm pushed the hand on (37 N, below its
+# limit). Body parts pass at half the threshold. Measured (seeds 0 / 1): a plain 5 Nm gate reacts
+# to those hands in 35 ms but also passes the classifier's less reliable first classes (correct
+# strategy 0.87 / 0.88, two hands got a Retry).
+GATE_PRIORITY_LEVEL = 0.5
 REST_SPEED_MPS = 0.005  # at rest below this tool speed (the Stop strategy's default threshold)
 _HOLDING = {"stop": "holding", "retract": "holding"}
 _GIVING_UP = {"retry": "gave_up", "open_lid": "gave_up"}
@@ -133,7 +140,8 @@ def load_detector(
     ``confirm_cycles`` (:data:`CONFIRM_CYCLES`, 20 ms) keeps the misclassifications of a contact's
     first milliseconds from starting a strategy: the reaction acts on the first detection.
     With ``gate`` the classifier speaks through a :class:`detection.ContactGate`: only while the
-    momentum observer (on the joint torques) has seen contact in the last :data:`GATE_WINDOW_S`.
+    momentum observer (on the joint torques) has seen contact in the last :data:`GATE_WINDOW_S`; a
+    body part already when its residual reached :data:`GATE_PRIORITY_LEVEL` of the threshold.
 
     Raises:
         detection.ModelError: the file is missing or not a model file.
@@ -147,7 +155,9 @@ def load_detector(
     if not gate:
         return spectrum
     observer = MomentumObserver(spectrum.settings.robot, threshold_nm=GATE_THRESHOLD_NM)
-    return ContactGate(spectrum, observer, window_s=GATE_WINDOW_S)
+    return ContactGate(
+        spectrum, observer, window_s=GATE_WINDOW_S, priority_labels=HUMAN_LABELS, priority_level=GATE_PRIORITY_LEVEL
+    )
 
 
 def make_env(
@@ -181,8 +191,10 @@ class EpisodeResult:
         material: the obstacle's material ("none" in the free scene).
         episode: the env's :class:`envs.pack_item.PackEpisode` as reset options (replays the episode).
         onset_s: the contact onset.
-        first_detection: the first detection's label, ``first_detection_s`` its time and
-            ``first_detection_confidence`` its confidence.
+        first_detection: the first detection's label, ``first_detection_s`` the time it reached the
+            reaction (``info["time_s"]`` of the first step whose ``info["detection"]`` is set: later
+            than the classifier's own decision, ``Detection.time_s``, where a ContactGate held it
+            back) and ``first_detection_confidence`` its confidence.
         detection_labels: every label detected, in order of first appearance.
         first_strategy: the first strategy started, ``strategy_started_s`` when.
         reaction_latency_s: ``strategy_started_s - onset_s``.
@@ -359,7 +371,7 @@ def run_episode(
     if tracer is not None:
         tracer.frame(float(info["time_s"]))
     labels: dict[str, None] = {}
-    first = None
+    first, first_s = None, None
     starts: list[tuple[str, float, float]] = []  # (strategy, started_s, latency_s) of each start
     tries = None
     times: list[float] = []
@@ -374,7 +386,8 @@ def run_episode(
             break
         detection, reaction = info["detection"], info["reaction"]
         if detection is not None:
-            first = first or detection
+            if first is None:  # when it reached the reaction: a gate may have held the decision back
+                first, first_s = detection, float(info["time_s"])
             labels.setdefault(detection.label, None)
         name = reaction["strategy"]
         if name is not None and (not starts or starts[-1][:2] != (name, reaction["started_s"])):
@@ -394,7 +407,7 @@ def run_episode(
         episode=env.unwrapped.episode.to_dict(),
         onset_s=onset,
         first_detection=None if first is None else first.label,
-        first_detection_s=None if first is None else float(first.time_s),
+        first_detection_s=first_s,
         first_detection_confidence=None if first is None else float(first.confidence),
         detection_labels=tuple(labels),
         first_strategy=None if first_start is None else first_start[0],

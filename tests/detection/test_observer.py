@@ -137,3 +137,47 @@ def test_the_gate_passes_the_classifier_only_near_a_contact():
     assert gate.suppressed == 0 and math.isinf(gate.last_contact_s) and classifier.resets == 2
     with pytest.raises(ValueError, match="window_s"):
         ContactGate(classifier, observer, window_s=-1.0)
+
+
+class _Level(_Stub):
+    """An observer stub with a scripted ``level`` (max |r| / threshold), as MomentumObserver has."""
+
+    def __init__(self, levels: dict[float, float]) -> None:
+        super().__init__("collision", {t for t, v in levels.items() if v > 1.0})
+        self.levels, self.level = levels, 0.0
+
+    def update(self, obs, info):
+        self.level = self.levels.get(round(float(info["time_s"]), 6), 0.0)
+        return super().update(obs, info)
+
+
+def test_priority_labels_pass_on_a_sub_threshold_contact_and_the_others_do_not():
+    # A light tap: the observer's level reaches 0.6 of its threshold at 0.02 s, never 1.
+    observer = _Level({0.02: 0.6, 0.03: 0.3})
+    for label, passes in (("hand", True), ("plastic", False)):
+        gate = ContactGate(_Stub(label, {0.05}), observer, window_s=0.1, priority_labels=("hand",), priority_level=0.5)
+        out = [gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(10)]
+        assert (out[5] is not None) is passes and gate.suppressed == (0 if passes else 1)
+        assert gate.last_near_s == pytest.approx(0.02) and math.isinf(gate.last_contact_s)
+    low = _Level({0.02: 0.4})  # below the priority level: held back too
+    gate = ContactGate(_Stub("hand", {0.05}), low, window_s=0.1, priority_labels=("hand",), priority_level=0.5)
+    assert [gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(10)][5] is None
+    with pytest.raises(ValueError, match=r"priority_level.*1\.5"):
+        ContactGate(_Stub("hand", set()), low, priority_labels=("hand",), priority_level=1.5)
+    with pytest.raises(ValueError, match="level"):
+        ContactGate(_Stub("hand", set()), _Stub("collision", set()), priority_labels=("hand",))
+    with pytest.raises(ValueError, match="string"):
+        ContactGate(_Stub("hand", set()), low, priority_labels="hand")
+
+
+def test_the_momentum_observer_reports_its_level():
+    # 3 Nm on joint 2 against a 5 Nm threshold: the level settles at 0.6 with no detection.
+    mo = MomentumObserver("panda", threshold_nm=5.0)
+    assert mo.level == 0.0
+    tau_ext = np.array([0.0, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for t, o in _arm_with_external_torque(tau_ext, onset_s=0.0, duration_s=0.2):
+        assert mo.update(o, {"time_s": t}) is None
+    assert mo.level == pytest.approx(float(np.max(np.abs(mo.residual)) / 5.0))
+    assert mo.level == pytest.approx(0.6, abs=0.02)
+    mo.reset()
+    assert mo.level == 0.0

@@ -123,5 +123,6 @@ def test_the_shipped_detector_speaks_through_the_contact_gate() -> None:
     assert isinstance(gated, ContactGate) and isinstance(gated.classifier, SpectrumDetector)
     assert isinstance(gated.observer, MomentumObserver) and gated.window_s == GATE_WINDOW_S
     assert set(gated.observer.threshold_nm) == {GATE_THRESHOLD_NM}
+    assert gated.priority_labels == {"hand", "lower_arm", "upper_arm"} and gated.priority_level == 0.5
     assert isinstance(load_detector(None, gate=False), SpectrumDetector)
     assert isinstance(load_detector("oracle"), GroundTruthDetector)

@@ -14,9 +14,10 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["NO_COLLISION", "Detection", "Detector"]
+__all__ = ["COLLISION", "NO_COLLISION", "Detection", "Detector"]
 
 NO_COLLISION = "no_collision"  # the spectrum classifier's class for "nothing is touching"
+COLLISION = "collision"  # the label of a detector that knows no material (DESIGN.md): an unnamed contact
 
 
 @dataclass(frozen=True)

@@ -28,12 +28,10 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from detection.base import Detection, Detector
+from detection.base import COLLISION, Detection, Detector
 from envs.robots import check_robot, urdf_path
 
 __all__ = ["ContactGate", "MomentumObserver"]
-
-COLLISION = "collision"  # the Detection label of a detector that knows no material (DESIGN.md)
 
 
 class MomentumObserver:
@@ -139,6 +137,13 @@ class ContactGate:
             they pass within ``window_s`` of the observer's ``level`` (``max |r| / threshold``, a
             :class:`MomentumObserver` attribute) reaching ``priority_level``.
         priority_level: that level, in (0, 1].
+        unknown_after_s: None (default), or report a contact the observer has seen for this long
+            that the classifier has not named (no detection passed since the contact began) as
+            ``"collision"``, the observer's own label, with its confidence: a contact the classifier
+            cannot name is an unknown one (a soft insert pressed and held, for example, which has
+            no vibration of its own). It is held while the contact lasts or until the classifier
+            names it. A contact begins at an observer detection more than ``window_s`` after its
+            previous one.
 
     Both run on every step (so their windows and integrals stay current). ``last_contact_s`` is the
     time of the observer's latest collision, ``last_near_s`` of its latest level at or above
@@ -146,8 +151,8 @@ class ContactGate:
     episode.
 
     Raises:
-        ValueError: a bad ``window_s`` or ``priority_level``, or ``priority_labels`` with an observer
-            that has no ``level``.
+        ValueError: a bad ``window_s``, ``priority_level`` or ``unknown_after_s``, or
+            ``priority_labels`` with an observer that has no ``level``.
     """
 
     def __init__(
@@ -158,6 +163,7 @@ class ContactGate:
         window_s: float = 0.15,
         priority_labels: Collection[str] = (),
         priority_level: float = 0.5,
+        unknown_after_s: float | None = None,
     ) -> None:
         if not (isinstance(window_s, int | float) and math.isfinite(window_s) and window_s >= 0.0):
             raise ValueError(f"window_s must be a non-negative number of seconds, got {window_s!r}")
@@ -170,9 +176,14 @@ class ContactGate:
             raise ValueError(
                 f"priority_labels need an observer with a 'level' (such as MomentumObserver); got {observer!r}"
             )
+        u = unknown_after_s
+        bad_u = isinstance(u, bool) or not isinstance(u, int | float) or not (math.isfinite(u) and u >= 0.0)
+        if u is not None and bad_u:
+            raise ValueError(f"unknown_after_s must be None or a non-negative number of seconds, got {u!r}")
         self.classifier = classifier
         self.observer = observer
         self.window_s = float(window_s)
+        self.unknown_after_s = None if u is None else float(u)
         self.priority_labels = frozenset(priority_labels)
         self.priority_level = float(lvl)
         self.reset()
@@ -183,22 +194,40 @@ class ContactGate:
         self.last_contact_s = -math.inf
         self.last_near_s = -math.inf
         self.suppressed = 0
+        self.contact_since_s = -math.inf  # start of the observer's current contact
+        self._named = False  # a classifier detection passed since then
+        self._unknown: Detection | None = None
 
     def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
         contact = self.observer.update(obs, info)
         detection = self.classifier.update(obs, info)
         t = float(info["time_s"])
         if contact is not None:
+            if t - self.last_contact_s > self.window_s + 1e-9:  # a new contact
+                self.contact_since_s, self._named, self._unknown = t, False, None
             self.last_contact_s = t
         if self.priority_labels and (contact is not None or self.observer.level >= self.priority_level):
             self.last_near_s = t
-        if detection is None:
+        passed = None
+        if detection is not None:
+            last = self.last_near_s if detection.label in self.priority_labels else self.last_contact_s
+            if t - last <= self.window_s + 1e-9:
+                passed = detection
+            else:
+                self.suppressed += 1
+        if passed is not None:
+            self._named, self._unknown = True, None
+            return passed
+        return self._unknown_contact(contact, t)
+
+    def _unknown_contact(self, contact: Detection | None, t: float) -> Detection | None:
+        """The held "collision" of a contact the classifier has not named (``unknown_after_s``), or None."""
+        if self.unknown_after_s is None or self._named or t - self.last_contact_s > self.window_s + 1e-9:
+            self._unknown = None
             return None
-        last = self.last_near_s if detection.label in self.priority_labels else self.last_contact_s
-        if t - last <= self.window_s + 1e-9:
-            return detection
-        self.suppressed += 1
-        return None
+        if self._unknown is None and contact is not None and t - self.contact_since_s >= self.unknown_after_s - 1e-9:
+            self._unknown = Detection(time_s=t, label=contact.label, confidence=contact.confidence)
+        return self._unknown
 
     def check_env(self, env: Any) -> None:
         """Both detectors' own checks."""

@@ -243,10 +243,12 @@ class Strategy(ABC):
         return self._act(obs, info)
 
     def notify(self, detection: Detection, obs: Mapping[str, Any], info: Mapping[str, Any]) -> bool:
-        """Tell a running strategy of a new detection that maps to the same strategy.
+        """Tell a running strategy of a new detection that maps to the same strategy, or of an
+        unnamed contact (label ``"collision"``: the wrapper applies the policy to it unless the
+        strategy claims it).
 
         Returns:
-            Whether the strategy acted on it (the base strategy ignores it).
+            Whether the strategy acted on it or claims it as its own (the base strategy ignores it).
         """
         return False
 
@@ -668,6 +670,7 @@ class _OpenLidRun:
 
 
 _LID_KEYS = ("hinge_m", "axis", "handle_m", "open_angle_rad")
+_OPEN_LID_CONTACT_STATES = ("to_handle", "opening")  # the states in which OpenLid touches the lid on purpose
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -694,7 +697,8 @@ class OpenLid(Strategy):
     reaches ``open_angle_rad``; then "retreating" ``retreat_m`` against the opening direction, and
     "done" (control back to the agent). If the commanded arc reaches ``open_angle_rad +
     overshoot_rad`` and the lid is still not open, it holds still ("gave_up"). The angular part of
-    the twist stays zero. Detections of its lid (which map to OpenLid) are ignored.
+    the twist stays zero. Detections of its lid (which map to OpenLid) change nothing; :meth:`notify`
+    claims a contact while it goes to or pushes the handle ("to_handle", "opening"), its own.
 
     Args:
         hinge_m: a point on the hinge axis, m; None: from ``info["lid"]``.
@@ -754,6 +758,10 @@ class OpenLid(Strategy):
 
     def _new_run(self) -> _OpenLidRun:
         return _OpenLidRun()
+
+    def notify(self, detection, obs, info) -> bool:
+        """A contact while it goes to or pushes the handle is its own (True: nothing changes); else False."""
+        return self._run.state in _OPEN_LID_CONTACT_STATES
 
     def _lid(self, info: Mapping[str, Any]) -> _Lid:
         reported = info.get("lid")

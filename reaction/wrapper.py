@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from detection.base import Detection
+from detection.base import COLLISION, Detection
 from reaction.policy import ReactionPolicy
 from reaction.strategies import MAX_LINEAR_SPEED_MPS, Stop, Strategy, _time_s
 
@@ -42,8 +42,10 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     An onset while a strategy runs: if the policy maps it, or its label whatever the confidence
     (:meth:`ReactionPolicy.label_strategy`), to the running strategy's name, the strategy is told
     (:meth:`reaction.strategies.Strategy.notify`: a :class:`Retry` that is approaching starts its
-    next try, an :class:`OpenLid` ignores detections of its lid); if it maps
-    to a preemptive strategy (``policy.preemptive``, by default Stop and Retract) and the running one
+    next try, an :class:`OpenLid` ignores detections of its lid). An unnamed contact (label
+    ``"collision"``) is offered to the running strategy first, and one that claims it (a Retry whose
+    approach meets the obstacle again, an OpenLid pushing the handle) keeps running. Otherwise, if it
+    maps to a preemptive strategy (``policy.preemptive``, by default Stop and Retract) and the running one
     is not preemptive, the new strategy replaces it; otherwise it is ignored. A running Stop or
     Retract is never replaced. A strategy that answers None hands control back in that same step
     (the agent's action is applied).
@@ -277,6 +279,9 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             # the running strategy's own class (a low-confidence one too: the contact it handles)
             used = running.notify(detection, obs, info)
             self._log(t, ("notified by " if used else "ignored ") + detection.label)
+        elif detection.label == COLLISION and running.notify(detection, obs, info):
+            # an unnamed contact the running strategy expects (a Retry's approach meeting the obstacle)
+            self._log(t, f"notified by {COLLISION}")
         elif self.policy.preempts(name) and not self.policy.preempts(self._strategy_key):
             if self.decision_s > 0.0:  # stop at once, then decide whether to give the task up
                 self._begin_pause(detection, obs, info, t, suspended=True)

@@ -68,6 +68,12 @@ GATE_WINDOW_S = 0.1
 # to those hands in 35 ms but also passes the classifier's less reliable first classes (correct
 # strategy 0.87 / 0.88, two hands got a Retry).
 GATE_PRIORITY_LEVEL = 0.5
+# A contact the observer has seen this long that the classifier has not named is reported as an
+# unknown "collision" (the policy's Stop; a running Retry takes it as a blocked approach). A pressed
+# foam insert the classifier never names (no vibration of its own): the arm pressed it for seconds.
+# Its median first detection is 25-75 ms, but a plastic lid took up to 0.43 s (0.2 s stopped 2 of
+# seed 0's 25 lids as unknown).
+GATE_UNKNOWN_AFTER_S = 1.0
 REST_SPEED_MPS = 0.005  # at rest below this tool speed (the Stop strategy's default threshold)
 _HOLDING = {"stop": "holding", "retract": "holding"}
 _GIVING_UP = {"retry": "gave_up", "open_lid": "gave_up"}
@@ -141,7 +147,9 @@ def load_detector(
     first milliseconds from starting a strategy: the reaction acts on the first detection.
     With ``gate`` the classifier speaks through a :class:`detection.ContactGate`: only while the
     momentum observer (on the joint torques) has seen contact in the last :data:`GATE_WINDOW_S`; a
-    body part already when its residual reached :data:`GATE_PRIORITY_LEVEL` of the threshold.
+    body part already when its residual reached :data:`GATE_PRIORITY_LEVEL` of the threshold; a
+    contact it has seen for :data:`GATE_UNKNOWN_AFTER_S` that the classifier has not named, as an
+    unknown "collision".
 
     Raises:
         detection.ModelError: the file is missing or not a model file.
@@ -156,7 +164,12 @@ def load_detector(
         return spectrum
     observer = MomentumObserver(spectrum.settings.robot, threshold_nm=GATE_THRESHOLD_NM)
     return ContactGate(
-        spectrum, observer, window_s=GATE_WINDOW_S, priority_labels=HUMAN_LABELS, priority_level=GATE_PRIORITY_LEVEL
+        spectrum,
+        observer,
+        window_s=GATE_WINDOW_S,
+        priority_labels=HUMAN_LABELS,
+        priority_level=GATE_PRIORITY_LEVEL,
+        unknown_after_s=GATE_UNKNOWN_AFTER_S,
     )
 
 

@@ -181,3 +181,23 @@ def test_the_momentum_observer_reports_its_level():
     assert mo.level == pytest.approx(0.6, abs=0.02)
     mo.reset()
     assert mo.level == 0.0
+
+
+def test_an_unnamed_contact_is_reported_as_an_unknown_collision_after_unknown_after_s():
+    # The observer sees contact from 0.10 s to 0.50 s; the classifier never names it.
+    touching = {round(0.10 + k * 0.01, 6) for k in range(41)}
+    gate = ContactGate(_Stub("foam", set()), _Stub("collision", touching), window_s=0.05, unknown_after_s=0.2)
+    out = {round(k * 0.01, 6): gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(80)}
+    reported = sorted(t for t, d in out.items() if d is not None)
+    assert reported[0] == pytest.approx(0.30) and reported[-1] == pytest.approx(0.55)  # held through window_s
+    assert len({id(out[t]) for t in reported}) == 1  # one detection for the contact
+    assert out[0.30].label == "collision" and out[0.30].time_s == pytest.approx(0.30)
+    # a contact the classifier names is not unknown, even once the classifier falls silent
+    gate = ContactGate(_Stub("foam", {0.15}), _Stub("collision", touching), window_s=0.05, unknown_after_s=0.2)
+    out = [gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(80)]
+    assert [d.label for d in out if d is not None] == ["foam"]
+    # off by default
+    gate = ContactGate(_Stub("foam", set()), _Stub("collision", touching), window_s=0.05)
+    assert all(gate.update({}, {"time_s": round(k * 0.01, 6)}) is None for k in range(80))
+    with pytest.raises(ValueError, match=r"unknown_after_s.*-1\.0"):
+        ContactGate(_Stub("foam", set()), _Stub("collision", set()), unknown_after_s=-1.0)

@@ -182,6 +182,25 @@ def test_retry_gives_up_after_max_tries_against_a_wide_block() -> None:
         assert [e[2] for e in last["history"]].count("notified by foam") == 3
 
 
+def test_an_unnamed_contact_fails_a_retrys_approach_and_stops_anything_else() -> None:
+    # foam under the start; under the first offset (+x) a contact no classifier names
+    foam = RegionDetector("foam", (-0.02, -0.02, -1.0), (0.02, 0.02, 0.1))
+    unnamed = RegionDetector("collision", (0.02, -0.02, -1.0), (0.06, 0.02, 0.1))
+    with _make(lambda obs, info: foam(obs, info) or unnamed(obs, info)) as env:
+        env.reset()
+        reports = _run(env, 8000, until=lambda info: info["reaction"]["state"] == "done")
+        last = reports[-1]
+        assert last["strategy"] == "retry" and last["state"] == "done" and last["details"]["tries"] == 2
+        assert "notified by collision" in [e[2] for e in last["history"]] and unnamed.phases == 1
+        assert env.unwrapped.pos[0] == pytest.approx(-0.04, abs=1e-3)  # the second offset
+    # while the Retry backs off, the same contact is not its own: the policy's Stop replaces it
+    with _make(TimedDetector([(0.050, 0.060, "foam", 0.9), (0.070, 0.080, "collision", 0.9)])) as env:
+        env.reset()
+        reports = _run(env, 150)
+        assert reports[-1]["strategy"] == "stop"
+        assert (pytest.approx(0.070), "retry", "preempted by stop") in reports[-1]["history"]
+
+
 def test_a_safety_detection_preempts_a_retry_but_nothing_replaces_a_stop() -> None:
     phases = [(0.050, 0.060, "foam", 0.9), (0.200, 0.300, "hand", 0.9)]
     with _make(TimedDetector(phases)) as env:
@@ -250,6 +269,30 @@ def test_open_lid_end_to_end_opens_the_stub_lid_and_hands_back() -> None:
         assert len(reports) * DT_S < 8.0
         after = _run(env, 5)
         assert all(r["strategy"] is None for r in after)
+
+
+def test_open_lid_claims_an_unnamed_contact_while_it_pushes_the_handle() -> None:
+    lid = StubLid(**LID)
+    box = RegionDetector("wood", (-0.15, -0.1, 0.0), (0.15, 0.1, 0.1))
+    pushing = {"on": False}
+
+    def detector(obs, info):
+        d = box(obs, info)
+        if d is None and pushing["on"]:  # the handle push, felt by the observer only
+            return Detection(time_s=info["time_s"], label="collision", confidence=0.9)
+        return d
+
+    with _make(detector, start_m=(0.0, 0.0, 0.12), lid=lid) as env:
+        env.reset()
+        states = []
+        for _ in range(12000):
+            pushing["on"] = lid.angle_rad > 0.2  # from well into the opening
+            *_, info = env.step(down())
+            states.append(info["reaction"]["state"])
+            if states[-1] == "done":
+                break
+        assert info["reaction"]["strategy"] == "open_lid" and states[-1] == "done"
+        assert "notified by collision" in [e[2] for e in info["reaction"]["history"]]
 
 
 def test_decision_pause_brakes_at_once_and_acts_on_the_later_class() -> None:

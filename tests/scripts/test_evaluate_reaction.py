@@ -117,12 +117,19 @@ def test_bad_options_are_refused(capsys, argv: list[str], message: str) -> None:
 
 def test_the_shipped_detector_speaks_through_the_contact_gate() -> None:
     from detection import ContactGate, MomentumObserver, SpectrumDetector
-    from scripts.reaction_run import GATE_THRESHOLD_NM, GATE_WINDOW_S, GroundTruthDetector, load_detector
+    from scripts.reaction_run import (
+        GATE_THRESHOLD_NM,
+        GATE_UNKNOWN_AFTER_S,
+        GATE_WINDOW_S,
+        GroundTruthDetector,
+        load_detector,
+    )
 
     gated = load_detector(None)
     assert isinstance(gated, ContactGate) and isinstance(gated.classifier, SpectrumDetector)
     assert isinstance(gated.observer, MomentumObserver) and gated.window_s == GATE_WINDOW_S
     assert set(gated.observer.threshold_nm) == {GATE_THRESHOLD_NM}
     assert gated.priority_labels == {"hand", "lower_arm", "upper_arm"} and gated.priority_level == 0.5
+    assert gated.unknown_after_s == GATE_UNKNOWN_AFTER_S
     assert isinstance(load_detector(None, gate=False), SpectrumDetector)
     assert isinstance(load_detector("oracle"), GroundTruthDetector)

@@ -139,7 +139,7 @@ class ContactGate:
         priority_level: that level, in (0, 1].
         unknown_after_s: None (default), or report a contact the observer has seen for this long
             that the classifier has not named (no detection passed since the contact began) as
-            ``"collision"``, the observer's own label, with its confidence: a contact the classifier
+            ``"collision"``, with the observer's confidence: a contact the classifier
             cannot name is an unknown one (a soft insert pressed and held, for example, which has
             no vibration of its own). It is held while the contact lasts or until the classifier
             names it. A contact begins at an observer detection more than ``window_s`` after its
@@ -226,7 +226,7 @@ class ContactGate:
             self._unknown = None
             return None
         if self._unknown is None and contact is not None and t - self.contact_since_s >= self.unknown_after_s - 1e-9:
-            self._unknown = Detection(time_s=t, label=contact.label, confidence=contact.confidence)
+            self._unknown = Detection(time_s=t, label=COLLISION, confidence=contact.confidence)
         return self._unknown
 
     def check_env(self, env: Any) -> None:

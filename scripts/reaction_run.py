@@ -71,8 +71,8 @@ GATE_PRIORITY_LEVEL = 0.5
 # A contact the observer has seen this long that the classifier has not named is reported as an
 # unknown "collision" (the policy's Stop; a running Retry takes it as a blocked approach). A pressed
 # foam insert the classifier never names (no vibration of its own): the arm pressed it for seconds.
-# Its median first detection is 25-75 ms, but a plastic lid took up to 0.43 s (0.2 s stopped 2 of
-# seed 0's 25 lids as unknown).
+# The classifier's median first detection per scene is 25-75 ms, but a plastic lid took up to
+# 0.43 s (0.2 s stopped 2 of seed 0's 25 lids as unknown).
 GATE_UNKNOWN_AFTER_S = 1.0
 REST_SPEED_MPS = 0.005  # at rest below this tool speed (the Stop strategy's default threshold)
 _HOLDING = {"stop": "holding", "retract": "holding"}
@@ -96,7 +96,9 @@ def check_scenes(text: str) -> tuple[str, ...]:
 
 
 # ReactionWrapper's decision_s: 0 acts on the first detection (braking at once and choosing the
-# strategy 0.3 s later gained nothing with an earlier model: correct strategy 0.68 instead of 0.67).
+# strategy 0.3 s later gained nothing with an earlier model: correct strategy 0.68 instead of 0.67;
+# 0.1 s with the shipped one, seed 0: correct strategy 0.88 either way, success 0.79 instead of
+# 0.86, as false body-part detections during the pause made five lid openings retract).
 DECISION_S = 0.0
 # The detector reports a material after 20 ms of the same class (SpectrumDetector's confirm_cycles).
 # Measured with evaluate_reaction (100 episodes, shipped model, gated): 5 / 10 / 20 / 40 cycles gave

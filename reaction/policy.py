@@ -155,13 +155,9 @@ class ReactionPolicy:
         """
         if not isinstance(detection, Detection):
             raise TypeError(f"detection must be a detection.base.Detection, got {detection!r}")
-        if detection.label == NO_COLLISION:
-            return None
-        if detection.confidence < self.min_confidence:
+        if detection.label != NO_COLLISION and detection.confidence < self.min_confidence:
             return self.low_confidence_strategy
-        if detection.label in self.table:
-            return self.table[detection.label]
-        return self.unknown_strategy
+        return self.label_strategy(detection.label)
 
     def label_strategy(self, label: str) -> str | None:
         """The name of the strategy the table gives ``label``, whatever the confidence (None: no reaction).

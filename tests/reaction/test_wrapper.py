@@ -19,6 +19,13 @@ def _make(detector, policy: ReactionPolicy | None = None, **env_kwargs) -> React
     return ReactionWrapper(ScriptedDetection(PointEnv(**env_kwargs), detector), policy)
 
 
+def _timed(phases, steps: int) -> list[dict]:
+    """The reaction reports of a run on the stub under scripted ``(from_s, to_s, label, confidence)`` phases."""
+    with _make(TimedDetector(phases)) as env:
+        env.reset()
+        return _run(env, steps)
+
+
 def _run(env: ReactionWrapper, steps: int, action=None, until=None) -> list[dict]:
     """Step with the agent's action; the reaction reports, one per step."""
     action = down() if action is None else action
@@ -194,27 +201,19 @@ def test_an_unnamed_contact_fails_a_retrys_approach_and_stops_anything_else() ->
         assert "notified by collision" in [e[2] for e in last["history"]] and unnamed.phases == 1
         assert env.unwrapped.pos[0] == pytest.approx(-0.04, abs=1e-3)  # the second offset
     # while the Retry backs off, the same contact is not its own: the policy's Stop replaces it
-    with _make(TimedDetector([(0.050, 0.060, "foam", 0.9), (0.070, 0.080, "collision", 0.9)])) as env:
-        env.reset()
-        reports = _run(env, 150)
-        assert reports[-1]["strategy"] == "stop"
-        assert (pytest.approx(0.070), "retry", "preempted by stop") in reports[-1]["history"]
+    reports = _timed([(0.050, 0.060, "foam", 0.9), (0.070, 0.080, "collision", 0.9)], 150)
+    assert reports[-1]["strategy"] == "stop"
+    assert (pytest.approx(0.070), "retry", "preempted by stop") in reports[-1]["history"]
 
 
 def test_a_safety_detection_preempts_a_retry_but_nothing_replaces_a_stop() -> None:
-    phases = [(0.050, 0.060, "foam", 0.9), (0.200, 0.300, "hand", 0.9)]
-    with _make(TimedDetector(phases)) as env:
-        env.reset()
-        reports = _run(env, 250)
-        assert reports[100]["strategy"] == "retry" and reports[-1]["strategy"] == "retract"
-        assert reports[-1]["started_s"] == pytest.approx(0.200)
-        assert (pytest.approx(0.200), "retry", "preempted by retract") in reports[-1]["history"]
-    phases = [(0.050, 0.060, "collision", 0.9), (0.200, 0.300, "hand", 0.9)]
-    with _make(TimedDetector(phases)) as env:
-        env.reset()
-        reports = _run(env, 250)
-        assert reports[-1]["strategy"] == "stop"
-        assert (pytest.approx(0.200), "stop", "ignored hand") in reports[-1]["history"]
+    reports = _timed([(0.050, 0.060, "foam", 0.9), (0.200, 0.300, "hand", 0.9)], 250)
+    assert reports[100]["strategy"] == "retry" and reports[-1]["strategy"] == "retract"
+    assert reports[-1]["started_s"] == pytest.approx(0.200)
+    assert (pytest.approx(0.200), "retry", "preempted by retract") in reports[-1]["history"]
+    reports = _timed([(0.050, 0.060, "collision", 0.9), (0.200, 0.300, "hand", 0.9)], 250)
+    assert reports[-1]["strategy"] == "stop"
+    assert (pytest.approx(0.200), "stop", "ignored hand") in reports[-1]["history"]
 
 
 def test_continue_hands_back_in_its_own_step_and_a_held_detection_does_not_restart_it() -> None:
@@ -230,26 +229,18 @@ def test_continue_hands_back_in_its_own_step_and_a_held_detection_does_not_resta
 
 
 def test_low_confidence_stops() -> None:
-    with _make(TimedDetector([(0.010, 1.0, "foam", 0.3)])) as env:
-        env.reset()
-        reports = _run(env, 30)
-        assert reports[-1]["strategy"] == "stop" and reports[-1]["detection_label"] == "foam"
+    reports = _timed([(0.010, 1.0, "foam", 0.3)], 30)
+    assert reports[-1]["strategy"] == "stop" and reports[-1]["detection_label"] == "foam"
 
 
 def test_a_low_confidence_detection_of_the_running_strategys_class_is_handed_to_it_not_a_stop() -> None:
     # A Retry runs on cardboard; its class again at low confidence is its own contact (notified),
     # a body part at low confidence is not (a Stop replaces the Retry).
-    phases = [(0.050, 0.060, "cardboard", 0.9), (0.200, 0.210, "cardboard", 0.3)]
-    with _make(TimedDetector(phases)) as env:
-        env.reset()
-        reports = _run(env, 250)
-        assert reports[-1]["strategy"] == "retry"
-        assert (pytest.approx(0.200), "retry", "ignored cardboard") in reports[-1]["history"]
-    phases = [(0.050, 0.060, "cardboard", 0.9), (0.200, 0.210, "hand", 0.3)]
-    with _make(TimedDetector(phases)) as env:
-        env.reset()
-        reports = _run(env, 250)
-        assert reports[-1]["strategy"] == "stop" and reports[-1]["detection_label"] == "hand"
+    reports = _timed([(0.050, 0.060, "cardboard", 0.9), (0.200, 0.210, "cardboard", 0.3)], 250)
+    assert reports[-1]["strategy"] == "retry"
+    assert (pytest.approx(0.200), "retry", "ignored cardboard") in reports[-1]["history"]
+    reports = _timed([(0.050, 0.060, "cardboard", 0.9), (0.200, 0.210, "hand", 0.3)], 250)
+    assert reports[-1]["strategy"] == "stop" and reports[-1]["detection_label"] == "hand"
     assert ReactionPolicy().label_strategy("cardboard") == "retry"
     assert ReactionPolicy().label_strategy("collision") == "stop"
     assert ReactionPolicy().label_strategy(NO_COLLISION) is None

@@ -289,10 +289,25 @@ class Simulation:
     ) -> None:
         """Set joint positions and velocities (default zero); PyBullet's default motors stay off."""
         b, cid = self._bodies[body], self._cid
-        velocities = [0.0] * len(indices) if dq is None else dq.tolist()
-        for j, qj, vj in zip(indices, q.tolist(), velocities, strict=True):
-            p.resetJointState(b, j, qj, vj, physicsClientId=cid)
+        if len(q) != len(indices) or (dq is not None and len(dq) != len(indices)):
+            raise ValueError(
+                f"{len(indices)} joints need as many positions and velocities, got {len(q)} and "
+                f"{len(indices) if dq is None else len(dq)}"
+            )
+        velocities = [[0.0]] * len(indices) if dq is None else [[v] for v in dq.tolist()]
+        # One call for all joints: PyBullet updates the body's kinematics once, not once per joint.
+        p.resetJointStatesMultiDof(b, indices, [[x] for x in q.tolist()], velocities, physicsClientId=cid)
         p.setJointMotorControlArray(b, indices, p.VELOCITY_CONTROL, forces=[0.0] * len(indices), physicsClientId=cid)
+
+    def set_joint_states(self, body: str, indices: list[int], q: NDArray[np.float64], dq: NDArray[np.float64]) -> None:
+        """Set joint positions and velocities mid-run, leaving the motors as :meth:`reset_joints` left them."""
+        p.resetJointStatesMultiDof(
+            self._bodies[body],
+            indices,
+            [[x] for x in q.tolist()],
+            [[v] for v in dq.tolist()],
+            physicsClientId=self._cid,
+        )
 
     def joint_states(self, body: str, indices: list[int]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(q, dq)`` of the given joints."""

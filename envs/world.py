@@ -617,7 +617,7 @@ class ImpactWorld:
         w = self.dyn.solve_mass(q, jn)
         scale = 1.0 / float(jn @ w)
         q_new, dq_new = q - w * (ds * scale), dq - w * (dv * scale)
-        self.sim.reset_joints("robot", self._joints, q_new, dq_new)
+        self.sim.set_joint_states("robot", self._joints, q_new, dq_new)
         return q_new, dq_new
 
     def _structural(

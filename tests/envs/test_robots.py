@@ -73,3 +73,33 @@ def test_mesh_inertia_of_a_cube(tmp_path) -> None:
 def test_unknown_robot_names_the_allowed_ones() -> None:
     with pytest.raises(ValueError, match=r"'ur5'.*panda, iiwa"):
         check_robot("ur5")
+
+
+def test_joint_states_set_in_one_call_read_back_and_keep_the_motors_off() -> None:
+    from envs.pybullet_sim import Simulation
+
+    spec = ROBOTS["panda"]
+    _, urdf_file = urdf_path(spec)
+    sim = Simulation(dt_s=1e-3)
+    try:
+        sim.load_robot("robot", urdf_file)
+        joints = sim.joint_indices("robot", spec.joint_names)
+        q0 = np.array(spec.seed_q, dtype=float)
+        sim.reset_joints("robot", joints, q0)
+        q, dq = sim.joint_states("robot", joints)
+        assert np.array_equal(q, q0) and not dq.any()
+        q1, dq1 = q0 + 0.01 * np.arange(7), 0.1 * np.arange(7) - 0.3
+        sim.set_joint_states("robot", joints, q1, dq1)
+        q, dq = sim.joint_states("robot", joints)
+        assert np.array_equal(q, q1) and np.array_equal(dq, dq1)
+        # No motor holds the arm: with zero torque it falls under gravity from rest.
+        sim.set_joint_states("robot", joints, q0, np.zeros(7))
+        set_torques, step, states = sim.joint_io("robot", joints)
+        set_torques(np.zeros(7))
+        for _ in range(50):
+            step()
+        assert np.abs(states()[0] - q0).max() > 1e-3
+        with pytest.raises(ValueError, match="7 joints"):
+            sim.reset_joints("robot", joints, q0[:6])
+    finally:
+        sim.close()

@@ -5,7 +5,8 @@
 * ``rtf_impact_protocol``: simulated seconds per wall second of ImpactGym/ImpactProtocol-v0 with
   the Panda under the protocol controller (default scenario: foam, C2, 90 deg, 0.25 m/s), the
   median of ``--episodes`` episodes, in this process pinned to one core. Each episode's figure is
-  listed, and so is the same figure for every material.
+  listed, and so is the same figure for every material. For scale, ``rtf_pybullet_only`` and
+  ``rtf_pybullet_and_control``: the same arm's PyBullet calls alone, and with the controller.
 * ``dataset_bytes_per_impact`` (a 16-impact sub-grid) and ``dataset_full_grid_s`` (Table I, 6000
   impacts, only with ``--dataset-full``): dataset generation with one worker per core.
 * ``spectrum_cycle_us_mean`` and ``spectrum_cycle_us_p99``: the shipped spectrum detector's
@@ -90,11 +91,44 @@ def bench_rtf(episodes: int) -> dict[str, Any]:
         per_material = {
             m: measure_impact(env, seed=0, options={"material": m}).real_time_factor for m in ("none", *MATERIAL_NAMES)
         }
+        floor = _rtf_floor(env)
     return {
         "rtf_impact_protocol": statistics.median(default),
         "rtf_episodes": default,
         "rtf_per_material": per_material,
+        **floor,
     }
+
+
+def _rtf_floor(env: gym.Env, steps: int = 3000) -> dict[str, float]:
+    """The real-time factor of the env's own PyBullet loop with nothing else in it, for scale.
+
+    ``rtf_pybullet_only``: the arm's three PyBullet calls per 1 ms step (set the torques, step, read
+    the joint states) with the torques held; ``rtf_pybullet_and_control``: the same with the
+    controller's torques computed each step (the tool Jacobian, Pinocchio's gravity and Coriolis
+    terms and the compiled impedance law). Everything else the env does (sensing, the contact law, the observation) is
+    what lies between these and ``rtf_impact_protocol``.
+    """
+    import numpy as np
+
+    env.reset(seed=0, options={"material": "none"})
+    world = env.unwrapped.world
+    set_torques, step, states = world.sim.joint_io("robot", world.sim.joint_indices("robot", world.robot.joint_names))
+    controller, jac = world.controller, world.chain
+    q, dq = states()
+    twist = np.zeros(6)
+    tau = world.dyn.gravity(q)
+    out = {}
+    for name, control in (("rtf_pybullet_only", False), ("rtf_pybullet_and_control", True)):
+        clock = time.perf_counter()
+        for _ in range(steps):
+            if control:
+                tau = controller.torque(q, dq, twist, jac.compute(q)[2][1])
+            set_torques(tau)
+            step()
+            q, dq = states()
+        out[name] = steps * 1e-3 / (time.perf_counter() - clock)
+    return out
 
 
 def bench_materials() -> dict[str, Any]:

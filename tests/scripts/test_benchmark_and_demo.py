@@ -15,6 +15,8 @@ def test_benchmark_json_has_the_figures(capsys, monkeypatch) -> None:
     assert benchmark.main(["--json", "--episodes", "1", "--sections", "rtf,materials"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["rtf_impact_protocol"] > 0 and len(out["rtf_episodes"]) == 1
+    # The loop with fewer calls in it runs faster: the floor figures bound the env's from above.
+    assert out["rtf_pybullet_only"] > out["rtf_pybullet_and_control"] > out["rtf_impact_protocol"]
     metal = out["materials"]["metal"]
     assert metal["contact_duration_s"] > 0 and metal["physics_md_peak_force_n"] == 4400.0
 

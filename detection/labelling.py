@@ -23,12 +23,13 @@ from numpy.typing import NDArray
 
 from detection.base import NO_COLLISION
 
-__all__ = ["LABELLINGS", "Labelled", "kmeans", "label_by_contact", "label_experiment"]
+__all__ = ["LABELLINGS", "Labelled", "kmeans", "label_by_contact", "label_by_onset", "label_experiment"]
 
 # kmeans: the collision cluster is the one with the highest mean acceleration magnitude of its
 # windows' signal (time domain); kmeans_spectrum: the highest mean amplitude of its windows' spectra
-# (the clustered samples themselves). contact: the simulator's true contact force.
-LABELLINGS: tuple[str, ...] = ("kmeans", "kmeans_spectrum", "contact")
+# (the clustered samples themselves). contact: the simulator's true contact force, every window
+# that holds some; onset: the same, only the windows that hold the contact's first moments.
+LABELLINGS: tuple[str, ...] = ("kmeans", "kmeans_spectrum", "contact", "onset")
 
 
 @dataclass(frozen=True)
@@ -192,6 +193,52 @@ def label_by_contact(
     held = c[e + 1] - c[e + 1 - window_samples]
     hits = np.flatnonzero(held >= min_contact_samples)
     free = np.flatnonzero(held == 0)
+    pick = np.sort(rng.choice(free, size=min(hits.size, free.size), replace=False)) if hits.size else free[:0]
+    return Labelled(
+        collision=hits.astype(np.int64),
+        no_collision=pick.astype(np.int64),
+        clusters=np.zeros(e.size, dtype=np.int64),
+        collision_cluster=-1,
+    )
+
+
+def label_by_onset(
+    ends: NDArray[np.integer],
+    contact: NDArray[np.bool_],
+    *,
+    window_samples: int,
+    rng: np.random.Generator,
+    min_contact_samples: int = 10,
+) -> Labelled:
+    """Label the windows that hold the start of the contact, from the simulator's ground truth.
+
+    The impact is what tells the materials apart; a long press that follows it looks alike on all
+    of them, and its release can outweigh a soft impact (the K-means labelling then picks the
+    release), so neither is labelled. A window gets the material if it holds the first contact
+    sample and at least ``min_contact_samples`` samples from it on: every window position of the
+    impact, as the paper's collision cluster holds them. As many windows that hold no contact at
+    all become "no collision"; windows that hold only later parts of the contact are left out.
+
+    Args:
+        ends: (W,) index of each window's last sample.
+        contact: (N,) whether the true contact force is positive at each sample.
+        window_samples: samples per window.
+        rng: draws the "no collision" windows.
+        min_contact_samples: contact samples after the onset a material window must hold (10: 1 ms
+            at 10 kHz).
+    """
+    e = np.asarray(ends, dtype=np.int64)
+    touched = np.asarray(contact, dtype=bool)
+    c = np.concatenate(([0], np.cumsum(touched, dtype=np.int64)))
+    if e.size and (e.max() >= c.size - 1 or e.min() < window_samples - 1):
+        raise ValueError(f"window ends must lie in [{window_samples - 1}, {c.size - 2}], got [{e.min()}, {e.max()}]")
+    free = np.flatnonzero(c[e + 1] - c[e + 1 - window_samples] == 0)
+    first = np.flatnonzero(touched)
+    if first.size == 0:
+        hits = free[:0]
+    else:
+        onset = int(first[0])
+        hits = np.flatnonzero((e >= onset + min_contact_samples - 1) & (e - window_samples + 1 <= onset))
     pick = np.sort(rng.choice(free, size=min(hits.size, free.size), replace=False)) if hits.size else free[:0]
     return Labelled(
         collision=hits.astype(np.int64),

@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from detection.datasets import DatasetError, Experiment, ImpactDataset
 from detection.features import SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation, magnitude
-from detection.labelling import LABELLINGS, label_by_contact, label_experiment
+from detection.labelling import LABELLINGS, label_by_contact, label_by_onset, label_experiment
 from detection.model import CLASSES, _umask
 
 __all__ = ["SPLITS", "TrainingSet", "build_training_set", "experiment_features", "provenance", "split_of"]
@@ -156,9 +156,10 @@ def _label_one(args: tuple[str, str, SpectrumSettings, int, int, tuple[int, int,
     info = exp.info
     rng = np.random.default_rng([seed, info.index])
     ends = np.round((times - exp.imu_t0_s) * exp.imu_rate_hz).astype(np.int64)
-    if labelling == "contact" and info.collision:
+    if labelling in ("contact", "onset") and info.collision:
         contact = np.asarray(exp["contact_force_n"]) > 0.0
-        chosen = label_by_contact(ends, contact, window_samples=settings.window_samples, rng=rng)
+        by = label_by_contact if labelling == "contact" else label_by_onset
+        chosen = by(ends, contact, window_samples=settings.window_samples, rng=rng)
     else:
         chosen = label_experiment(
             feats,
@@ -234,8 +235,9 @@ def build_training_set(
             repetition index (Sec. III-C.1: 14, 3, 3 of 20; indices wrap modulo their sum).
         labelling: "kmeans" (the paper's, Sec. III-C.1: the collision cluster has the highest mean
             acceleration magnitude), "kmeans_spectrum" (the same clusters, ranked by the mean
-            amplitude of their spectra) or "contact" (the simulator's true contact force: every window
-            holding 1 ms of contact; see :func:`detection.labelling.label_by_contact`).
+            amplitude of their spectra), "contact" (the simulator's true contact force: every window
+            holding 1 ms of contact; see :func:`detection.labelling.label_by_contact`) or "onset"
+            (the windows holding the true contact's start; :func:`detection.labelling.label_by_onset`).
         workers: processes.
         progress: called with (done, total) after each experiment.
 

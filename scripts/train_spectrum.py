@@ -54,7 +54,8 @@ def _parser() -> argparse.ArgumentParser:
         default="kmeans",
         help="kmeans: the paper's unsupervised labelling, the collision cluster being the one with the "
         "highest mean acceleration magnitude (default); kmeans_spectrum: the same K-means, ranked by "
-        "the mean amplitude of the clusters' spectra; contact: the true contact force",
+        "the mean amplitude of the clusters' spectra; contact: every window holding true contact; "
+        "onset: the windows holding the true contact's start",
     )
     p.add_argument("--clusters", type=int, default=24, help="K-means clusters per experiment (default 24)")
     p.add_argument("--split", default="14,3,3", help="repetitions for train,val,test (default 14,3,3 of 20)")

@@ -94,6 +94,29 @@ def test_contact_labelling_takes_every_window_holding_a_millisecond_of_contact()
     assert np.all(held[chosen.no_collision] == 0)
 
 
+def test_onset_labels_the_windows_holding_the_contact_start_and_leaves_the_press_out():
+    from detection.features import window_ends
+    from detection.labelling import label_by_onset
+
+    n, size = 30_000, S.window_samples
+    contact = np.zeros(n, dtype=bool)
+    contact[9_000:17_000] = True  # an impact at sample 9000 and a 0.8 s press after it
+    contact[20_000:20_050] = True  # a later touch: not the onset
+    ends = window_ends(n, S)
+    chosen = label_by_onset(ends, contact, window_samples=size, rng=np.random.default_rng(0))
+    holds_start = (ends >= 9_009) & (ends - size + 1 <= 9_000)
+    np.testing.assert_array_equal(chosen.collision, np.flatnonzero(holds_start))
+    assert chosen.collision.size == (9_000 + size - 1 - 9_009) // S.hop_samples + 1  # every window position
+    held = np.array([contact[e - size + 1 : e + 1].sum() for e in ends])
+    assert chosen.no_collision.size == chosen.collision.size and np.all(held[chosen.no_collision] == 0)
+    press_only = (held > 0) & ~holds_start
+    assert press_only.any() and not press_only[chosen.collision].any()
+    none = label_by_onset(ends, np.zeros(n, dtype=bool), window_samples=size, rng=np.random.default_rng(0))
+    assert none.collision.size == 0 and none.no_collision.size == 0
+    with pytest.raises(ValueError, match="window ends"):
+        label_by_onset(ends, contact[:100], window_samples=size, rng=np.random.default_rng(0))
+
+
 def test_ranking_by_spectrum_finds_the_impact_where_a_larger_motion_outweighs_it():
     """A soft impact whose ringing is weaker on average than a long, large return motion: the
     time-domain ranking labels the motion, the spectral ranking the impact."""

@@ -32,9 +32,15 @@ from detection.model import ModelError, SpectrumModel, load_model
 from envs.kinematics import SerialChain
 from envs.robots import check_robot, urdf_path
 
-__all__ = ["PRETRAINED_MODEL", "SpectrumDetector"]
+__all__ = ["CONFIDENCES", "ONSET_MODEL", "PRETRAINED_MODEL", "PRETRAINED_MODELS", "SpectrumDetector"]
 
 PRETRAINED_MODEL = "spectrum_panda.pt"  # in detection/weights, made by scripts/train_spectrum.py
+# The second shipped model, trained on the windows that hold a contact's start ("onset" labels from
+# the simulator's ground truth): it names the foam impacts the default model's K-means labels cannot
+# teach it (their foam cluster is the release from the press). ContactGate's fallback in the demo.
+ONSET_MODEL = "spectrum_panda_onset.pt"
+PRETRAINED_MODELS = (PRETRAINED_MODEL, ONSET_MODEL)
+CONFIDENCES = ("network", "given_collision")  # SpectrumDetector's confidence modes
 
 
 class SpectrumDetector:
@@ -46,6 +52,10 @@ class SpectrumDetector:
         confirm_cycles: consecutive network outputs of a material before it is reported (1: at
             once, as in the paper). A few cycles suppress single-cycle misclassifications at the
             start of a contact, which the 50 ms hold would otherwise stretch to 50 ms.
+        confidence: what a detection's ``confidence`` is: "network", the network's probability of
+            the class; or "given_collision", its probability among the materials,
+            ``p / (1 - p(no collision))``: the confidence in the material once something else (a
+            :class:`detection.ContactGate`'s observer) says a contact is there.
 
     ``update`` returns a :class:`Detection` whose label is a material while one is detected (or
     held), and None while the class is "no collision" or the first window is still filling
@@ -53,10 +63,15 @@ class SpectrumDetector:
     class was first decided and its ``confidence`` the network's probability then.
     """
 
-    def __init__(self, model: SpectrumModel, *, frame: str = "imu_link", confirm_cycles: int = 1) -> None:
+    def __init__(
+        self, model: SpectrumModel, *, frame: str = "imu_link", confirm_cycles: int = 1, confidence: str = "network"
+    ) -> None:
         if not (isinstance(confirm_cycles, int) and confirm_cycles >= 1):
             raise ValueError(f"confirm_cycles must be an integer >= 1, got {confirm_cycles!r}")
+        if confidence not in CONFIDENCES:
+            raise ValueError(f"unknown confidence {confidence!r}; allowed: {', '.join(CONFIDENCES)}")
         self.confirm_cycles = confirm_cycles
+        self.confidence = confidence
         self.model = model
         s = self.settings = model.settings
         if tuple(model.classes[:1]) != (NO_COLLISION,):
@@ -104,21 +119,35 @@ class SpectrumDetector:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str], *, confirm_cycles: int = 1) -> SpectrumDetector:
+    def from_file(
+        cls, path: str | os.PathLike[str], *, confirm_cycles: int = 1, confidence: str = "network"
+    ) -> SpectrumDetector:
         """A detector from a model file (see :func:`detection.model.load_model`)."""
-        return cls(load_model(path), confirm_cycles=confirm_cycles)
+        return cls(load_model(path), confirm_cycles=confirm_cycles, confidence=confidence)
 
     @classmethod
-    def pretrained(cls, *, confirm_cycles: int = 1) -> SpectrumDetector:
-        """The small default model shipped in the package (Panda, 10 kHz IMU, 1 ms steps)."""
-        ref = resources.files("detection") / "weights" / PRETRAINED_MODEL
+    def pretrained(
+        cls, *, confirm_cycles: int = 1, model: str = PRETRAINED_MODEL, confidence: str = "network"
+    ) -> SpectrumDetector:
+        """A small model shipped in the package (Panda, 10 kHz IMU, 1 ms steps).
+
+        ``model`` is :data:`PRETRAINED_MODEL` (the default: the paper's K-means labelling) or
+        :data:`ONSET_MODEL` (labelled on the contacts' starts; see the README).
+
+        Raises:
+            ValueError: ``model`` is not one of :data:`PRETRAINED_MODELS`.
+            ModelError: the file is missing from the package.
+        """
+        if model not in PRETRAINED_MODELS:
+            raise ValueError(f"unknown shipped model {model!r}; allowed: {', '.join(PRETRAINED_MODELS)}")
+        ref = resources.files("detection") / "weights" / model
         with resources.as_file(ref) as path:
             if not Path(path).is_file():
                 raise ModelError(
-                    f"the shipped model {PRETRAINED_MODEL} is missing from the package; "
+                    f"the shipped model {model} is missing from the package; "
                     "make it with `python -m scripts.train_spectrum`"
                 )
-            return cls.from_file(path, confirm_cycles=confirm_cycles)
+            return cls.from_file(path, confirm_cycles=confirm_cycles, confidence=confidence)
 
     def check_env(self, env: Any) -> None:
         """Refuse an env whose sensors or robot differ from the model's settings.
@@ -201,9 +230,10 @@ class SpectrumDetector:
                 self._held_until = now + self._hold_s
             elif now >= self._held_until:
                 self._held, self._held_until = cls, now + self._hold_s
-                self._detection = Detection(
-                    time_s=now, label=self.model.classes[cls], confidence=float(self._probs[cls])
-                )
+                p = float(self._probs[cls])
+                if self.confidence == "given_collision":
+                    p = min(1.0, p / max(1.0 - float(self._probs[0]), p, 1e-12))
+                self._detection = Detection(time_s=now, label=self.model.classes[cls], confidence=p)
         if self._held and now < self._held_until + 1e-12:
             return self._detection
         self._held, self._detection = 0, None

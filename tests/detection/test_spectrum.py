@@ -17,6 +17,7 @@ from detection.base import Detection
 from detection.features import SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation, magnitude
 from detection.model import CLASSES, ModelError, SpectrumModel, SpectrumNet
+from detection.spectrum import ONSET_MODEL
 from envs.protocol import ProtocolController
 
 S = SpectrumSettings()
@@ -72,6 +73,25 @@ def test_known_onset_is_detected_after_it_and_held_for_50_ms():
     # The line leaves the window 0.41 s after the stop: "foam" ends about (1 - p) windows later,
     # plus the 50 ms hold.
     assert times[last] - 1.2 == pytest.approx((1 - p) * 4096 / FS + S.hold_s, abs=0.006)
+
+
+def test_confidence_given_a_collision_renormalises_over_the_materials():
+    blocks, times = _blocks(2.0, onset_s=0.8, stop_s=1.2)
+    firsts = []
+    for mode in ("network", "given_collision"):
+        det = SpectrumDetector(_line_model(), confidence=mode)
+        for b, t in zip(blocks, times, strict=True):
+            d = det.update({"imu_acc": b, "joint_pos": Q}, {"time_s": float(t)})
+            if d is not None:
+                firsts.append((d, det._probs.copy()))
+                break
+    (net, probs), (given, probs2) = firsts
+    np.testing.assert_array_equal(probs, probs2)  # the same network output, read two ways
+    assert net.label == given.label == "foam" and net.time_s == given.time_s
+    assert net.confidence == pytest.approx(probs[1])
+    assert given.confidence == pytest.approx(probs[1] / (1.0 - probs[0])) and given.confidence > net.confidence
+    with pytest.raises(ValueError, match=r"unknown confidence 'bayes'; allowed: network, given_collision"):
+        SpectrumDetector(_line_model(), confidence="bayes")
 
 
 def test_hold_keeps_the_class_for_50_ms_after_the_network_drops_it():
@@ -142,11 +162,17 @@ def test_a_model_for_another_sensor_or_robot_is_refused():
         DetectionWrapper(env, det)
 
 
-def test_pretrained_model_is_shipped_and_fits_the_default_env():
+def test_pretrained_models_are_shipped_and_fit_the_default_env():
     det = SpectrumDetector.pretrained()
-    assert det.model.classes == CLASSES and det.settings == SpectrumSettings()
+    onset = SpectrumDetector.pretrained(model=ONSET_MODEL, confidence="given_collision")
+    assert det.model.classes == onset.model.classes == CLASSES
+    assert det.settings == onset.settings == SpectrumSettings()
+    assert det.model.metadata["labelling"] == "kmeans_spectrum" and onset.model.metadata["labelling"] == "onset"
     with gym.make("ImpactGym/ImpactProtocol-v0") as env:
         det.check_env(env)
+        onset.check_env(env)
+    with pytest.raises(ValueError, match=r"unknown shipped model 'big\.pt'; allowed: spectrum_panda\.pt"):
+        SpectrumDetector.pretrained(model="big.pt")
 
 
 class _StubEnv(gym.Env):

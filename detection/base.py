@@ -30,6 +30,8 @@ class Detection:
         confidence: the detector's confidence in ``label``, in [0, 1].
         link: the link the contact is on, where the detector isolates it.
         direction: the contact direction, where the detector identifies it.
+        onset_s: when the contact this detection is about began, where the detector knows it (a
+            :class:`detection.ContactGate`'s late reports), s; None: unknown (about ``time_s``).
     """
 
     time_s: float
@@ -37,6 +39,7 @@ class Detection:
     confidence: float
     link: str | None = None
     direction: str | None = None
+    onset_s: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.label, str) or not self.label:
@@ -45,6 +48,9 @@ class Detection:
             raise ValueError(f"time_s must be a finite number of seconds, got {self.time_s!r}")
         if not (isinstance(self.confidence, int | float | np.floating) and 0.0 <= self.confidence <= 1.0):
             raise ValueError(f"confidence must be in [0, 1], got {self.confidence!r}")
+        o = self.onset_s
+        if o is not None and not (isinstance(o, int | float | np.floating) and math.isfinite(o) and o <= self.time_s):
+            raise ValueError(f"onset_s must be None or a finite time no later than time_s, got {o!r}")
 
 
 @runtime_checkable

@@ -139,11 +139,20 @@ class ContactGate:
         priority_level: that level, in (0, 1].
         unknown_after_s: None (default), or report a contact the observer has seen for this long
             that the classifier has not named (no detection passed since the contact began) as
-            ``"collision"``, with the observer's confidence: a contact the classifier
+            ``"collision"``, with the observer's confidence (and the contact's start as its
+            ``onset_s``): a contact the classifier
             cannot name is an unknown one (a soft insert pressed and held, for example, which has
             no vibration of its own). It is held while the contact lasts or until the classifier
             names it. A contact begins at an observer detection more than ``window_s`` after its
             previous one.
+        fallback: None (default), or a second classifier for the contacts ``classifier`` cannot
+            name: with ``unknown_after_s``, an unnamed contact is reported as the fallback's first
+            detection during it (passed as the classifier's would be, and one of
+            ``fallback_labels``), with that detection's label and confidence, instead of
+            ``"collision"``; if it named none, as ``"collision"``.
+        fallback_labels: the labels the fallback is trusted with (None: all).
+        fallback_after_s: how long the contact must have gone unnamed before the fallback's label
+            is reported (None: ``unknown_after_s``); at most ``unknown_after_s``.
 
     Both run on every step (so their windows and integrals stay current). ``last_contact_s`` is the
     time of the observer's latest collision, ``last_near_s`` of its latest level at or above
@@ -164,6 +173,9 @@ class ContactGate:
         priority_labels: Collection[str] = (),
         priority_level: float = 0.5,
         unknown_after_s: float | None = None,
+        fallback: Detector | None = None,
+        fallback_labels: Collection[str] | None = None,
+        fallback_after_s: float | None = None,
     ) -> None:
         if not (isinstance(window_s, int | float) and math.isfinite(window_s) and window_s >= 0.0):
             raise ValueError(f"window_s must be a non-negative number of seconds, got {window_s!r}")
@@ -180,8 +192,22 @@ class ContactGate:
         bad_u = isinstance(u, bool) or not isinstance(u, int | float) or not (math.isfinite(u) and u >= 0.0)
         if u is not None and bad_u:
             raise ValueError(f"unknown_after_s must be None or a non-negative number of seconds, got {u!r}")
+        if fallback is not None and u is None:
+            raise ValueError("a fallback classifier needs unknown_after_s (it names the unknown contacts)")
+        fa = u if fallback_after_s is None else fallback_after_s
+        bad_fa = isinstance(fa, bool) or not isinstance(fa, int | float) or not math.isfinite(fa) or fa < 0.0
+        if fallback is not None and (bad_fa or fa > u):
+            raise ValueError(
+                "fallback_after_s must be None or a number of seconds in [0, unknown_after_s], "
+                f"got {fallback_after_s!r}"
+            )
+        if isinstance(fallback_labels, str):
+            raise ValueError(f"fallback_labels must be a collection of labels, got the string {fallback_labels!r}")
         self.classifier = classifier
         self.observer = observer
+        self.fallback = fallback
+        self.fallback_labels = None if fallback_labels is None else frozenset(fallback_labels)
+        self.fallback_after_s = None if fallback is None else float(fa)
         self.window_s = float(window_s)
         self.unknown_after_s = None if u is None else float(u)
         self.priority_labels = frozenset(priority_labels)
@@ -191,6 +217,9 @@ class ContactGate:
     def reset(self) -> None:
         self.classifier.reset()
         self.observer.reset()
+        if self.fallback is not None:
+            self.fallback.reset()
+        self._fallback_seen: Detection | None = None  # the fallback's first passed detection in this contact
         self.last_contact_s = -math.inf
         self.last_near_s = -math.inf
         self.suppressed = 0
@@ -201,11 +230,20 @@ class ContactGate:
     def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
         contact = self.observer.update(obs, info)
         detection = self.classifier.update(obs, info)
+        second = None if self.fallback is None else self.fallback.update(obs, info)
         t = float(info["time_s"])
         if contact is not None:
             if t - self.last_contact_s > self.window_s + 1e-9:  # a new contact
                 self.contact_since_s, self._named, self._unknown = t, False, None
+                self._fallback_seen = None
             self.last_contact_s = t
+        if (
+            second is not None
+            and self._fallback_seen is None
+            and (self.fallback_labels is None or second.label in self.fallback_labels)
+            and t - self.last_contact_s <= self.window_s + 1e-9
+        ):
+            self._fallback_seen = second
         if self.priority_labels and (contact is not None or self.observer.level >= self.priority_level):
             self.last_near_s = t
         passed = None
@@ -225,19 +263,24 @@ class ContactGate:
         if self.unknown_after_s is None or self._named or t - self.last_contact_s > self.window_s + 1e-9:
             self._unknown = None
             return None
-        if self._unknown is None and contact is not None and t - self.contact_since_s >= self.unknown_after_s - 1e-9:
-            self._unknown = Detection(time_s=t, label=COLLISION, confidence=contact.confidence)
+        if self._unknown is not None:
+            return self._unknown
+        since, seen = self.contact_since_s, self._fallback_seen
+        if seen is not None and t - since >= self.fallback_after_s - 1e-9:
+            self._unknown = Detection(time_s=t, label=seen.label, confidence=seen.confidence, onset_s=since)
+        elif contact is not None and t - since >= self.unknown_after_s - 1e-9:
+            self._unknown = Detection(time_s=t, label=COLLISION, confidence=contact.confidence, onset_s=since)
         return self._unknown
 
     def check_env(self, env: Any) -> None:
-        """Both detectors' own checks."""
-        for part in (self.classifier, self.observer):
+        """Each detector's own checks."""
+        for part in (self.classifier, self.observer, self.fallback):
             check = getattr(part, "check_env", None)
             if check is not None:
                 check(env)
 
     def __getattr__(self, name: str) -> Any:
         # The classifier's own attributes (its model, settings) stay reachable through the gate.
-        if name in ("classifier", "observer"):
+        if name in ("classifier", "observer", "fallback"):
             raise AttributeError(name)
         return getattr(self.classifier, name)

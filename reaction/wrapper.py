@@ -22,6 +22,11 @@ from reaction.strategies import MAX_LINEAR_SPEED_MPS, Stop, Strategy, _time_s
 
 __all__ = ["ReactionWrapper"]
 
+# How far back the ee_vel history is kept: a detection that reports its contact's start (``onset_s``:
+# a ContactGate's late report of a contact it saw begin up to seconds before) hands the strategy the
+# motion before that start, not the pressed tool's slow slide since.
+_ONSET_LOOKBACK_S = 2.0
+
 
 class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Overrides the agent's action with a reaction strategy's after a detection.
@@ -79,7 +84,8 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         policy: the detection -> strategy mapping; None: ``ReactionPolicy()``.
         info_key: the info key of the report.
         history_s: length of the ``ee_vel`` history handed to a starting strategy (its estimate of
-            the approach direction), s.
+            the approach direction), s: the ``history_s`` before the step, or, for a detection that
+            says when its contact began (``onset_s``, up to 2 s before), before that.
         max_history: most events kept in ``history``.
         max_accel_mps2: a moving strategy's linear command stays within ``max_accel_mps2 x
             accel_horizon_s`` of the measured velocity (a Stop brakes on its own profile).
@@ -263,8 +269,17 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         t = _time_s(info, "ReactionWrapper needs")
         self._obs, self._info = obs, info
         self._vel.append((t, np.asarray(obs["ee_vel"], dtype=np.float64).reshape(3)))
-        while self._vel[0][0] < t - self.history_s - 1e-9:
+        while self._vel[0][0] < t - max(self.history_s, _ONSET_LOOKBACK_S) - 1e-9:
             self._vel.popleft()
+
+    def _vel_history(self, detection: Detection, t: float) -> NDArray[np.float64]:
+        """The ``ee_vel`` samples of the ``history_s`` before the detection's contact began, if it
+        says when (``onset_s``, within the kept look-back), else before ``t``: (N, 3)."""
+        end = t
+        if detection.onset_s is not None and detection.onset_s >= t - _ONSET_LOOKBACK_S:
+            end = float(detection.onset_s)
+        lo = end - self.history_s - 1e-9
+        return np.array([v for s, v in self._vel if lo <= s <= end + 1e-9]).reshape(-1, 3)
 
     def _on_onset(self, detection: Detection, obs: Mapping[str, Any], info: dict[str, Any], t: float) -> None:
         name = self.policy.strategy_name(detection)
@@ -305,7 +320,7 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ) -> None:
         strategy = self.policy.strategies[name].fresh()
         if history is None:
-            history = np.array([v for _, v in self._vel]).reshape(-1, 3)
+            history = self._vel_history(detection, t)
         strategy.start(detection, obs, info, ee_vel_history=history)
         self._strategy, self._strategy_key = strategy, name
         t0 = t if started_s is None else started_s
@@ -328,7 +343,7 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ``suspended``: a running strategy is paused (it resumes unless the decision preempts it).
         """
         pause = Stop(category=1)
-        history = np.array([v for _, v in self._vel]).reshape(-1, 3)
+        history = self._vel_history(detection, t)
         pause.start(detection, obs, info, ee_vel_history=history)
         self._pause, self._pause_since, self._pause_first = pause, t, detection
         self._pause_last, self._pause_history, self._suspended = detection, history, suspended

@@ -192,6 +192,7 @@ def test_an_unnamed_contact_is_reported_as_an_unknown_collision_after_unknown_af
     assert reported[0] == pytest.approx(0.30) and reported[-1] == pytest.approx(0.55)  # held through window_s
     assert len({id(out[t]) for t in reported}) == 1  # one detection for the contact
     assert out[0.30].label == "collision" and out[0.30].time_s == pytest.approx(0.30)
+    assert out[0.30].onset_s == pytest.approx(0.10)  # when the observer first saw the contact
     # a contact the classifier names is not unknown, even once the classifier falls silent
     gate = ContactGate(_Stub("foam", {0.15}), _Stub("collision", touching), window_s=0.05, unknown_after_s=0.2)
     out = [gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(80)]
@@ -201,3 +202,41 @@ def test_an_unnamed_contact_is_reported_as_an_unknown_collision_after_unknown_af
     assert all(gate.update({}, {"time_s": round(k * 0.01, 6)}) is None for k in range(80))
     with pytest.raises(ValueError, match=r"unknown_after_s.*-1\.0"):
         ContactGate(_Stub("foam", set()), _Stub("collision", set()), unknown_after_s=-1.0)
+
+
+def test_a_fallback_names_the_contacts_the_classifier_cannot():
+    touching = {round(0.10 + k * 0.01, 6) for k in range(41)}  # contact from 0.10 s to 0.50 s
+
+    def run(gate):
+        return {round(k * 0.01, 6): gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(80)}
+
+    def gate(primary, **kw):
+        return ContactGate(primary, _Stub("collision", touching), window_s=0.05, unknown_after_s=0.3, **kw)
+
+    # The classifier stays silent; the fallback says "foam" at 0.14 s: reported 0.2 s into the contact.
+    fb = _Stub("foam", {0.14})
+    g = gate(_Stub("wood", set()), fallback=fb, fallback_after_s=0.2)
+    assert fb.resets == 1
+    out = run(g)
+    reported = sorted(t for t, d in out.items() if d is not None)
+    assert reported[0] == pytest.approx(0.30) and len({id(out[t]) for t in reported}) == 1
+    d = out[0.30]
+    assert (d.label, d.confidence, d.time_s, d.onset_s) == ("foam", 0.9, pytest.approx(0.30), pytest.approx(0.10))
+    # A label the fallback is not trusted with: the contact stays unknown ("collision" at 0.3 s after 0.1 s).
+    fb = _Stub("upper_arm", {0.14})
+    out = run(gate(_Stub("wood", set()), fallback=fb, fallback_labels=("foam",), fallback_after_s=0.2))
+    assert out[0.30] is None and out[0.40].label == "collision" and out[0.40].onset_s == pytest.approx(0.10)
+    # The classifier names the contact first: the fallback is never heard.
+    fb = _Stub("foam", {0.14})
+    out = run(gate(_Stub("wood", {0.12}), fallback=fb, fallback_after_s=0.2))
+    assert [d.label for d in out.values() if d is not None] == ["wood"]
+    # Away from any contact the fallback's detections are dropped.
+    fb = _Stub("foam", {0.70})
+    out = run(gate(_Stub("wood", set()), fallback=fb, fallback_after_s=0.2))
+    assert {d.label for d in out.values() if d is not None} == {"collision"}
+    with pytest.raises(ValueError, match="needs unknown_after_s"):
+        ContactGate(_Stub("wood", set()), _Stub("collision", set()), fallback=fb)
+    with pytest.raises(ValueError, match=r"fallback_after_s.*0\.5"):
+        gate(_Stub("wood", set()), fallback=fb, fallback_after_s=0.5)
+    with pytest.raises(ValueError, match="string"):
+        gate(_Stub("wood", set()), fallback=fb, fallback_labels="foam")

@@ -320,3 +320,18 @@ def test_decision_pause_resumes_a_strategy_after_a_false_alarm() -> None:
     assert reports[-1]["strategy"] in ("retry", None)
     with pytest.raises(ValueError, match="max_decision_s"):
         ReactionWrapper(ScriptedDetection(PointEnv(), detector), decision_s=0.5, max_decision_s=0.1)
+
+
+def test_a_late_report_gets_the_motion_from_before_its_contact_began() -> None:
+    # Down for 0.3 s, then a slow slide along +x: a contact reported at 0.8 s that began at 0.3 s.
+    for onset, normal in ((0.3, (0.0, 0.0, 1.0)), (None, (-1.0, 0.0, 0.0))):
+        late = Detection(time_s=0.8, label="hand", confidence=0.9, onset_s=onset)
+        with _make(lambda obs, info, d=late: d if info["time_s"] >= 0.8 - 1e-9 else None) as env:
+            _, info = env.reset()
+            slide = np.array([0.01 / 0.5, 0.0, 0.0, 0.0, 0.0, 0.0], dtype=np.float32)  # 1 cm/s
+            while info["reaction"]["strategy"] is None:
+                *_, info = env.step(down() if info["time_s"] < 0.3 - 1e-9 else slide)
+            # Retract's normal is against the approach it was handed.
+            assert np.allclose(info["reaction"]["details"]["normal"], normal, atol=1e-6)
+    with pytest.raises(ValueError, match="onset_s"):
+        Detection(time_s=0.1, label="hand", confidence=0.9, onset_s=0.2)

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 
 from detection import ContactGate, Detection, DetectionWrapper, MomentumObserver, SpectrumDetector
 from detection.gravity import GravityCompensation, magnitude
+from detection.spectrum import ONSET_MODEL
 from envs.pack_item import SCENES, PlacingPolicy
 from reaction import HUMAN_LABELS, ReactionPolicy, ReactionWrapper
 
@@ -74,6 +75,21 @@ GATE_PRIORITY_LEVEL = 0.5
 # The classifier's median first detection per scene is 25-75 ms, but a plastic lid took up to
 # 0.43 s (0.2 s stopped 2 of seed 0's 25 lids as unknown).
 GATE_UNKNOWN_AFTER_S = 1.0
+# The shipped model (the paper's K-means labels) never learnt a foam impact: each foam experiment's
+# collision cluster is the release from the press (98 % of them), so a pressed insert went unnamed
+# and was stopped as unknown (9 of seed 0's 11 foam inserts). The onset model (labelled on the
+# contacts' starts) names them; given a contact it confuses foam with nothing else (1 of its 14718
+# cardboard test windows reads foam; its foam-vs-"no collision" confusion is what the gate's observer
+# settles), but it reads other contacts less reliably (a push on a lid's handle as an upper arm), so
+# it is trusted with foam only, for a contact the shipped model has not named 0.2 s after its start.
+# Measured (evaluate_reaction, 100 episodes, seeds 0 / 2): success 0.86 -> 0.95 / 0.85 -> 0.97,
+# correct strategy 0.88 -> 0.96 / 0.84 -> 0.93. Reported at GATE_UNKNOWN_AFTER_S (1 s) and with the
+# Retry's approach taken from the 50 ms before the report, 9 of 10 foam Retries timed out (success
+# 0.86 / 0.85): by then the pressed tool slides sideways at 1 cm/s, and the Retry took that slide
+# for its approach. The approach now comes from the motion before the contact's start (the gate's
+# Detection.onset_s).
+GATE_FALLBACK_LABELS = ("foam",)
+GATE_FALLBACK_AFTER_S = 0.2
 REST_SPEED_MPS = 0.005  # at rest below this tool speed (the Stop strategy's default threshold)
 _HOLDING = {"stop": "holding", "retract": "holding"}
 _GIVING_UP = {"retry": "gave_up", "open_lid": "gave_up"}
@@ -140,7 +156,7 @@ class GroundTruthDetector:
 
 
 def load_detector(
-    model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES, gate: bool = True
+    model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES, gate: bool = True, fallback: bool = True
 ) -> SpectrumDetector | ContactGate | GroundTruthDetector:
     """The shipped detector (``model`` None), one from a model file, or ``"oracle"``: the
     :class:`GroundTruthDetector` stand-in.
@@ -151,7 +167,9 @@ def load_detector(
     momentum observer (on the joint torques) has seen contact in the last :data:`GATE_WINDOW_S`; a
     body part already when its residual reached :data:`GATE_PRIORITY_LEVEL` of the threshold; a
     contact it has seen for :data:`GATE_UNKNOWN_AFTER_S` that the classifier has not named, as an
-    unknown "collision".
+    unknown "collision". With ``fallback`` (and ``gate``), the shipped onset model
+    (:data:`detection.spectrum.ONSET_MODEL`, confidence given a collision) names such a contact
+    :data:`GATE_FALLBACK_AFTER_S` after its start if it read one of :data:`GATE_FALLBACK_LABELS`.
 
     Raises:
         detection.ModelError: the file is missing or not a model file.
@@ -165,6 +183,11 @@ def load_detector(
     if not gate:
         return spectrum
     observer = MomentumObserver(spectrum.settings.robot, threshold_nm=GATE_THRESHOLD_NM)
+    second = None
+    if fallback:
+        second = SpectrumDetector.pretrained(
+            model=ONSET_MODEL, confirm_cycles=confirm_cycles, confidence="given_collision"
+        )
     return ContactGate(
         spectrum,
         observer,
@@ -172,6 +195,9 @@ def load_detector(
         priority_labels=HUMAN_LABELS,
         priority_level=GATE_PRIORITY_LEVEL,
         unknown_after_s=GATE_UNKNOWN_AFTER_S,
+        fallback=second,
+        fallback_labels=GATE_FALLBACK_LABELS if second is not None else None,
+        fallback_after_s=GATE_FALLBACK_AFTER_S if second is not None else None,
     )
 
 

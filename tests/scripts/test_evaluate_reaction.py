@@ -118,6 +118,7 @@ def test_bad_options_are_refused(capsys, argv: list[str], message: str) -> None:
 def test_the_shipped_detector_speaks_through_the_contact_gate() -> None:
     from detection import ContactGate, MomentumObserver, SpectrumDetector
     from scripts.reaction_run import (
+        GATE_FALLBACK_AFTER_S,
         GATE_THRESHOLD_NM,
         GATE_UNKNOWN_AFTER_S,
         GATE_WINDOW_S,
@@ -131,5 +132,11 @@ def test_the_shipped_detector_speaks_through_the_contact_gate() -> None:
     assert set(gated.observer.threshold_nm) == {GATE_THRESHOLD_NM}
     assert gated.priority_labels == {"hand", "lower_arm", "upper_arm"} and gated.priority_level == 0.5
     assert gated.unknown_after_s == GATE_UNKNOWN_AFTER_S
+    # The fallback for contacts the shipped model cannot name: the onset model, trusted with foam.
+    fb = gated.fallback
+    assert isinstance(fb, SpectrumDetector) and fb.model.metadata["labelling"] == "onset"
+    assert fb.confidence == "given_collision" and fb.confirm_cycles == gated.classifier.confirm_cycles
+    assert gated.fallback_labels == {"foam"} and gated.fallback_after_s == GATE_FALLBACK_AFTER_S == 0.2
+    assert load_detector(None, fallback=False).fallback is None
     assert isinstance(load_detector(None, gate=False), SpectrumDetector)
     assert isinstance(load_detector("oracle"), GroundTruthDetector)

@@ -52,6 +52,9 @@ class SpectrumDetector:
         confirm_cycles: consecutive network outputs of a material before it is reported (1: at
             once, as in the paper). A few cycles suppress single-cycle misclassifications at the
             start of a contact, which the 50 ms hold would otherwise stretch to 50 ms.
+        class_confirm_cycles: per-class ``confirm_cycles`` that override it, by label (a class the
+            first milliseconds of another contact also read as, such as the plastic wall's tap at a
+            lower arm's start, can be made to wait longer).
         confidence: what a detection's ``confidence`` is: "network", the network's probability of
             the class; or "given_collision", its probability among the materials,
             ``p / (1 - p(no collision))``: the confidence in the material once something else (a
@@ -64,10 +67,27 @@ class SpectrumDetector:
     """
 
     def __init__(
-        self, model: SpectrumModel, *, frame: str = "imu_link", confirm_cycles: int = 1, confidence: str = "network"
+        self,
+        model: SpectrumModel,
+        *,
+        frame: str = "imu_link",
+        confirm_cycles: int = 1,
+        confidence: str = "network",
+        class_confirm_cycles: Mapping[str, int] | None = None,
     ) -> None:
         if not (isinstance(confirm_cycles, int) and confirm_cycles >= 1):
             raise ValueError(f"confirm_cycles must be an integer >= 1, got {confirm_cycles!r}")
+        per_class = [confirm_cycles] * len(model.classes)
+        for label, n in (class_confirm_cycles or {}).items():
+            if label not in model.classes[1:]:
+                raise ValueError(
+                    f"class_confirm_cycles: unknown class {label!r}; allowed: {', '.join(model.classes[1:])}"
+                )
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise ValueError(f"class_confirm_cycles[{label!r}] must be an integer >= 1, got {n!r}")
+            per_class[model.classes.index(label)] = n
+        self._confirm = tuple(per_class)
+        self.class_confirm_cycles = dict(class_confirm_cycles or {})
         if confidence not in CONFIDENCES:
             raise ValueError(f"unknown confidence {confidence!r}; allowed: {', '.join(CONFIDENCES)}")
         self.confirm_cycles = confirm_cycles
@@ -120,14 +140,29 @@ class SpectrumDetector:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_file(
-        cls, path: str | os.PathLike[str], *, confirm_cycles: int = 1, confidence: str = "network"
+        cls,
+        path: str | os.PathLike[str],
+        *,
+        confirm_cycles: int = 1,
+        confidence: str = "network",
+        class_confirm_cycles: Mapping[str, int] | None = None,
     ) -> SpectrumDetector:
         """A detector from a model file (see :func:`detection.model.load_model`)."""
-        return cls(load_model(path), confirm_cycles=confirm_cycles, confidence=confidence)
+        return cls(
+            load_model(path),
+            confirm_cycles=confirm_cycles,
+            confidence=confidence,
+            class_confirm_cycles=class_confirm_cycles,
+        )
 
     @classmethod
     def pretrained(
-        cls, *, confirm_cycles: int = 1, model: str = PRETRAINED_MODEL, confidence: str = "network"
+        cls,
+        *,
+        confirm_cycles: int = 1,
+        model: str = PRETRAINED_MODEL,
+        confidence: str = "network",
+        class_confirm_cycles: Mapping[str, int] | None = None,
     ) -> SpectrumDetector:
         """A small model shipped in the package (Panda, 10 kHz IMU, 1 ms steps).
 
@@ -147,7 +182,9 @@ class SpectrumDetector:
                     f"the shipped model {model} is missing from the package; "
                     "make it with `python -m scripts.train_spectrum`"
                 )
-            return cls.from_file(path, confirm_cycles=confirm_cycles, confidence=confidence)
+            return cls.from_file(
+                path, confirm_cycles=confirm_cycles, confidence=confidence, class_confirm_cycles=class_confirm_cycles
+            )
 
     def check_env(self, env: Any) -> None:
         """Refuse an env whose sensors or robot differ from the model's settings.
@@ -225,7 +262,7 @@ class SpectrumDetector:
             self.last_class = cls
             self._streak = self._streak + 1 if cls == self._streak_class else 1
             self._streak_class = cls
-        if cls > 0 and self._streak >= self.confirm_cycles:
+        if cls > 0 and self._streak >= self._confirm[cls]:
             if cls == self._held:
                 self._held_until = now + self._hold_s
             elif now >= self._held_until:

@@ -122,6 +122,13 @@ DECISION_S = 0.0
 # 610 / 665 / 711 / 793 ms, every human contact below the ISO limit in each; the first classes of
 # an impact are the least reliable (a lower arm's first milliseconds read as the plastic wall's tap).
 CONFIRM_CYCLES = 20
+# Both shipped models read a lower arm's first 24-30 ms as the plastic wall's tap (the PRMS pad's
+# local contact and the PP wall's look alike until the arm's spring shows), then "lower_arm": with
+# 20 cycles for every class, 6 of seed 2's 14 lower arms started an OpenLid (the Stop followed,
+# below the ISO limit, but the first strategy was wrong). "plastic" waits 50 cycles. Measured
+# (evaluate_reaction, 100 episodes, seeds 0 / 1 / 2): correct strategy 0.96 / 0.96 / 0.93 -> 0.98 /
+# 0.98 / 0.96, success 0.95 / 0.95 / 0.97 -> 0.96 / 0.97 / 0.97; plastic lids are still named.
+CLASS_CONFIRM_CYCLES: dict[str, int] = {"plastic": 50}
 
 
 ORACLE = "oracle"  # load_detector's name for the ground-truth stand-in
@@ -161,8 +168,9 @@ def load_detector(
     """The shipped detector (``model`` None), one from a model file, or ``"oracle"``: the
     :class:`GroundTruthDetector` stand-in.
 
-    ``confirm_cycles`` (:data:`CONFIRM_CYCLES`, 20 ms) keeps the misclassifications of a contact's
-    first milliseconds from starting a strategy: the reaction acts on the first detection.
+    ``confirm_cycles`` (:data:`CONFIRM_CYCLES`, 20 ms; :data:`CLASS_CONFIRM_CYCLES` for the classes
+    that wait longer) keeps the misclassifications of a contact's first milliseconds from starting a
+    strategy: the reaction acts on the first detection.
     With ``gate`` the classifier speaks through a :class:`detection.ContactGate`: only while the
     momentum observer (on the joint torques) has seen contact in the last :data:`GATE_WINDOW_S`; a
     body part already when its residual reached :data:`GATE_PRIORITY_LEVEL` of the threshold; a
@@ -176,10 +184,11 @@ def load_detector(
     """
     if model == ORACLE:
         return GroundTruthDetector()
+    per_class = CLASS_CONFIRM_CYCLES
     if model is None:
-        spectrum = SpectrumDetector.pretrained(confirm_cycles=confirm_cycles)
+        spectrum = SpectrumDetector.pretrained(confirm_cycles=confirm_cycles, class_confirm_cycles=per_class)
     else:
-        spectrum = SpectrumDetector.from_file(model, confirm_cycles=confirm_cycles)
+        spectrum = SpectrumDetector.from_file(model, confirm_cycles=confirm_cycles, class_confirm_cycles=per_class)
     if not gate:
         return spectrum
     observer = MomentumObserver(spectrum.settings.robot, threshold_nm=GATE_THRESHOLD_NM)

@@ -94,6 +94,26 @@ def test_confidence_given_a_collision_renormalises_over_the_materials():
         SpectrumDetector(_line_model(), confidence="bayes")
 
 
+def test_a_class_can_wait_longer_before_it_is_reported():
+    blocks, times = _blocks(2.0, onset_s=0.8, stop_s=1.2)
+
+    def first(det):
+        for b, t in zip(blocks, times, strict=True):
+            d = det.update({"imu_acc": b, "joint_pos": Q}, {"time_s": float(t)})
+            if d is not None:
+                return d.time_s
+        return None
+
+    t1 = first(SpectrumDetector(_line_model(), confirm_cycles=3))
+    t2 = first(SpectrumDetector(_line_model(), confirm_cycles=3, class_confirm_cycles={"foam": 30}))
+    assert t2 - t1 == pytest.approx(0.027, abs=1e-6)  # 27 more cycles of 1 ms
+    assert first(SpectrumDetector(_line_model(), confirm_cycles=3, class_confirm_cycles={"wood": 30})) == t1
+    with pytest.raises(ValueError, match=r"unknown class 'oak'; allowed: foam"):
+        SpectrumDetector(_line_model(), class_confirm_cycles={"oak": 3})
+    with pytest.raises(ValueError, match=r"class_confirm_cycles\['foam'\] must be an integer >= 1, got 0"):
+        SpectrumDetector(_line_model(), class_confirm_cycles={"foam": 0})
+
+
 def test_hold_keeps_the_class_for_50_ms_after_the_network_drops_it():
     det = SpectrumDetector(_line_model())
     blocks, times = _blocks(2.0, onset_s=0.8, stop_s=1.2)

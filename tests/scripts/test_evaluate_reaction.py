@@ -138,5 +138,6 @@ def test_the_shipped_detector_speaks_through_the_contact_gate() -> None:
     assert fb.confidence == "given_collision" and fb.confirm_cycles == gated.classifier.confirm_cycles
     assert gated.fallback_labels == {"foam"} and gated.fallback_after_s == GATE_FALLBACK_AFTER_S == 0.2
     assert load_detector(None, fallback=False).fallback is None
+    assert gated.classifier.class_confirm_cycles == {"plastic": 50}  # a lower arm's start reads plastic
     assert isinstance(load_detector(None, gate=False), SpectrumDetector)
     assert isinstance(load_detector("oracle"), GroundTruthDetector)

@@ -106,8 +106,8 @@ def _rtf_floor(env: gym.Env, steps: int = 3000) -> dict[str, float]:
     ``rtf_pybullet_only``: the arm's three PyBullet calls per 1 ms step (set the torques, step, read
     the joint states) with the torques held; ``rtf_pybullet_and_control``: the same with the
     controller's torques computed each step (the tool Jacobian, Pinocchio's gravity and Coriolis
-    terms and the compiled impedance law). Everything else the env does (sensing, the contact law, the observation) is
-    what lies between these and ``rtf_impact_protocol``.
+    terms and the compiled impedance law). Everything else the env does (sensing, the contact law,
+    the observation) is what lies between these and ``rtf_impact_protocol``.
     """
     import numpy as np
 

@@ -6,8 +6,10 @@
 Each episode draws its scene uniformly from ``--scenes`` (default all four) and its own seed from
 ``--seed``; the env draws the rest (insert or lid material, body region, positioning error,
 specimen, noise) from that seed, and the JSON's ``failures`` list each failed episode's reset
-options, which replay it. The stack is the shipped spectrum detector (or ``--model``) under the
-default :class:`reaction.ReactionPolicy`, driven by :class:`envs.pack_item.PlacingPolicy` until
+options, which replay it. The stack is the shipped spectrum detector (or ``--model``), behind the
+contact gate with the shipped onset model as its fallback for unnamed foam contacts
+(``scripts.reaction_run.load_detector``; the JSON's ``fallback_model``), under the default
+:class:`reaction.ReactionPolicy`, driven by :class:`envs.pack_item.PlacingPolicy` until
 the env terminates or truncates (episode lengths per scene: ``scripts.reaction_run.EPISODE_S``).
 
 Figures (``--json`` prints them as one object):
@@ -48,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from detection import ModelError, SpectrumDetector
+from detection.spectrum import ONSET_MODEL
 from envs.pack_item import SCENES
 from scripts.reaction_run import (
     EPISODE_S,
@@ -358,6 +361,8 @@ def main(argv: list[str] | None = None) -> int:
     out = {
         "seed": args.seed,
         "model": args.model or "pretrained",
+        # the gate's second model for the contacts the first cannot name (None: no fallback)
+        "fallback_model": ONSET_MODEL if getattr(detector, "fallback", None) is not None else None,
         "workers": min(args.workers, len(tasks)),
         "scenes_drawn": list(scenes),
         "episode_s": {s: EPISODE_S[s] for s in scenes},

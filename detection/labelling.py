@@ -186,18 +186,30 @@ def label_by_contact(
         rng: draws the "no collision" windows.
         min_contact_samples: contact samples a material window must hold (10: 1 ms at 10 kHz).
     """
+    e, held = _contact_held(ends, contact, window_samples)
+    return _hits_and_free(np.flatnonzero(held >= min_contact_samples), np.flatnonzero(held == 0), e.size, rng)
+
+
+def _contact_held(
+    ends: NDArray[np.integer], contact: NDArray[np.bool_], window_samples: int
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``(ends, held)``: the window ends as int64 and the contact samples each window holds."""
     e = np.asarray(ends, dtype=np.int64)
-    c = np.concatenate(([0], np.cumsum(np.asarray(contact, dtype=np.int64))))
+    c = np.concatenate(([0], np.cumsum(np.asarray(contact, dtype=bool), dtype=np.int64)))
     if e.size and (e.max() >= c.size - 1 or e.min() < window_samples - 1):
         raise ValueError(f"window ends must lie in [{window_samples - 1}, {c.size - 2}], got [{e.min()}, {e.max()}]")
-    held = c[e + 1] - c[e + 1 - window_samples]
-    hits = np.flatnonzero(held >= min_contact_samples)
-    free = np.flatnonzero(held == 0)
+    return e, c[e + 1] - c[e + 1 - window_samples]
+
+
+def _hits_and_free(
+    hits: NDArray[np.integer], free: NDArray[np.integer], n_windows: int, rng: np.random.Generator
+) -> Labelled:
+    """The material windows ``hits`` and as many "no collision" windows drawn from ``free`` (of ``n_windows``)."""
     pick = np.sort(rng.choice(free, size=min(hits.size, free.size), replace=False)) if hits.size else free[:0]
     return Labelled(
         collision=hits.astype(np.int64),
         no_collision=pick.astype(np.int64),
-        clusters=np.zeros(e.size, dtype=np.int64),
+        clusters=np.zeros(n_windows, dtype=np.int64),
         collision_cluster=-1,
     )
 
@@ -227,22 +239,12 @@ def label_by_onset(
         min_contact_samples: contact samples after the onset a material window must hold (10: 1 ms
             at 10 kHz).
     """
-    e = np.asarray(ends, dtype=np.int64)
-    touched = np.asarray(contact, dtype=bool)
-    c = np.concatenate(([0], np.cumsum(touched, dtype=np.int64)))
-    if e.size and (e.max() >= c.size - 1 or e.min() < window_samples - 1):
-        raise ValueError(f"window ends must lie in [{window_samples - 1}, {c.size - 2}], got [{e.min()}, {e.max()}]")
-    free = np.flatnonzero(c[e + 1] - c[e + 1 - window_samples] == 0)
-    first = np.flatnonzero(touched)
+    e, held = _contact_held(ends, contact, window_samples)
+    free = np.flatnonzero(held == 0)
+    first = np.flatnonzero(np.asarray(contact, dtype=bool))
     if first.size == 0:
         hits = free[:0]
     else:
         onset = int(first[0])
         hits = np.flatnonzero((e >= onset + min_contact_samples - 1) & (e - window_samples + 1 <= onset))
-    pick = np.sort(rng.choice(free, size=min(hits.size, free.size), replace=False)) if hits.size else free[:0]
-    return Labelled(
-        collision=hits.astype(np.int64),
-        no_collision=pick.astype(np.int64),
-        clusters=np.zeros(e.size, dtype=np.int64),
-        collision_cluster=-1,
-    )
+    return _hits_and_free(hits, free, e.size, rng)

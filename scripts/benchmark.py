@@ -7,6 +7,8 @@
   median of ``--episodes`` episodes, in this process pinned to one core. Each episode's figure is
   listed, and so is the same figure for every material. For scale, ``rtf_pybullet_only`` and
   ``rtf_pybullet_and_control``: the same arm's PyBullet calls alone, and with the controller.
+  ``step_breakdown``: one default episode's wall time per step, in and out of contact, and the
+  part of it spent in those PyBullet calls.
 * ``dataset_bytes_per_impact`` (a 16-impact sub-grid) and ``dataset_full_grid_s`` (Table I, 6000
   impacts, only with ``--dataset-full``): dataset generation with one worker per core.
 * ``spectrum_cycle_us_mean`` and ``spectrum_cycle_us_p99``: the shipped spectrum detector's
@@ -91,12 +93,66 @@ def bench_rtf(episodes: int) -> dict[str, Any]:
         per_material = {
             m: measure_impact(env, seed=0, options={"material": m}).real_time_factor for m in ("none", *MATERIAL_NAMES)
         }
+        breakdown = _step_breakdown(env, seed=0)
         floor = _rtf_floor(env)
     return {
         "rtf_impact_protocol": statistics.median(default),
         "rtf_episodes": default,
         "rtf_per_material": per_material,
         **floor,
+        "step_breakdown": breakdown,
+    }
+
+
+def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
+    """Where one default episode's time goes: wall time per ``env.step``, with and without contact,
+    and the share of it spent in the arm's three PyBullet calls (set torques, step, read states).
+
+    Each ``env.step`` and each PyBullet call is timed with ``time.perf_counter``; the timers add
+    about 1 us per step. ``pybullet_calls_us_mean`` against ``rtf_pybullet_only``'s 1 ms / RTF
+    shows what the same calls cost inside the env's loop rather than alone.
+    """
+    import numpy as np
+
+    obs, info = env.reset(seed=seed)
+    world = env.unwrapped.world
+    spent = [0.0]
+    bound = {name: getattr(world, name) for name in ("_set_torques", "_pyb_step", "_joint_states")}
+
+    def timed(call):
+        def run(*args):
+            t = time.perf_counter()
+            out = call(*args)
+            spent[0] += time.perf_counter() - t
+            return out
+
+        return run
+
+    for name, call in bound.items():
+        setattr(world, name, timed(call))
+    try:
+        ctrl = envs.ProtocolController(env)
+        step_s, contact, pyb_s = [], [], []
+        truncated = False
+        while not truncated:
+            action = ctrl.act(obs, info)
+            spent[0] = 0.0
+            t = time.perf_counter()
+            obs, _, _, truncated, info = env.step(action)
+            step_s.append(time.perf_counter() - t)
+            pyb_s.append(spent[0])
+            contact.append(info["in_contact"])
+    finally:
+        for name, call in bound.items():
+            setattr(world, name, call)
+    steps, touching, pyb = np.array(step_s) * 1e6, np.array(contact), np.array(pyb_s) * 1e6
+    return {
+        "steps": int(steps.size),
+        "contact_step_fraction": float(touching.mean()),
+        "step_us_mean": float(steps.mean()),
+        "step_us_in_contact_mean": float(steps[touching].mean()) if touching.any() else math.nan,
+        "step_us_free_mean": float(steps[~touching].mean()) if (~touching).any() else math.nan,
+        "pybullet_calls_us_mean": float(pyb.mean()),
     }
 
 

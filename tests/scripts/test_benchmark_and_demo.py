@@ -17,6 +17,12 @@ def test_benchmark_json_has_the_figures(capsys, monkeypatch) -> None:
     assert out["rtf_impact_protocol"] > 0 and len(out["rtf_episodes"]) == 1
     # The loop with fewer calls in it runs faster: the floor figures bound the env's from above.
     assert out["rtf_pybullet_only"] > out["rtf_pybullet_and_control"] > out["rtf_impact_protocol"]
+    # The default episode (foam) spends part of its steps in contact; the arm's PyBullet calls,
+    # timed inside the env, are part of every step.
+    parts = out["step_breakdown"]
+    assert parts["steps"] == 3000 and 0.0 < parts["contact_step_fraction"] < 1.0
+    assert 0.0 < parts["pybullet_calls_us_mean"] < parts["step_us_mean"]
+    assert min(parts["step_us_in_contact_mean"], parts["step_us_free_mean"]) > 0.0
     metal = out["materials"]["metal"]
     assert metal["contact_duration_s"] > 0 and metal["physics_md_peak_force_n"] == 4400.0
 

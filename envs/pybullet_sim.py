@@ -294,13 +294,12 @@ class Simulation:
                 f"{len(indices)} joints need as many positions and velocities, got {len(q)} and "
                 f"{len(indices) if dq is None else len(dq)}"
             )
-        velocities = [[0.0]] * len(indices) if dq is None else [[v] for v in dq.tolist()]
-        # One call for all joints: PyBullet updates the body's kinematics once, not once per joint.
-        p.resetJointStatesMultiDof(b, indices, [[x] for x in q.tolist()], velocities, physicsClientId=cid)
+        self.set_joint_states(body, indices, q, np.zeros(len(indices)) if dq is None else dq)
         p.setJointMotorControlArray(b, indices, p.VELOCITY_CONTROL, forces=[0.0] * len(indices), physicsClientId=cid)
 
     def set_joint_states(self, body: str, indices: list[int], q: NDArray[np.float64], dq: NDArray[np.float64]) -> None:
         """Set joint positions and velocities mid-run, leaving the motors as :meth:`reset_joints` left them."""
+        # One call for all joints: PyBullet updates the body's kinematics once, not once per joint.
         p.resetJointStatesMultiDof(
             self._bodies[body],
             indices,

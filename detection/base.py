@@ -26,7 +26,7 @@ class Detection:
 
     Attributes:
         time_s: when the detector decided (the env's ``info["time_s"]`` of that step), s.
-        label: "collision", or a material name (``envs.materials.MATERIALS``).
+        label: "collision", or a material name (``envs.physics.materials.MATERIALS``).
         confidence: the detector's confidence in ``label``, in [0, 1].
         link: the link the contact is on, where the detector isolates it.
         direction: the contact direction, where the detector identifies it.

@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from envs.robots import check_robot, urdf_path
+from envs.model.robots import check_robot, urdf_path
 
 __all__ = ["STANDARD_GRAVITY_MPS2", "GravityCompensation", "magnitude"]
 
@@ -28,7 +28,7 @@ class GravityCompensation:
     """Removes gravity from IMU readings given the measured joint positions.
 
     Args:
-        robot: robot name (``envs.robots.ROBOTS``).
+        robot: robot name (``envs.model.robots.ROBOTS``).
         frame: the sensor frame in the instrumented URDF.
 
     Example:

@@ -29,7 +29,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from detection.base import COLLISION, Detection, Detector
-from envs.robots import check_robot, urdf_path
+from envs.model.robots import check_robot, urdf_path
 
 __all__ = ["ContactGate", "MomentumObserver"]
 
@@ -38,7 +38,7 @@ class MomentumObserver:
     """Generalised-momentum observer on the measured joint streams (a :class:`Detector`).
 
     Args:
-        robot: robot name (``envs.robots.ROBOTS``).
+        robot: robot name (``envs.model.robots.ROBOTS``).
         gain_per_s: observer gain ``K_O`` (the residual's bandwidth), 1/s.
         threshold_nm: per-joint detection threshold on ``|r|``, Nm (one number or one per joint).
 

@@ -29,8 +29,8 @@ from detection.base import NO_COLLISION, Detection
 from detection.features import _scale
 from detection.gravity import STANDARD_GRAVITY_MPS2
 from detection.model import ModelError, SpectrumModel, load_model
-from envs.kinematics import SerialChain
-from envs.robots import check_robot, urdf_path
+from envs.model.kinematics import SerialChain
+from envs.model.robots import check_robot, urdf_path
 
 __all__ = ["CONFIDENCES", "ONSET_MODEL", "PRETRAINED_MODEL", "PRETRAINED_MODELS", "SpectrumDetector"]
 

@@ -18,14 +18,14 @@ __version__ = "0.1.0"
 ENV_IDS: tuple[str, ...] = ("ImpactGym/ImpactProtocol-v0", "ImpactGym/PackItem-v0")
 
 if "ImpactGym/ImpactProtocol-v0" not in gym.registry:
-    gym.register(id="ImpactGym/ImpactProtocol-v0", entry_point="envs.impact_protocol:ImpactProtocolEnv")
+    gym.register(id="ImpactGym/ImpactProtocol-v0", entry_point="envs.tasks.impact_protocol:ImpactProtocolEnv")
 if "ImpactGym/PackItem-v0" not in gym.registry:
-    gym.register(id="ImpactGym/PackItem-v0", entry_point="envs.pack_item:PackItemEnv")
+    gym.register(id="ImpactGym/PackItem-v0", entry_point="envs.tasks.pack_item:PackItemEnv")
 
 
 def __getattr__(name: str) -> Any:
     if name == "ProtocolController":
-        from envs.protocol import ProtocolController
+        from envs.agents.protocol import ProtocolController
 
         return ProtocolController
     raise AttributeError(f"module 'envs' has no attribute {name!r}")

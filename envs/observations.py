@@ -2,7 +2,7 @@
 
 DESIGN.md's observation keys (``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``,
 ``joint_torque``, ``ee_pos``, ``ee_vel``) with their finite bounds, the observation dict built from
-a :class:`envs.world.WorldStep`, and the action: a Cartesian twist of the tool in ``[-1, 1]``,
+a :class:`envs.world.impact_world.WorldStep`, and the action: a Cartesian twist of the tool in ``[-1, 1]``,
 scaled to :data:`MAX_LINEAR_SPEED_MPS` and :data:`MAX_ANGULAR_SPEED_RADPS`.
 """
 
@@ -15,8 +15,8 @@ from gymnasium import spaces
 from numba import njit
 from numpy.typing import NDArray
 
-from envs.sensors import G0, ImuSpec, JointSensorSpec
-from envs.world import EE_SPEED_RANGE_MPS, WorldStep
+from envs.world.impact_world import EE_SPEED_RANGE_MPS, WorldStep
+from envs.world.sensors import G0, ImuSpec, JointSensorSpec
 
 __all__ = [
     "MAX_ANGULAR_SPEED_RADPS",

@@ -43,7 +43,7 @@ from typing import Any
 import gymnasium as gym
 
 import envs
-from envs.materials import MATERIAL_NAMES
+from envs.physics.materials import MATERIAL_NAMES
 from scripts.impact_report import measure_impact
 
 __all__ = ["main"]
@@ -254,7 +254,7 @@ def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
     import numpy as np
 
     from detection.spectrum import SpectrumDetector
-    from envs.protocol import ProtocolController
+    from envs.agents.protocol import ProtocolController
     from scripts.evaluate_spectrum import MATERIALS, live_run
 
     detector = SpectrumDetector.pretrained()

@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 from PIL import Image, ImageDraw
 
 from detection import ModelError
-from envs.pack_item import SCENES
+from envs.tasks.pack_item import SCENES
 from scripts.reaction_run import (
     EpisodeResult,
     EpisodeTrace,

@@ -9,7 +9,7 @@ specimen, noise) from that seed, and the JSON's ``failures`` list each failed ep
 options, which replay it. The stack is the shipped spectrum detector (or ``--model``), behind the
 contact gate with the shipped onset model as its fallback for unnamed foam contacts
 (``scripts.reaction_run.load_detector``; the JSON's ``fallback_model``), under the default
-:class:`reaction.ReactionPolicy`, driven by :class:`envs.pack_item.PlacingPolicy` until
+:class:`reaction.ReactionPolicy`, driven by :class:`envs.tasks.pack_item.PlacingPolicy` until
 the env terminates or truncates (episode lengths per scene: ``scripts.reaction_run.EPISODE_S``).
 
 Figures (``--json`` prints them as one object):
@@ -51,7 +51,7 @@ import numpy as np
 
 from detection import ModelError, SpectrumDetector
 from detection.spectrum import ONSET_MODEL
-from envs.pack_item import SCENES
+from envs.tasks.pack_item import SCENES
 from scripts.reaction_run import (
     EPISODE_S,
     EpisodeResult,

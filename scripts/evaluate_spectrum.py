@@ -39,7 +39,7 @@ from detection.gravity import GravityCompensation, magnitude
 from detection.model import CLASSES, SpectrumModel
 from detection.spectrum import PRETRAINED_MODEL, SpectrumDetector
 from detection.training import SPLITS, TrainingSet, build_training_set
-from envs.protocol import ProtocolController
+from envs.agents.protocol import ProtocolController
 
 __all__ = ["LiveRun", "confusion", "live_run", "main", "precisions"]
 

@@ -58,9 +58,9 @@ from detection.datasets import (
     read_header,
     write_experiment,
 )
-from envs.materials import check_material
-from envs.robots import check_robot
-from envs.scenario import DIRECTION_RANGE_DEG, LOCATIONS, SPEED_RANGE_MPS
+from envs.model.robots import check_robot
+from envs.physics.materials import check_material
+from envs.tasks.scenario import DIRECTION_RANGE_DEG, LOCATIONS, SPEED_RANGE_MPS
 
 __all__ = [
     "BACKENDS",

@@ -4,7 +4,7 @@ The shared runner of ``scripts.demo`` and ``scripts.evaluate_reaction``. The sta
 
     ReactionWrapper(DetectionWrapper(gym.make("ImpactGym/PackItem-v0", scene=..., episode_s=...), detector), policy)
 
-driven by :class:`envs.pack_item.PlacingPolicy` until the env terminates (the item is placed) or
+driven by :class:`envs.tasks.pack_item.PlacingPolicy` until the env terminates (the item is placed) or
 truncates (``episode_s``). Each scene has its own episode length (:data:`EPISODE_S`, measured:
 the longest run of its expected reaction plus a margin).
 
@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from detection import ContactGate, Detection, DetectionWrapper, MomentumObserver, SpectrumDetector
 from detection.gravity import GravityCompensation, magnitude
 from detection.spectrum import ONSET_MODEL
-from envs.pack_item import SCENES, PlacingPolicy
+from envs.tasks.pack_item import SCENES, PlacingPolicy
 from reaction import HUMAN_LABELS, ReactionPolicy, ReactionWrapper
 
 __all__ = [
@@ -239,7 +239,7 @@ class EpisodeResult:
     Attributes:
         scene: the scene.
         material: the obstacle's material ("none" in the free scene).
-        episode: the env's :class:`envs.pack_item.PackEpisode` as reset options (replays the episode).
+        episode: the env's :class:`envs.tasks.pack_item.PackEpisode` as reset options (replays the episode).
         onset_s: the contact onset.
         first_detection: the first detection's label, ``first_detection_s`` the time it reached the
             reaction (``info["time_s"]`` of the first step whose ``info["detection"]`` is set: later

@@ -8,8 +8,8 @@ import pytest
 
 import envs  # noqa: F401 - registers the ids
 from detection.gravity import STANDARD_GRAVITY_MPS2, GravityCompensation, magnitude
-from envs.kinematics import SerialChain
-from envs.robots import check_robot, urdf_path
+from envs.model.kinematics import SerialChain
+from envs.model.robots import check_robot, urdf_path
 
 GC = GravityCompensation("panda")
 

@@ -23,7 +23,7 @@ def _arm_with_external_torque(tau_ext: np.ndarray, onset_s: float, duration_s: f
     """
     obs = MomentumObserver("panda")
     model, data = obs.model, obs.data
-    q = np.array(envs.robots.check_robot("panda").seed_q, dtype=float)
+    q = np.array(envs.model.robots.check_robot("panda").seed_q, dtype=float)
     dq = np.zeros(model.nv)
     for k in range(round(duration_s / DT) + 1):
         t = k * DT

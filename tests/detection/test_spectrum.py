@@ -18,7 +18,7 @@ from detection.features import SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation, magnitude
 from detection.model import CLASSES, ModelError, SpectrumModel, SpectrumNet
 from detection.spectrum import ONSET_MODEL
-from envs.protocol import ProtocolController
+from envs.agents.protocol import ProtocolController
 
 S = SpectrumSettings()
 GC = GravityCompensation("panda")

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from envs.contact import (
+from envs.physics.contact import (
     HuntCrossley,
     damping_constant,
     effective_modulus,
@@ -16,8 +16,8 @@ from envs.contact import (
     linear_peak_force,
     power_law_contact_time,
 )
-from envs.impact import TargetDynamics, ToolMount, simulate_impact
-from envs.materials import MATERIALS, sample_specimen
+from envs.physics.impact import TargetDynamics, ToolMount, simulate_impact
+from envs.physics.materials import MATERIALS, sample_specimen
 
 SPEEDS = (0.05, 0.25, 0.45)
 PLATES = [name for name, m in MATERIALS.items() if not m.is_body]

@@ -11,7 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import envs
-from envs.sensors import G0
+from envs.world.sensors import G0
 
 ENV_ID = "ImpactGym/ImpactProtocol-v0"
 
@@ -36,7 +36,7 @@ def test_import_registers_without_pybullet() -> None:
     import sys
 
     assert ENV_ID in gym.registry and ENV_ID in envs.ENV_IDS
-    assert gym.registry[ENV_ID].entry_point == "envs.impact_protocol:ImpactProtocolEnv"
+    assert gym.registry[ENV_ID].entry_point == "envs.tasks.impact_protocol:ImpactProtocolEnv"
     with gym.make("envs:" + ENV_ID) as env:
         assert "imu_acc" in env.observation_space.spaces
     assert "pybullet" in sys.modules  # made now, by the env, not by `import envs` (checked in a subprocess below)
@@ -314,7 +314,7 @@ def test_the_reference_table_is_the_reference_bit_for_bit(speed: float, directio
     """The vectorised table (the protocol controller's) is ``reference()`` row by row (the last case is triangular)."""
     import dataclasses
 
-    from envs.scenario import ImpactScenario, ProtocolPlan
+    from envs.tasks.scenario import ImpactScenario, ProtocolPlan
 
     scenario = ImpactScenario(speed_mps=speed, direction_deg=direction, azimuth_deg=30.0)
     plan = ProtocolPlan.for_scenario(scenario, location_m=np.array([0.5, 0.1, 0.2]), sphere_radius_m=0.02)

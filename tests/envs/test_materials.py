@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.contact import linear_peak_force, reduced_mass
-from envs.impact import ImpactSubsystem, TargetDynamics, ToolMount, simulate_impact
-from envs.materials import BODY_REGIONS, MATERIALS, check_material, sample_specimen
+from envs.physics.contact import linear_peak_force, reduced_mass
+from envs.physics.impact import ImpactSubsystem, TargetDynamics, ToolMount, simulate_impact
+from envs.physics.materials import BODY_REGIONS, MATERIALS, check_material, sample_specimen
 
 
 def _surrogate(name: str) -> TargetDynamics:

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from envs.modes import ModalBank, elastic_joint_modes
+from envs.world.modes import ModalBank, elastic_joint_modes
 
 
 def test_elastic_joint_modes_solve_k_x_equals_w2_m_x() -> None:

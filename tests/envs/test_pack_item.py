@@ -11,10 +11,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import envs
-from envs.materials import MATERIALS
 from envs.observations import MAX_LINEAR_SPEED_MPS
-from envs.pack_item import PlacingPolicy
-from envs.world import SurfaceFootprint
+from envs.physics.materials import MATERIALS
+from envs.tasks.pack_item import PlacingPolicy
+from envs.world.impact_world import SurfaceFootprint
 
 ENV_ID = "ImpactGym/PackItem-v0"
 
@@ -45,7 +45,7 @@ def _place(env: gym.Env, obs, info, *, max_steps: int, policy: PlacingPolicy | N
 
 def test_registered_and_the_checkers_pass_without_warnings() -> None:
     assert ENV_ID in gym.registry and ENV_ID in envs.ENV_IDS
-    assert gym.registry[ENV_ID].entry_point == "envs.pack_item:PackItemEnv"
+    assert gym.registry[ENV_ID].entry_point == "envs.tasks.pack_item:PackItemEnv"
     with gym.make(ENV_ID) as env:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.dynamics import RobotDynamics
-from envs.kinematics import SerialChain
-from envs.robots import ROBOTS, build_urdf, check_robot, mesh_inertia, tool_down_rotation, urdf_path
+from envs.model.dynamics import RobotDynamics
+from envs.model.kinematics import SerialChain
+from envs.model.robots import ROBOTS, build_urdf, check_robot, mesh_inertia, tool_down_rotation, urdf_path
 
 
 @pytest.mark.parametrize("name", list(ROBOTS))
@@ -76,7 +76,7 @@ def test_unknown_robot_names_the_allowed_ones() -> None:
 
 
 def test_joint_states_set_in_one_call_read_back_and_keep_the_motors_off() -> None:
-    from envs.pybullet_sim import Simulation
+    from envs.world.sim import Simulation
 
     spec = ROBOTS["panda"]
     _, urdf_file = urdf_path(spec)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from envs.sensors import G0, ImuSpec, JointSensors, JointSensorSpec, MemsChannels
+from envs.world.sensors import G0, ImuSpec, JointSensors, JointSensorSpec, MemsChannels
 
 BIN = 25e-6
 

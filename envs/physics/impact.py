@@ -17,8 +17,8 @@ chain, from the robot side:
   wall's modal mass on the panel spring, the body grounded); or a PRMS-like surrogate: a pad on a
   light face plate, a spring to the ISO body mass, a soft support to ground.
 
-The contact law is Hunt-Crossley (``envs.contact``). The integration (compiled with numba) is symplectic Euler with a
-sub-step chosen from the current contact's time scale (about 150 sub-steps per contact) and from
+The contact law is Hunt-Crossley (``envs.physics.contact``). The integration (compiled with numba) is symplectic
+Euler with a sub-step chosen from the current contact's time scale (about 150 sub-steps per contact) and from
 the chain's linear modes. Output comes in bins of ``bin_dt_s`` (25 us, 40 kHz): mean contact force
 and mean tool acceleration per bin, which is what the IMU model and the impulse hand-back need.
 """
@@ -32,8 +32,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from envs.contact import HuntCrossley, power_law_contact_time
-from envs.materials import Specimen
+from envs.physics.contact import HuntCrossley, power_law_contact_time
+from envs.physics.materials import Specimen
 
 __all__ = [
     "ImpactResult",

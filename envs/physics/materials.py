@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from envs.contact import HuntCrossley
+from envs.physics.contact import HuntCrossley
 
 __all__ = [
     "BODY_REGIONS",

@@ -1,7 +1,7 @@
 """The scripted controller of the IMU paper's protocol (Sec. III-A).
 
 Static pose, accelerate to constant speed, straight Cartesian line into the surface, collide,
-return to the start. It follows the env's :class:`envs.scenario.ProtocolPlan` with a feed-forward
+return to the start. It follows the env's :class:`envs.tasks.scenario.ProtocolPlan` with a feed-forward
 velocity and a proportional correction on the measured ``ee_pos``; it reads no ground truth.
 """
 

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from envs.materials import check_material
-from envs.robots import check_robot
+from envs.model.robots import check_robot
+from envs.physics.materials import check_material
 
 __all__ = ["DIRECTION_RANGE_DEG", "LOCATIONS", "SPEED_RANGE_MPS", "ImpactScenario", "ProtocolPlan"]
 
@@ -42,7 +42,7 @@ class ImpactScenario:
 
     Attributes:
         robot: "panda" or "iiwa".
-        material: "none" or a name of :data:`envs.materials.MATERIALS`.
+        material: "none" or a name of :data:`envs.physics.materials.MATERIALS`.
         location: "C2" or "C3" (IMU paper, Sec. III-A; the iiwa has its own equivalents).
         direction_deg: angle between the path and the surface, 30-90 deg (90: perpendicular).
         speed_mps: constant path speed, 0.05-0.45 m/s.

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from envs.dynamics import RobotDynamics
+from envs.model.dynamics import RobotDynamics
 
 __all__ = ["CartesianVelocityController", "ControllerSpec"]
 

@@ -4,13 +4,13 @@ Multi-rate co-simulation (DESIGN.md):
 
 * PyBullet integrates the arm at 1 kHz under the controller's torques.
 * The instrumented tool-target pair is excluded from PyBullet's collision and resolved by the
-  impact subsystem (``envs.impact``) on 25 us bins, sub-stepped to microseconds in hard contacts;
+  impact subsystem (``envs.physics.impact``) on 25 us bins, sub-stepped to microseconds in hard contacts;
   its impulse over each step is handed back to PyBullet as a force at the sphere centre, with
   Coulomb friction along the surface.
 * The IMU feels the rigid-body specific force of its frame (PyBullet, interpolated onto the bins),
   the tool's high-rate motion in the contact, the arm's elastic-joint modes and the flange's local
-  modes excited by the contact force (``envs.modes``), and the drives' vibration
-  (``envs.drive_vibration``); the sensor chain (``envs.sensors``) turns that into samples.
+  modes excited by the contact force (``envs.world.modes``), and the drives' vibration
+  (``envs.physics.drive_vibration``); the sensor chain (``envs.world.sensors``) turns that into samples.
 """
 
 from __future__ import annotations
@@ -23,17 +23,17 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from envs.controller import CartesianVelocityController, ControllerSpec
-from envs.drive_vibration import DriveVibration, DriveVibrationSpec, _tones
-from envs.dynamics import RobotDynamics
-from envs.impact import ImpactSubsystem, TargetDynamics, ToolMount
-from envs.kinematics import SerialChain, _chain_fk
-from envs.materials import Material, Specimen
-from envs.modes import ModalBank, _modal_sensor_block, elastic_joint_modes
-from envs.pybullet_sim import Simulation
-from envs.robots import RobotSpec, tool_down_rotation, urdf_path
-from envs.scenario import ProtocolPlan
-from envs.sensors import G0, ImuSpec, JointSensors, JointSensorSpec, MemsChannels, _fused_block, _joint_readings
+from envs.model.controller import CartesianVelocityController, ControllerSpec
+from envs.model.dynamics import RobotDynamics
+from envs.model.kinematics import SerialChain, _chain_fk
+from envs.model.robots import RobotSpec, tool_down_rotation, urdf_path
+from envs.physics.drive_vibration import DriveVibration, DriveVibrationSpec, _tones
+from envs.physics.impact import ImpactSubsystem, TargetDynamics, ToolMount
+from envs.physics.materials import Material, Specimen
+from envs.tasks.scenario import ProtocolPlan
+from envs.world.modes import ModalBank, _modal_sensor_block, elastic_joint_modes
+from envs.world.sensors import G0, ImuSpec, JointSensors, JointSensorSpec, MemsChannels, _fused_block, _joint_readings
+from envs.world.sim import Simulation
 
 __all__ = [
     "BIN_DT_S",

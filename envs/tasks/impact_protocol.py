@@ -1,7 +1,7 @@
 """``ImpactGym/ImpactProtocol-v0``: the IMU paper's impact experiment as a Gymnasium environment.
 
 The arm starts at rest at a static pose, and the action (a Cartesian velocity of the sphere
-centre) drives it; :class:`envs.protocol.ProtocolController` replays the paper's protocol (static
+centre) drives it; :class:`envs.agents.protocol.ProtocolController` replays the paper's protocol (static
 pose, accelerate, straight line into the surface, collide, return). Each episode draws a specimen
 of the material, the sensors' biases and the structural spread from the env's RNG.
 """
@@ -16,12 +16,12 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from envs.materials import MATERIALS, sample_specimen
+from envs.model.robots import check_robot
 from envs.observations import action_space, sensor_observation, sensor_spaces, twist_of
-from envs.robots import check_robot
-from envs.scenario import ImpactScenario, ProtocolPlan
-from envs.sensors import ImuSpec, JointSensorSpec
-from envs.world import WORLD_DT_S, ImpactWorld
+from envs.physics.materials import MATERIALS, sample_specimen
+from envs.tasks.scenario import ImpactScenario, ProtocolPlan
+from envs.world.impact_world import WORLD_DT_S, ImpactWorld
+from envs.world.sensors import ImuSpec, JointSensorSpec
 
 __all__ = ["ImpactProtocolEnv"]
 

@@ -27,13 +27,13 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from envs.materials import MATERIALS, Specimen, sample_specimen
+from envs.model.robots import check_robot
 from envs.observations import MAX_LINEAR_SPEED_MPS, action_space, box, sensor_observation, sensor_spaces, twist_of
-from envs.pybullet_sim import BoxPart
-from envs.robots import check_robot
-from envs.scenario import ProtocolPlan
-from envs.sensors import ImuSpec, JointSensorSpec
-from envs.world import WORLD_DT_S, ImpactWorld, SurfaceFootprint, WorldStep
+from envs.physics.materials import MATERIALS, Specimen, sample_specimen
+from envs.tasks.scenario import ProtocolPlan
+from envs.world.impact_world import WORLD_DT_S, ImpactWorld, SurfaceFootprint, WorldStep
+from envs.world.sensors import ImuSpec, JointSensorSpec
+from envs.world.sim import BoxPart
 
 __all__ = [
     "BODIES",

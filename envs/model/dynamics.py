@@ -17,7 +17,7 @@ class RobotDynamics:
     """Pinocchio model of one arm.
 
     Args:
-        urdf_text: the instrumented URDF (see :func:`envs.robots.build_urdf`).
+        urdf_text: the instrumented URDF (see :func:`envs.model.robots.build_urdf`).
         joint_names: the actuated joints in the order the env uses.
         frames: frame names to address (for example ``("tool_sphere", "imu_link")``).
 

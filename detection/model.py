@@ -28,8 +28,8 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from detection.base import NO_COLLISION
 from detection.features import SpectrumSettings
+from envs.contract import CLASSES  # "no collision", then the materials of Tab. I, in Fig. 7's order
 
 __all__ = [
     "CLASSES",
@@ -43,18 +43,6 @@ __all__ = [
     "train_classifier",
 ]
 
-# Fig. 7's order: "no collision", then the materials of Tab. I.
-CLASSES: tuple[str, ...] = (
-    NO_COLLISION,
-    "foam",
-    "cardboard",
-    "wood",
-    "metal",
-    "plastic",
-    "hand",
-    "lower_arm",
-    "upper_arm",
-)
 MODEL_FORMAT = "impactgym-spectrum-model"
 MODEL_FORMAT_VERSION = 1
 

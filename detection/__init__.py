@@ -18,7 +18,7 @@ from detection.datasets import DatasetError, Experiment, ExperimentInfo, ImpactD
 from detection.features import SlidingSpectrum, SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation
 from detection.model import CLASSES, ModelError, SpectrumModel, load_model, save_model
-from detection.observer import ContactGate, MomentumObserver
+from detection.observer import ContactGate, JointFriction, ModelMismatch, MomentumObserver
 from detection.spectrum import SpectrumDetector
 from detection.wrapper import DetectionWrapper
 
@@ -34,7 +34,9 @@ __all__ = [
     "ExperimentInfo",
     "GravityCompensation",
     "ImpactDataset",
+    "JointFriction",
     "ModelError",
+    "ModelMismatch",
     "MomentumObserver",
     "SlidingSpectrum",
     "SpectrumDetector",

@@ -8,7 +8,13 @@ torques and the arm's model (Pinocchio, on the same instrumented URDF the simula
 
 so that ``dr/dt = K_O (tau_ext - r)``: the residual ``r`` follows the external torque through a
 first-order filter of bandwidth ``K_O``, without joint accelerations. A collision is declared while
-any joint's ``|r|`` exceeds its threshold.
+any joint's ``|r|`` exceeds its threshold. With a link-side joint friction model ``tau_f(dq)``
+(:class:`JointFriction`) the integrand loses ``tau_f``.
+
+A model is never exact (the fuzzy/time-series paper, section 2): :class:`ModelMismatch` runs the
+observer on link masses, inertias and friction that differ from the simulated robot's by stated
+percentages, so that ``r`` shows the false external torque ``-dM ddq - dC dq - dg - dtau_f``
+while the arm accelerates (the paper's 1.2 Nm, section 4).
 
 The observer answers *whether* the arm touches something; the IMU classifier answers *with what*.
 :class:`ContactGate` combines them: it passes the classifier's detections only while the observer
@@ -21,7 +27,8 @@ keeps such a window from starting a strategy when nothing touches the arm.
 from __future__ import annotations
 
 import math
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,7 +38,106 @@ from numpy.typing import NDArray
 from detection.base import COLLISION, Detection, Detector
 from envs.model.robots import check_robot, urdf_path
 
-__all__ = ["ContactGate", "MomentumObserver"]
+__all__ = ["ContactGate", "JointFriction", "ModelMismatch", "MomentumObserver"]
+
+
+def _floats(raw: Any) -> NDArray[np.float64]:
+    """``raw`` as a float array; NaN where it is not finite numbers (so a range check refuses it)."""
+    try:
+        v = np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        return np.asarray(np.nan)
+    return np.asarray(np.nan) if isinstance(raw, bool) or not np.all(np.isfinite(v)) else v
+
+
+@dataclass(frozen=True, kw_only=True)
+class JointFriction:
+    """Coulomb and viscous joint friction, ``tau_f = coulomb * tanh(dq / v_s) + viscous * dq`` per joint.
+
+    The friction the *link side* of the torque sensor sees (``M ddq + C dq + g + tau_f = tau + tau_ext``
+    with ``tau`` the measured link-side torque); a simulation that applies its friction on the motor
+    side of the sensor needs none in the observer. The values are the caller's (PHYSICS.md 7.2 names
+    the identifications); there are no defaults.
+
+    Attributes:
+        coulomb_nm: Coulomb friction per joint, Nm (>= 0).
+        viscous_nm_s_per_rad: viscous coefficient per joint, Nm s/rad (>= 0).
+        smoothing_rad_per_s: the tanh's velocity scale ``v_s`` (a smooth sign), rad/s (> 0).
+    """
+
+    coulomb_nm: tuple[float, ...]
+    viscous_nm_s_per_rad: tuple[float, ...]
+    smoothing_rad_per_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("coulomb_nm", "viscous_nm_s_per_rad"):
+            v = _floats(getattr(self, name))
+            if v.ndim != 1 or v.size == 0 or not np.all(v >= 0.0):
+                raw = getattr(self, name)
+                raise ValueError(f"{name} must be a non-empty sequence of non-negative numbers, got {raw!r}")
+            object.__setattr__(self, name, tuple(float(x) for x in v))
+        if len(self.coulomb_nm) != len(self.viscous_nm_s_per_rad):
+            raise ValueError(
+                f"coulomb_nm and viscous_nm_s_per_rad must have one value per joint, got {len(self.coulomb_nm)} "
+                f"and {len(self.viscous_nm_s_per_rad)}"
+            )
+        s = self.smoothing_rad_per_s
+        if isinstance(s, bool) or not isinstance(s, int | float) or not (math.isfinite(s) and s > 0.0):
+            raise ValueError(f"smoothing_rad_per_s must be a positive number, got {s!r}")
+
+    def __call__(self, dq: NDArray[np.floating]) -> NDArray[np.float64]:
+        """The friction torque at joint velocities ``dq`` (rad/s, shape (dof,) or (K, dof)), Nm."""
+        dq = np.asarray(dq, dtype=np.float64)
+        return (
+            np.asarray(self.coulomb_nm) * np.tanh(dq / self.smoothing_rad_per_s)
+            + np.asarray(self.viscous_nm_s_per_rad) * dq
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelMismatch:
+    """How far the observer's model is from the simulated robot: the fuzzy/time-series paper's inexact model.
+
+    The paper (section 2) names link masses, inertias and joint friction as the parameters a
+    dynamic model gets wrong; its model-based observer shows a false external torque of 1.2 Nm
+    while the link accelerates (section 4, Fig. 8). Each percentage scales the model's value:
+    ``+10`` makes the observer's link 10 % heavier than the simulated one.
+
+    Attributes:
+        mass_pct: change of each moving body's mass (one number, or one per joint body, base to
+            flange), %; the centre of mass stays, > -100.
+        inertia_pct: change of each body's rotational inertia about its centre of mass, %, > -100.
+        friction_pct: change of the observer's friction model (``friction`` of
+            :class:`MomentumObserver`), %, > -100.
+    """
+
+    mass_pct: float | tuple[float, ...] = 0.0
+    inertia_pct: float | tuple[float, ...] = 0.0
+    friction_pct: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("mass_pct", "inertia_pct", "friction_pct"):
+            raw = getattr(self, name)
+            v = _floats(raw)
+            if v.ndim > (0 if name == "friction_pct" else 1) or v.size == 0 or not np.all(v > -100.0):
+                kind = "a number" if name == "friction_pct" else "a number or a sequence of numbers"
+                raise ValueError(f"{name} must be {kind} above -100 (percent), got {raw!r}")
+            object.__setattr__(self, name, float(v) if v.ndim == 0 else tuple(float(x) for x in v))
+
+    def apply(self, model: pin.Model) -> None:
+        """Scale the masses and inertias of ``model``'s moving bodies in place."""
+        n = model.njoints - 1
+        scales = []
+        for name in ("mass_pct", "inertia_pct"):
+            v = np.asarray(getattr(self, name), dtype=np.float64)
+            if v.ndim == 1 and v.size != n:
+                raise ValueError(f"{name} must have one value or {n} (one per joint body), got {v.size}")
+            scales.append(1.0 + np.broadcast_to(v, (n,)) / 100.0)
+        for i in range(1, model.njoints):
+            body = model.inertias[i]
+            model.inertias[i] = pin.Inertia(
+                body.mass * scales[0][i - 1], body.lever.copy(), body.inertia.copy() * scales[1][i - 1]
+            )
 
 
 class MomentumObserver:
@@ -41,38 +147,91 @@ class MomentumObserver:
         robot: robot name (``envs.model.robots.ROBOTS``).
         gain_per_s: observer gain ``K_O`` (the residual's bandwidth), 1/s.
         threshold_nm: per-joint detection threshold on ``|r|``, Nm (one number or one per joint).
+        friction: the link-side joint friction torque the model subtracts (a :class:`JointFriction`,
+            or any callable from joint velocities in rad/s to torques in Nm); None: none.
+        model_error: run on a model that differs from the simulated robot (a :class:`ModelMismatch`);
+            None: the exact model (the URDF the simulator loads, and ``friction`` as given).
+        joints: the joints whose residual is watched (indices, base 0); None: all. A single-joint
+            test bed watches its moving joint only (the held joints' residuals carry the model's
+            static errors, gravity among them).
+        sample_rate_hz: the joint streams' sample rate, Hz, needed only for observations that carry
+            a block of K samples per step (arrays of shape (K, dof), the newest last, ending at
+            ``info["time_s"]``); None: one sample per step, timed by ``info["time_s"]``.
+
+    Observation keys: ``joint_pos`` (rad), ``joint_vel`` (rad/s), ``joint_torque`` (link-side, Nm);
+    info: ``time_s``.
 
     ``update`` returns ``Detection(label="collision", confidence=...)`` while any joint's residual
     exceeds its threshold (the confidence grows from 0.5 at the threshold towards 1 at twice it), else
-    None; ``residual`` holds the latest ``r`` (Nm) and ``level`` the latest ``max |r| / threshold``
-    (a detection above 1). The time step is taken from ``info["time_s"]``.
+    None; ``residual`` holds the latest ``r`` (Nm, all joints) and ``level`` the latest
+    ``max |r| / threshold`` over the watched joints (a detection above 1; over a block, its largest
+    sample). ``first_exceed_s`` is the time of the
+    sample at which the current run above the threshold began (None below it), which resolves a
+    detection inside a block.
 
     Raises:
-        ValueError: a bad gain or threshold, or joint streams of the wrong size or not finite.
+        ValueError: a bad gain, threshold, friction, model error or sample rate, or joint streams of
+            the wrong size or not finite.
     """
 
-    def __init__(self, robot: str = "panda", *, gain_per_s: float = 50.0, threshold_nm: float | Any = 2.0) -> None:
+    def __init__(
+        self,
+        robot: str = "panda",
+        *,
+        gain_per_s: float = 50.0,
+        threshold_nm: float | Any = 2.0,
+        friction: Callable[[NDArray[np.floating]], NDArray[np.floating]] | None = None,
+        model_error: ModelMismatch | None = None,
+        joints: Collection[int] | None = None,
+        sample_rate_hz: float | None = None,
+    ) -> None:
         spec = check_robot(robot)
         if not (isinstance(gain_per_s, int | float) and math.isfinite(gain_per_s) and gain_per_s > 0.0):
             raise ValueError(f"gain_per_s must be a positive number, got {gain_per_s!r}")
         thr = np.broadcast_to(np.asarray(threshold_nm, dtype=np.float64), (spec.dof,)).copy()
         if not np.all(np.isfinite(thr) & (thr > 0.0)):
             raise ValueError(f"threshold_nm must be positive, one value or {spec.dof}, got {threshold_nm!r}")
+        if friction is not None and not callable(friction):
+            raise ValueError(f"friction must be None or a callable of the joint velocities, got {friction!r}")
+        if model_error is not None and not isinstance(model_error, ModelMismatch):
+            raise ValueError(f"model_error must be None or a ModelMismatch, got {model_error!r}")
+        if model_error is not None and model_error.friction_pct != 0.0 and friction is None:
+            raise ValueError(
+                f"model_error.friction_pct={model_error.friction_pct} needs a friction model; friction is None"
+            )
+        watched = list(range(spec.dof)) if joints is None else joints
+        if isinstance(watched, str) or not all(isinstance(j, int | np.integer) and 0 <= j < spec.dof for j in watched):
+            raise ValueError(f"joints must be None or joint indices in [0, {spec.dof}), got {joints!r}")
+        if len(watched) == 0:
+            raise ValueError("joints must name at least one joint")
+        fs = sample_rate_hz
+        if fs is not None and not (_floats(fs).ndim == 0 and float(_floats(fs)) > 0.0):
+            raise ValueError(f"sample_rate_hz must be None or a positive number of Hz, got {fs!r}")
         text, _ = urdf_path(spec)
         self.robot = spec.name
         self.dof = spec.dof
         self.gain_per_s = float(gain_per_s)
         self.threshold_nm = thr
+        self.joints = tuple(sorted({int(j) for j in watched}))
+        self._watched = np.asarray(self.joints)
+        self.friction = friction
+        self.model_error = model_error
+        self.sample_rate_hz = None if fs is None else float(fs)
         self.model = pin.buildModelFromXML(text)
-        self.data = self.model.createData()
         if self.model.nv != self.dof:
             raise ValueError(f"the {robot} model has {self.model.nv} joints, the robot spec {self.dof}")
+        self._friction_scale = 1.0
+        if model_error is not None:
+            model_error.apply(self.model)
+            self._friction_scale = 1.0 + model_error.friction_pct / 100.0
+        self.data = self.model.createData()
         self.reset()
 
     def reset(self) -> None:
         """Forget the episode: the next update starts the integral."""
         self.residual = np.zeros(self.dof)
         self.level = 0.0
+        self.first_exceed_s: float | None = None
         self._p0: NDArray[np.float64] | None = None
         self._integral = np.zeros(self.dof)
         self._last_t: float | None = None
@@ -81,45 +240,81 @@ class MomentumObserver:
     def _momentum_and_rate(
         self, q: NDArray[np.float64], dq: NDArray[np.float64], tau: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``p = M dq`` and the integrand without ``r``: ``tau + C^T dq - g``."""
+        """``p = M dq`` and the integrand without ``r``: ``tau + C^T dq - g - tau_f``."""
         model, data = self.model, self.data
         m = pin.crba(model, data, q)
         m = np.triu(m) + np.triu(m, 1).T  # Pinocchio fills the upper triangle
         c = pin.computeCoriolisMatrix(model, data, q, dq)
         g = pin.computeGeneralizedGravity(model, data, q)
-        return m @ dq, tau + c.T @ dq - g
+        rate = tau + c.T @ dq - g
+        if self.friction is not None:
+            rate = rate - self._friction_scale * np.asarray(self.friction(dq), dtype=np.float64)
+        return m @ dq, rate
+
+    def _samples(
+        self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The step's joint samples as one (K, 3, dof) array, and their times (K,)."""
+        arrays = []
+        for name in ("joint_pos", "joint_vel", "joint_torque"):
+            x = np.asarray(obs[name], dtype=np.float64)
+            block = x.ndim == 2 and self.sample_rate_hz is not None
+            if not (x.shape == (self.dof,) or (block and x.shape[1] == self.dof and x.shape[0] > 0)):
+                allowed = f"({self.dof},)" + ("" if self.sample_rate_hz is None else f" or (K, {self.dof})")
+                raise ValueError(f"{name} must have shape {allowed} for {self.robot}, got {x.shape}")
+            if not np.all(np.isfinite(x)):
+                raise ValueError(f"{name} must be finite, got {x.tolist()}")
+            arrays.append(np.atleast_2d(x))
+        if len({a.shape[0] for a in arrays}) != 1:
+            raise ValueError(f"the joint streams must have equal lengths, got {[a.shape[0] for a in arrays]}")
+        t = float(info["time_s"])
+        k = arrays[0].shape[0]
+        times = t - (k - 1 - np.arange(k)) / self.sample_rate_hz if k > 1 else np.array([t])
+        return np.stack(arrays, axis=1), times
 
     def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
         """Advance the residual to this step's measurements; a Detection while it exceeds the threshold."""
-        q, dq, tau = (np.asarray(obs[k], dtype=np.float64) for k in ("joint_pos", "joint_vel", "joint_torque"))
-        for name, x in (("joint_pos", q), ("joint_vel", dq), ("joint_torque", tau)):
-            if x.shape != (self.dof,):
-                raise ValueError(f"{name} must have shape ({self.dof},) for {self.robot}, got {x.shape}")
-            if not np.all(np.isfinite(x)):
-                raise ValueError(f"{name} must be finite, got {x.tolist()}")
-        t = float(info["time_s"])
-        p, rate = self._momentum_and_rate(q, dq, tau)
-        if self._p0 is None or self._last_t is None:
-            self._p0 = p
-        else:
-            dt = t - self._last_t
-            if not dt > 0.0:
-                raise ValueError(f"time_s must increase between updates, got {self._last_t} then {t}")
-            # Trapezoidal integral of the model part; r enters at its last value (explicit, stable for K dt < 2).
-            self._integral += 0.5 * (rate + self._last_rate) * dt + self.residual * dt
-            self.residual = self.gain_per_s * (p - self._p0 - self._integral)
-        self._last_t, self._last_rate = t, rate
-        excess = self.level = float(np.max(np.abs(self.residual) / self.threshold_nm))
-        if excess <= 1.0:
+        samples, times = self._samples(obs, info)
+        level = 0.0
+        for (q, dq, tau), t in zip(samples, times, strict=True):  # Pinocchio works one configuration at a time
+            p, rate = self._momentum_and_rate(q, dq, tau)
+            if self._p0 is None or self._last_t is None:
+                self._p0 = p
+            else:
+                dt = t - self._last_t
+                if not dt > 0.0:
+                    raise ValueError(f"time_s must increase between updates, got {self._last_t} then {t}")
+                # Trapezoidal integral of the model part; r enters at its last value (explicit, stable for K dt < 2).
+                self._integral += 0.5 * (rate + self._last_rate) * dt + self.residual * dt
+                self.residual = self.gain_per_s * (p - self._p0 - self._integral)
+            self._last_t, self._last_rate = float(t), rate
+            w = self._watched
+            sample_level = float(np.max(np.abs(self.residual[w]) / self.threshold_nm[w]))
+            if sample_level > 1.0 and self.first_exceed_s is None:
+                self.first_exceed_s = float(t)
+            elif sample_level <= 1.0:
+                self.first_exceed_s = None
+            level = max(level, sample_level)
+        self.level = level
+        if level <= 1.0:
             return None
-        return Detection(time_s=t, label=COLLISION, confidence=min(1.0, 0.5 * excess))
+        return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * level))
 
     def check_env(self, env: Any) -> None:
-        """Refuse an env with another robot (its joint streams would not fit the model)."""
+        """Refuse an env with another robot (its joint streams would not fit the model).
+
+        The robot's name (``env.unwrapped.robot_name``) is compared where the env has one; else the
+        number of joints in its ``joint_pos`` observation.
+        """
         base = getattr(env, "unwrapped", env)
+        name = getattr(base, "robot_name", None)
+        if name is not None:
+            if name != self.robot:
+                raise ValueError(f"the observer models the {self.robot}; this env simulates the {name!r}")
+            return
         space = getattr(base, "observation_space", None)
         if space is not None and "joint_pos" in getattr(space, "spaces", {}):
-            n = int(np.prod(space["joint_pos"].shape))
+            n = int(space["joint_pos"].shape[-1]) if space["joint_pos"].shape else 1
             if n != self.dof:
                 raise ValueError(f"the observer models the {self.robot} ({self.dof} joints); this env has {n}")
 

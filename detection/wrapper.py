@@ -23,7 +23,8 @@ class DetectionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: any ImpactGym env (observations with ``imu_acc`` and ``joint_pos`` for the spectrum
             detector).
         detector: an object with ``reset()`` and ``update(obs, info)``; a ``check_env(env)`` method,
-            where it has one, is called here and may refuse the env.
+            where it has one, is called here and after every reset of the env (a reset option
+            may change the robot) and may refuse the env with a ValueError.
         info_key: the info key to write.
 
     Raises:
@@ -38,14 +39,18 @@ class DetectionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"info_key must be a non-empty string, got {info_key!r}")
         gym.utils.RecordConstructorArgs.__init__(self, detector=detector, info_key=info_key)
         gym.Wrapper.__init__(self, env)
-        check = getattr(detector, "check_env", None)
-        if callable(check):
-            check(env)
         self.detector = detector
         self.info_key = info_key
+        self._check_env()
+
+    def _check_env(self) -> None:
+        check = getattr(self.detector, "check_env", None)
+        if callable(check):
+            check(self.env)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
+        self._check_env()
         self.detector.reset()
         info[self.info_key] = self.detector.update(obs, info)
         return obs, info

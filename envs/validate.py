@@ -4,7 +4,7 @@ Each check takes the argument's name and value, raises a ``ValueError`` that nam
 and what is allowed, and returns the value in its plain Python type (``float``, ``int``, ``str``)
 so a caller can store it::
 
-    self.episode_s = check_number("episode_s", episode_s, lo=0.0, hi=60.0, lo_open=True, unit="s")
+    self.episode_s = check_number("episode_s", episode_s, lo=0, hi=60, lo_open=True, unit="s")
 
 * :func:`check_number`: a finite real number (never a ``bool``) within bounds;
   :func:`check_positive`, :func:`check_non_negative`, :func:`check_fraction` name the common ranges.
@@ -57,17 +57,19 @@ def is_number(value: Any) -> bool:
     return isinstance(value, int | float | np.integer | np.floating) and not isinstance(value, bool | np.bool_)
 
 
-def _bounds(lo: float, hi: float, lo_open: bool, hi_open: bool) -> str:
-    """The words for a range: "a positive number", "a number >= 0", "a number in (0, 60]"."""
+def _bounds(lo: float, hi: float, lo_open: bool, hi_open: bool, unit: str) -> str:
+    """The words for a range: "a positive number (s)", "a number >= 0", "a number in (0, 60] s"."""
+    units = f" ({unit})" if unit else ""
     if hi == math.inf:
         if lo == -math.inf:
-            return "a finite number"
+            return f"a finite number{units}"
         if lo == 0.0:
-            return "a positive number" if lo_open else "a number >= 0"
-        return f"a number {'>' if lo_open else '>='} {lo:g}"
+            return ("a positive number" if lo_open else "a number >= 0") + units
+        return f"a number {'>' if lo_open else '>='} {lo}{units}"
     if lo == -math.inf:
-        return f"a number {'<' if hi_open else '<='} {hi:g}"
-    return f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        return f"a number {'<' if hi_open else '<='} {hi}{units}"
+    units = f" {unit}" if unit else ""
+    return f"a number in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}{units}"
 
 
 def check_number(
@@ -89,25 +91,28 @@ def check_number(
         hi: upper bound (``inf``: none).
         lo_open: exclude ``lo`` itself.
         hi_open: exclude ``hi`` itself.
-        unit: the unit named in the message ("s", "m/s").
+        unit: the unit named in the message ("s", "m/s"); the bounds are printed as given.
 
     Raises:
         ValueError: ``value`` is not a number, not finite, or out of range.
 
-    >>> check_number("episode_s", 5, lo=0.0, hi=60.0, lo_open=True, unit="s")
+    >>> check_number("episode_s", 5, lo=0, hi=60, lo_open=True, unit="s")
     5.0
-    >>> check_number("episode_s", 0.0, lo=0.0, hi=60.0, lo_open=True, unit="s")
+    >>> check_number("episode_s", 0.0, lo=0, hi=60, lo_open=True, unit="s")
     Traceback (most recent call last):
     ...
-    ValueError: episode_s must be a number in (0, 60] (s), got 0.0
+    ValueError: episode_s must be a number in (0, 60] s, got 0.0
+    >>> check_positive("max_accel_mps2", -1, unit="m/s^2")
+    Traceback (most recent call last):
+    ...
+    ValueError: max_accel_mps2 must be a positive number (m/s^2), got -1
     """
     ok = is_number(value) and math.isfinite(value)
     if ok:
         x = float(value)
         ok = (x > lo if lo_open else x >= lo) and (x < hi if hi_open else x <= hi)
     if not ok:
-        units = f" ({unit})" if unit else ""
-        raise ValueError(f"{name} must be {_bounds(lo, hi, lo_open, hi_open)}{units}, got {value!r}")
+        raise ValueError(f"{name} must be {_bounds(lo, hi, lo_open, hi_open, unit)}, got {value!r}")
     return float(value)
 
 

@@ -128,7 +128,7 @@ def check_non_negative(name: str, value: Any, *, unit: str = "") -> float:
 
 def check_fraction(name: str, value: Any, *, open_interval: bool = False) -> float:
     """``value`` as a float in [0, 1], or in (0, 1) with ``open_interval`` (see :func:`check_number`)."""
-    return check_number(name, value, lo=0.0, hi=1.0, lo_open=open_interval, hi_open=open_interval)
+    return check_number(name, value, lo=0, hi=1, lo_open=open_interval, hi_open=open_interval)
 
 
 def check_int(name: str, value: Any, *, lo: int | None = None, hi: int | None = None) -> int:

@@ -19,12 +19,12 @@ of its blocked approach), not an unknown one.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from detection.base import NO_COLLISION, Detection
+from envs.contract import NO_COLLISION, Detection
+from envs.validate import check_fraction
 from reaction.strategies import Continue, OpenLid, Retract, Retry, Stop, Strategy
 
 __all__ = [
@@ -135,9 +135,7 @@ class ReactionPolicy:
             check_name(f"table[{label!r}]", name, none_ok=True)
         check_name("unknown_strategy", self.unknown_strategy, none_ok=False)
         check_name("low_confidence_strategy", self.low_confidence_strategy, none_ok=False)
-        c = self.min_confidence
-        if isinstance(c, bool) or not isinstance(c, int | float) or not (math.isfinite(c) and 0.0 <= c <= 1.0):
-            raise ValueError(f"min_confidence must be a number in [0, 1], got {c!r}")
+        c = check_fraction("min_confidence", self.min_confidence)
         if isinstance(self.preemptive, str) or not all(isinstance(n, str) for n in self.preemptive):
             raise ValueError(f"preemptive must be a set of strategy names, got {self.preemptive!r}")
         for name in self.preemptive:

@@ -37,7 +37,8 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from detection.base import Detection
+from envs.contract import MAX_LINEAR_SPEED_MPS, Detection, action_of_velocity
+from envs.validate import check_fraction, check_int, check_positive, check_vector, is_number
 
 __all__ = [
     "DEFAULT_RETRY_OFFSETS_M",
@@ -51,7 +52,6 @@ __all__ = [
     "approach_direction",
 ]
 
-MAX_LINEAR_SPEED_MPS = 0.5  # action 1.0 on a linear axis: the envs' action contract (DESIGN.md)
 DEFAULT_RETRY_OFFSETS_M = (
     (0.04, 0.0),
     (-0.04, 0.0),
@@ -95,10 +95,7 @@ def approach_direction(ee_vel_history: ArrayLike, *, still_speed_mps: float) -> 
 
 def _action(v_mps: NDArray[np.float64] | None = None) -> NDArray[np.float32]:
     """The env action for a linear velocity (zero angular part), clipped to [-1, 1]."""
-    out = np.zeros(6, dtype=np.float32)
-    if v_mps is not None:
-        out[:3] = np.clip(v_mps / MAX_LINEAR_SPEED_MPS, -1.0, 1.0)
-    return out
+    return np.zeros(6, dtype=np.float32) if v_mps is None else action_of_velocity(v_mps)
 
 
 def _toward(
@@ -139,23 +136,8 @@ def _vec3(obs: Mapping[str, Any], key: str) -> NDArray[np.float64]:
     return v
 
 
-def _point(name: str, value: Any) -> NDArray[np.float64]:
-    try:
-        v = np.asarray(value, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError):
-        v = np.full(1, np.nan)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
-    return v
-
-
-def _check_positive(name: str, value: Any) -> None:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not (math.isfinite(value) and value > 0.0):
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-
-
 def _check_speed(name: str, value: Any) -> None:
-    _check_positive(name, value)
+    check_positive(name, value, unit="m/s")
     if value > MAX_LINEAR_SPEED_MPS:
         raise ValueError(f"{name} must be at most the action's full scale {MAX_LINEAR_SPEED_MPS} m/s, got {value!r}")
 
@@ -302,10 +284,10 @@ class Stop(Strategy):
     rest_speed_mps: float = 0.005
 
     def __post_init__(self) -> None:
-        if isinstance(self.category, bool) or self.category not in (0, 1):
+        if not (is_number(self.category) and self.category in (0, 1)):
             raise ValueError(f"category must be 0 or 1 (IEC 60204-1 stop categories), got {self.category!r}")
-        _check_positive("deceleration_mps2", self.deceleration_mps2)
-        _check_positive("rest_speed_mps", self.rest_speed_mps)
+        check_positive("deceleration_mps2", self.deceleration_mps2)
+        check_positive("rest_speed_mps", self.rest_speed_mps)
         super().__post_init__()
 
     def _new_run(self) -> _StopRun:
@@ -376,11 +358,11 @@ class Retract(Strategy):
     still_speed_mps: float = 0.005
 
     def __post_init__(self) -> None:
-        _check_positive("distance_m", self.distance_m)
+        check_positive("distance_m", self.distance_m)
         _check_speed("speed_mps", self.speed_mps)
-        _check_positive("gain_per_s", self.gain_per_s)
-        _check_positive("tolerance_m", self.tolerance_m)
-        _check_positive("still_speed_mps", self.still_speed_mps)
+        check_positive("gain_per_s", self.gain_per_s)
+        check_positive("tolerance_m", self.tolerance_m)
+        check_positive("still_speed_mps", self.still_speed_mps)
         super().__post_init__()
 
     def _new_run(self) -> _RetractRun:
@@ -473,7 +455,7 @@ class Retry(Strategy):
     stall_fraction: float = 0.25
 
     def __post_init__(self) -> None:
-        _check_positive("backoff_m", self.backoff_m)
+        check_positive("backoff_m", self.backoff_m)
         try:
             offsets = np.asarray(self.offsets_m, dtype=np.float64)
         except (TypeError, ValueError):
@@ -482,18 +464,15 @@ class Retry(Strategy):
             raise ValueError(f"offsets_m must be non-empty finite (e1, e2) pairs in m, got {self.offsets_m!r}")
         object.__setattr__(self, "offsets_m", tuple((float(a), float(b)) for a, b in offsets))
         n = len(offsets)
-        if isinstance(self.max_tries, bool) or not isinstance(self.max_tries, int) or not 1 <= self.max_tries <= n:
-            raise ValueError(f"max_tries must be an integer in [1, len(offsets_m) = {n}], got {self.max_tries!r}")
+        check_int("max_tries", self.max_tries, lo=1, hi=n)  # at most len(offsets_m)
         _check_speed("approach_speed_mps", self.approach_speed_mps)
-        _check_positive("pass_depth_m", self.pass_depth_m)
+        check_positive("pass_depth_m", self.pass_depth_m)
         _check_speed("speed_mps", self.speed_mps)
-        _check_positive("gain_per_s", self.gain_per_s)
-        _check_positive("tolerance_m", self.tolerance_m)
-        _check_positive("still_speed_mps", self.still_speed_mps)
-        _check_positive("stall_s", self.stall_s)
-        f = self.stall_fraction
-        if isinstance(f, bool) or not isinstance(f, int | float) or not 0.0 < f < 1.0:
-            raise ValueError(f"stall_fraction must be a number in (0, 1), got {f!r}")
+        check_positive("gain_per_s", self.gain_per_s)
+        check_positive("tolerance_m", self.tolerance_m)
+        check_positive("still_speed_mps", self.still_speed_mps)
+        check_positive("stall_s", self.stall_s)
+        check_fraction("stall_fraction", self.stall_fraction, open_interval=True)
         super().__post_init__()
 
     @property
@@ -606,9 +585,9 @@ class _Lid:
 
     @staticmethod
     def build(hinge_m: Any, axis: Any, handle_m: Any, open_angle_rad: Any, start_angle_rad: Any, where: str) -> _Lid:
-        hinge = _point(f"{where} hinge_m", hinge_m)
-        a = _point(f"{where} axis", axis)
-        handle = _point(f"{where} handle_m", handle_m)
+        hinge = check_vector(f"{where} hinge_m", hinge_m, 3)
+        a = check_vector(f"{where} axis", axis, 3)
+        handle = check_vector(f"{where} handle_m", handle_m, 3)
         if not np.linalg.norm(a) > 1e-9:
             raise ValueError(f"{where} axis must be a non-zero vector, got {axis!r}")
         a = a / np.linalg.norm(a)
@@ -747,13 +726,13 @@ class OpenLid(Strategy):
                 object.__setattr__(self, key, tuple(float(x) for x in getattr(lid, key)))
             object.__setattr__(self, "open_angle_rad", lid.open_angle_rad)
         for key in ("backoff_m", "pregrasp_out_m", "pregrasp_below_m", "clearance_m"):
-            _check_positive(key, getattr(self, key))
-        _check_positive("angular_rate_radps", self.angular_rate_radps)
-        _check_positive("overshoot_rad", self.overshoot_rad)
-        _check_positive("retreat_m", self.retreat_m)
+            check_positive(key, getattr(self, key))
+        check_positive("angular_rate_radps", self.angular_rate_radps)
+        check_positive("overshoot_rad", self.overshoot_rad)
+        check_positive("retreat_m", self.retreat_m)
         _check_speed("speed_mps", self.speed_mps)
-        _check_positive("gain_per_s", self.gain_per_s)
-        _check_positive("tolerance_m", self.tolerance_m)
+        check_positive("gain_per_s", self.gain_per_s)
+        check_positive("tolerance_m", self.tolerance_m)
         super().__post_init__()
 
     def _new_run(self) -> _OpenLidRun:

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Mapping
 from typing import Any, SupportsFloat
@@ -16,9 +15,10 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from detection.base import COLLISION, Detection
+from envs.contract import COLLISION, REACTION_KEY, Detection, limit_acceleration
+from envs.validate import check_int, check_non_negative, check_number, check_positive
 from reaction.policy import ReactionPolicy
-from reaction.strategies import MAX_LINEAR_SPEED_MPS, Stop, Strategy, _time_s
+from reaction.strategies import Stop, Strategy, _time_s
 
 __all__ = ["ReactionWrapper"]
 
@@ -104,7 +104,7 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: gym.Env,
         policy: ReactionPolicy | None = None,
         *,
-        info_key: str = "reaction",
+        info_key: str = REACTION_KEY,
         history_s: float = 0.05,
         max_history: int = 64,
         max_accel_mps2: float = 3.0,
@@ -118,21 +118,12 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(f"policy must be a ReactionPolicy or None, got {policy!r}")
         if not isinstance(info_key, str) or not info_key:
             raise ValueError(f"info_key must be a non-empty string, got {info_key!r}")
-        if isinstance(history_s, bool) or not isinstance(history_s, int | float) or not 0.0 < history_s < math.inf:
-            raise ValueError(f"history_s must be a positive number of seconds, got {history_s!r}")
-        if isinstance(max_history, bool) or not isinstance(max_history, int) or max_history < 1:
-            raise ValueError(f"max_history must be a positive integer, got {max_history!r}")
-        if isinstance(decision_s, bool) or not isinstance(decision_s, int | float) or not 0.0 <= decision_s < math.inf:
-            raise ValueError(f"decision_s must be a number of seconds >= 0, got {decision_s!r}")
-        if (
-            isinstance(max_decision_s, bool)
-            or not isinstance(max_decision_s, int | float)
-            or max_decision_s < decision_s
-        ):
-            raise ValueError(f"max_decision_s must be a number of seconds >= decision_s, got {max_decision_s!r}")
+        history_s = check_positive("history_s", history_s, unit="s")
+        check_int("max_history", max_history, lo=1)
+        decision_s = check_non_negative("decision_s", decision_s, unit="s")
+        check_number("max_decision_s", max_decision_s, lo=decision_s, unit="s")  # at least decision_s
         for name, value in (("max_accel_mps2", max_accel_mps2), ("accel_horizon_s", accel_horizon_s)):
-            if isinstance(value, bool) or not isinstance(value, int | float) or not 0.0 < value < math.inf:
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
+            check_positive(name, value)
         space = env.action_space
         if not isinstance(space, spaces.Box) or space.shape != (6,):
             raise ValueError(f"the env's action space must be a (6,) Box (a Cartesian twist), got {space!r}")
@@ -234,14 +225,7 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """
         if isinstance(self._strategy, Stop) or not (isinstance(obs, Mapping) and "ee_vel" in obs):
             return command
-        cur = np.asarray(obs["ee_vel"], dtype=np.float64)[:3]
-        step = np.asarray(command[:3], dtype=np.float64) * MAX_LINEAR_SPEED_MPS - cur
-        norm = float(np.linalg.norm(step))
-        if norm <= self._max_dv_mps:
-            return command
-        out = np.array(command, dtype=np.float32)
-        out[:3] = (cur + step * (self._max_dv_mps / norm)) / MAX_LINEAR_SPEED_MPS
-        return out
+        return limit_acceleration(command, obs["ee_vel"], self._max_dv_mps)
 
     def _clear(self) -> None:
         self._pause: Stop | None = None

@@ -273,7 +273,7 @@ def test_protocol_start_act_reset_fresh(make) -> None:
         (lambda: Stop(deceleration_mps2=0.0), "deceleration_mps2.*0.0"),
         (lambda: Retract(distance_m=-0.01), "distance_m.*-0.01"),
         (lambda: Retract(speed_mps=0.8), "speed_mps.*0.5 m/s.*0.8"),
-        (lambda: Retry(max_tries=9), r"max_tries.*\[1, len\(offsets_m\) = 8\].*9"),
+        (lambda: Retry(max_tries=9), r"max_tries.*\[1, 8\].*9"),
         (lambda: Retry(offsets_m=()), "offsets_m"),
         (lambda: Retry(offsets_m=((0.1, 0.0, 0.0),)), "offsets_m"),
         (lambda: Retry(approach_speed_mps=math.nan), "approach_speed_mps.*nan"),
@@ -299,6 +299,7 @@ def test_strategies_read_what_they_need() -> None:
 
 
 def test_reaction_imports_neither_envs_nor_pybullet() -> None:
+    """Of envs, only the contract and the validation module (no PyBullet, no simulation)."""
     root = Path(__file__).resolve().parents[2] / "reaction"
     for path in root.glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
@@ -307,5 +308,7 @@ def test_reaction_imports_neither_envs_nor_pybullet() -> None:
                 names = [node.module or ""]
             for name in names:
                 top = name.split(".")[0]
+                if name in ("envs.contract", "envs.validate"):
+                    continue
                 assert top not in ("envs", "pybullet", "torch"), f"{path.name} imports {name}"
                 assert name.split(".")[:2] != ["detection", "wrapper"], f"{path.name} imports {name}"

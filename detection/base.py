@@ -1,4 +1,4 @@
-"""The detector contract of DESIGN.md: the :class:`Detection` result and the :class:`Detector` protocol.
+"""The detector contract of docs/design.md section 5: the :class:`Detection` result and the :class:`Detector` protocol.
 
 :class:`Detection`, :data:`COLLISION` and :data:`NO_COLLISION` live in :mod:`envs.contract` (the
 contract every layer shares) and are re-exported here.

@@ -1,7 +1,7 @@
 """The model-based momentum observer, and a gate that lets a classifier speak only during contact.
 
-The generalised-momentum observer (De Luca et al. 2006, PHYSICS.md 5; the fuzzy/time-series paper's baseline)
-estimates the external joint torque from the measured joint positions, velocities and link-side
+The generalised-momentum observer (De Luca et al. 2006, docs/physics.md section 5; the fuzzy/time-series
+paper's baseline) estimates the external joint torque from the measured joint positions, velocities and link-side
 torques and the arm's model (Pinocchio, on the same instrumented URDF the simulator loads)::
 
     p = M(q) dq,   r(t) = K_O (p(t) - p(0) - integral_0^t (tau + C(q, dq)^T dq - g(q) + r) ds)
@@ -56,7 +56,7 @@ class JointFriction:
 
     The friction the *link side* of the torque sensor sees (``M ddq + C dq + g + tau_f = tau + tau_ext``
     with ``tau`` the measured link-side torque); a simulation that applies its friction on the motor
-    side of the sensor needs none in the observer. The values are the caller's (PHYSICS.md 7.2 names
+    side of the sensor needs none in the observer. The values are the caller's (docs/physics.md section 7.2 names
     the identifications); there are no defaults.
 
     Attributes:

@@ -52,7 +52,7 @@ __all__ = [
 ]
 
 # ------------------------------------------------------------------------------------------ action
-MAX_LINEAR_SPEED_MPS = 0.5  # action 1.0 on a linear axis (DESIGN.md's action contract)
+MAX_LINEAR_SPEED_MPS = 0.5  # action 1.0 on a linear axis (docs/design.md section 5, the action contract)
 MAX_ANGULAR_SPEED_RADPS = 1.0  # action 1.0 on an angular axis
 TWIST_SCALE = np.array([MAX_LINEAR_SPEED_MPS] * 3 + [MAX_ANGULAR_SPEED_RADPS] * 3)
 TWIST_SCALE.setflags(write=False)
@@ -87,7 +87,7 @@ MATERIAL_NAMES: tuple[str, ...] = (
 )  # IMU paper Tab. I, in Fig. 7's order; envs.physics.materials.MATERIALS holds their parameters
 BODY_REGION_NAMES: tuple[str, ...] = ("hand", "lower_arm", "upper_arm")  # the PRMS-like body surrogates
 NO_COLLISION = "no_collision"  # the spectrum classifier's class for "nothing is touching"
-COLLISION = "collision"  # the label of a detector that knows no material (DESIGN.md): an unnamed contact
+COLLISION = "collision"  # the label of a detector that knows no material (docs/design.md section 5): an unnamed contact
 CLASSES: tuple[str, ...] = (NO_COLLISION, *MATERIAL_NAMES)  # the classifier's classes, Fig. 7's order
 
 

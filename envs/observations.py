@@ -1,6 +1,6 @@
 """The sensor observations and the twist action that every ImpactGym env shares.
 
-DESIGN.md's observation keys (``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``,
+The observation keys of docs/design.md section 5 (``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``,
 ``joint_torque``, ``ee_pos``, ``ee_vel``) with their finite bounds, the observation dict built from
 a :class:`envs.world.impact_world.WorldStep`, and the action: a Cartesian twist of the tool in ``[-1, 1]``,
 scaled to :data:`MAX_LINEAR_SPEED_MPS` and :data:`MAX_ANGULAR_SPEED_RADPS`.

@@ -46,7 +46,7 @@ class ToolGeometry:
     imu_mass_kg: float = 0.08  # aluminium housing + PCB [R]
     sphere_center_offset_m: float = 0.080  # 15 mm housing + 40 mm holder + 25 mm radius [R]
     sphere_radius_m: float = 0.025  # 50 mm sphere, IMU paper Sec. IV
-    sphere_mass_kg: float = 0.564  # 0.514 kg steel sphere (PHYSICS.md 2) + 0.05 kg holder [R]
+    sphere_mass_kg: float = 0.564  # 0.514 kg steel sphere (docs/physics.md section 2) + 0.05 kg holder [R]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -100,7 +100,7 @@ ROBOTS: dict[str, RobotSpec] = {
         seed_q=(0.0, 0.1, 0.0, -2.3, 0.0, 2.4, 0.785),
         effort_limits_nm=(87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0),  # URDF / Franka datasheet
         stiffness_nm_per_rad=(600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0),  # libfranka example
-        joint_elasticity_nm_per_rad=(1.5e4, 1.5e4, 1.0e4, 1.0e4, 3.0e3, 3.0e3, 2.0e3),  # PHYSICS.md 3 [R]
+        joint_elasticity_nm_per_rad=(1.5e4, 1.5e4, 1.0e4, 1.0e4, 3.0e3, 3.0e3, 2.0e3),  # docs/physics.md section 3 [R]
         gear_ratio=100.0,  # harmonic drive class [R]
         # IMU paper Sec. III-A, ISO 9283 cube: C2 = [498, 0, 252] mm, C3 = [498, 0, 452] mm.
         locations_m={"C2": (0.498, 0.0, 0.252), "C3": (0.498, 0.0, 0.452)},
@@ -115,7 +115,7 @@ ROBOTS: dict[str, RobotSpec] = {
         seed_q=(0.0, 0.5, 0.0, -1.6, 0.0, 1.0, 0.0),
         effort_limits_nm=(320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0),  # LBR iiwa 14 datasheet
         stiffness_nm_per_rad=(800.0, 800.0, 600.0, 600.0, 250.0, 150.0, 50.0),  # [R]
-        joint_elasticity_nm_per_rad=(2.0e4, 2.0e4, 1.5e4, 1.5e4, 5.0e3, 4.0e3, 3.0e3),  # PHYSICS.md 3 [R]
+        joint_elasticity_nm_per_rad=(2.0e4, 2.0e4, 1.5e4, 1.5e4, 5.0e3, 4.0e3, 3.0e3),  # docs/physics.md section 3 [R]
         gear_ratio=160.0,  # [R]
         # The Panda's C2/C3 cube shifted to the iiwa's shoulder height (0.36 m vs 0.333 m) [D].
         locations_m={"C2": (0.55, 0.0, 0.28), "C3": (0.55, 0.0, 0.48)},

@@ -12,7 +12,7 @@ chain, from the robot side:
   resolved at microseconds and only its impulse is handed back to PyBullet.
 * The tool (sphere, IMU and mount) hangs on the flange by a stiff mount mode. A sub-millisecond
   metal contact is over before the mount has moved, so only the tool's mass takes part; a 0.2 s
-  foam contact carries the whole reflected mass (PHYSICS.md 2, "effectively coupled mass").
+  foam contact carries the whole reflected mass (docs/physics.md section 2, "effectively coupled mass").
 * The target is a fixed plate (no states); a box wall, whose first bending mode is the face (the
   wall's modal mass on the panel spring, the body grounded); or a PRMS-like surrogate: a pad on a
   light face plate, a spring to the ISO body mass, a soft support to ground.
@@ -64,7 +64,7 @@ class ToolMount:
     """
 
     tool_mass_kg: float
-    mount_freq_hz: float | None = 500.0  # flange/tool local mode, "several 100 Hz" (PHYSICS.md 3) [R]
+    mount_freq_hz: float | None = 500.0  # flange/tool local mode, "several 100 Hz" (docs/physics.md section 3) [R]
     mount_damping_ratio: float = 0.04  # [R]
 
     def __post_init__(self) -> None:

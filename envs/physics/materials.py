@@ -1,6 +1,6 @@
 """Materials and human-body surrogates: nominal parameters, spreads, and per-episode specimens.
 
-The numbers are the recommended defaults of ``shared/PHYSICS.md`` section 6 (contact laws) and
+The numbers are the recommended defaults of ``docs/physics.md`` section 6 (contact laws) and
 section 1 (ISO/TS 15066 Annex A body model). Each episode draws a *specimen*: stiffness
 log-uniformly over the material's spread, restitution uniformly over its range, so that 20
 repetitions of one scenario are 20 different pieces of foam, not one.
@@ -55,7 +55,7 @@ class BodyRegion:
 class Panel:
     """The bending wall of a box: the structure behind the contact for cardboard and PP walls.
 
-    PHYSICS.md 2.1 and 6: for thin box walls "bending of the wall dominates, not Hertz", with a
+    docs/physics.md sections 2.1 and 6: for thin box walls "bending of the wall dominates, not Hertz", with a
     structural panel stiffness and a post-impact ringing frequency. The wall is its first bending
     mode: a modal mass on the panel spring to ground, with modal damping. The tool meets it through
     the material's local contact law (the ``Material``'s own law), so a press is as stiff as the
@@ -151,7 +151,7 @@ class Material:
         return HuntCrossley(stiffness=self.stiffness, exponent=self.exponent, restitution=self.restitution)
 
 
-# Shore 70A damping pad of the PRMS-like surrogates: PHYSICS.md 1.4, k_pad 1-5e7 N/m^1.5, e 0.3-0.6 [R];
+# Shore 70A damping pad of the PRMS-like surrogates: docs/physics.md section 1.4, k_pad 1-5e7 N/m^1.5, e 0.3-0.6 [R];
 # the upper half of the stiffness range keeps the pad well stiffer than the ISO spring.
 _PAD = {
     "exponent": 1.5,
@@ -163,7 +163,7 @@ _PAD = {
 }
 
 MATERIALS: dict[str, Material] = {
-    # PHYSICS.md 6: PU foam block 50 mm, Winkler n = 2, k 3e4-2.4e5, e 0.2-0.5.
+    # docs/physics.md section 6: PU foam block 50 mm, Winkler n = 2, k 3e4-2.4e5, e 0.2-0.5.
     "foam": Material(
         name="foam",
         exponent=2.0,
@@ -174,7 +174,7 @@ MATERIALS: dict[str, Material] = {
         friction=0.6,
         rgba=(0.95, 0.85, 0.3, 1.0),
     ),
-    # PHYSICS.md 2.1 / 6: corrugated box panel. Local contact: plastic flute crush at 150-250 kPa
+    # docs/physics.md sections 2.1 and 6: corrugated box panel. Local contact: plastic flute crush at 150-250 kPa
     # over the sphere's cap (area 2 pi R delta for R = 25 mm: F = 2 pi R p delta, linear,
     # k = 2.4e4-3.9e4 N/m) [D], e 0.15-0.40 (highly dissipative). Behind it the panel: bending
     # stiffness 1e4 N/m x0.3-3, ringing 10-40 Hz; modal damping 0.10-0.20 [R] (board loss factor).
@@ -194,7 +194,7 @@ MATERIALS: dict[str, Material] = {
             damping_ratio_range=(0.10, 0.20),
         ),
     ),
-    # PHYSICS.md 6: beech plank face, Hertz n = 1.5, k x0.5-2, e 0.45-0.70.
+    # docs/physics.md section 6: beech plank face, Hertz n = 1.5, k x0.5-2, e 0.45-0.70.
     "wood": Material(
         name="wood",
         exponent=1.5,
@@ -205,7 +205,7 @@ MATERIALS: dict[str, Material] = {
         friction=0.4,
         rgba=(0.6, 0.4, 0.2, 1.0),
     ),
-    # PHYSICS.md 6: steel plate, Hertz n = 1.5, k = 2.4e10 x0.5-2, e 0.80-0.95.
+    # docs/physics.md section 6: steel plate, Hertz n = 1.5, k = 2.4e10 x0.5-2, e 0.80-0.95.
     "metal": Material(
         name="metal",
         exponent=1.5,
@@ -216,7 +216,7 @@ MATERIALS: dict[str, Material] = {
         friction=0.4,
         rgba=(0.7, 0.72, 0.75, 1.0),
     ),
-    # PHYSICS.md 2.1 / 6: PP thin box wall (2 mm). Local contact: Hertz on PP, k = 3.8e8 N/m^1.5
+    # docs/physics.md sections 2.1 and 6: PP thin box wall (2 mm). Local contact: Hertz on PP, k = 3.8e8 N/m^1.5
     # (the PP row, x0.5-2), with the thin wall's e 0.4-0.7. Behind it the wall's bending: panel
     # stiffness 6e3 N/m x0.3-3, ringing 30-70 Hz (2.3: a 300 mm PP plate, 2-3 mm, 29-43 Hz); modal
     # damping 0.02-0.05 [R] (PP loss factor 0.04-0.1).

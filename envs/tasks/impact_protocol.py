@@ -63,7 +63,7 @@ class ImpactProtocolEnv(gym.Env):
 
     Info: ``time_s``, ``material``, ``contact_force_n`` (K), ``in_contact``, ``onset_time_s``,
     ``peak_force_n``, and for body surrogates ``iso_limit_n``. ``onset_time_s`` is ``inf`` until
-    the first contact (DESIGN.md says NaN; but Gymnasium's ``check_env`` compares infos with ``==``,
+    the first contact (docs/design.md section 5: Gymnasium's ``check_env`` compares infos with ``==``,
     which no NaN passes, so "not yet" is the time that never comes: test with ``math.isinf``).
 
     Reward: minus the step's peak contact force in kN (the protocol is for data, not for a task).

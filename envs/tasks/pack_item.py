@@ -79,7 +79,7 @@ class PackGeometry:
         positioning_error_range_m: magnitude range of the packaging scene's positioning error,
             along x: always beyond the slot's tolerance (0.02 m), and a 0.04 m retry shift leaves
             at most 0.01 m (inside that tolerance and the 0.015 m success radius).
-        foam_thickness_m: foam insert (PHYSICS.md 6: 50 mm PU foam block).
+        foam_thickness_m: foam insert (docs/physics.md section 6: 50 mm PU foam block).
         cardboard_thickness_m: cardboard insert (one corrugated panel) [R].
         handle_length_m: the handle, a lip beyond the lid's front (-x) edge (long enough for the
             sphere to get under its tip clear of the front wall, short enough for the Panda to reach).

@@ -1,6 +1,6 @@
 """The instrumented world: a torque-controlled arm in PyBullet, one target, and what the sensors feel.
 
-Multi-rate co-simulation (DESIGN.md):
+Multi-rate co-simulation (docs/design.md section 4):
 
 * PyBullet integrates the arm at 1 kHz under the controller's torques.
 * The instrumented tool-target pair is excluded from PyBullet's collision and resolved by the
@@ -45,7 +45,7 @@ __all__ = [
     "WorldStep",
 ]
 
-WORLD_DT_S = 1e-3  # PyBullet step (DESIGN.md: 1 kHz)
+WORLD_DT_S = 1e-3  # PyBullet step (docs/design.md section 4: 1 kHz)
 BIN_DT_S = 25e-6  # fine grid of the impact subsystem and the sensor input, 40 kHz
 _BINS = round(WORLD_DT_S / BIN_DT_S)
 _GRAVITY = np.array([0.0, 0.0, -9.81])
@@ -115,7 +115,7 @@ class StructureSpec:
         joint_modes_max_hz: elastic-joint modes above this are dropped (beyond the joint model) [R].
         mount_freq_hz: the tool's mount mode against the arm (the tool's mass comes from the URDF) [R].
         mount_damping_ratio: damping ratio of that mode [R].
-        local_freqs_hz: flange/tool local modes felt by the IMU (PHYSICS.md 3: several 100 Hz-kHz) [R].
+        local_freqs_hz: flange/tool local modes felt by the IMU (docs/physics.md section 3: several 100 Hz-kHz) [R].
         local_modal_mass_kg: modal mass of each local mode (larger: weaker) [R].
         local_damping_ratio: damping ratio of the local modes [R].
         frequency_spread: per-episode relative spread of every structural frequency.

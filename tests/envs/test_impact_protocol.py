@@ -133,7 +133,7 @@ def test_metal_impact_is_short_hard_and_loses_energy() -> None:
     assert normal_speed[k - 2] < 0  # approaching
     assert np.max(normal_speed[k : k + 10]) <= -normal_speed[k - 2] + 1e-3  # rebound no faster than approach
     acc = np.vstack([o["imu_acc"] for o in run["obs"]])
-    assert np.abs(acc).max() >= 16 * G0 * 0.99  # the flange IMU clips at +-16 g on metal (PHYSICS.md 4)
+    assert np.abs(acc).max() >= 16 * G0 * 0.99  # the flange IMU clips at +-16 g on metal (docs/physics.md section 4)
 
 
 @pytest.mark.parametrize("direction", [90.0, 45.0])

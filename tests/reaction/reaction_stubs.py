@@ -1,7 +1,7 @@
 """Stubs for the reaction tests: a point tool with no physics, scripted detectors, a hinged lid.
 
 ``PointEnv`` integrates the commanded velocity of its tool (``ee_pos += 0.5 a[:3] dt``, ``ee_vel =
-0.5 a[:3]``, dt = 1 ms) and reports the DESIGN.md observation keys (zeros where irrelevant).
+0.5 a[:3]``, dt = 1 ms) and reports the observation keys of docs/design.md section 5 (zeros where irrelevant).
 ``ScriptedDetection`` is a DetectionWrapper-like wrapper that puts a scripted detector's answer in
 ``info["detection"]``. ``StubLid`` is a lid whose angle follows the tool about the hinge when the
 tool pushes it on the handle's arc.

@@ -1,0 +1,106 @@
+"""Joint friction (Gaz et al. 2019) against its closed form, and the iiwa's scaled model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.model.robots import ROBOTS
+from envs.physics.friction import (
+    FRICTION,
+    IIWA_FRICTION,
+    PANDA_FRICTION,
+    GazFriction,
+    check_friction_robot,
+    gaz_friction_torque,
+)
+
+
+def _closed_form(dq: float, p1: float, p2: float, p3: float) -> float:
+    return p1 / (1.0 + math.exp(-p2 * (dq + p3))) - p1 / (1.0 + math.exp(-p2 * p3))
+
+
+@pytest.mark.parametrize("model", [PANDA_FRICTION, IIWA_FRICTION])
+def test_zero_at_rest(model: GazFriction) -> None:
+    np.testing.assert_array_equal(model.torque(np.zeros(7)), 0.0)
+    out = np.full(7, np.nan)
+    gaz_friction_torque(np.zeros(7), *model.arrays, out)
+    np.testing.assert_array_equal(out, 0.0)
+
+
+def test_values_at_a_few_speeds_match_the_closed_form() -> None:
+    speeds = np.array([-1.0, -0.2, -0.01, 0.01, 0.05, 0.2, 1.0, 2.0])
+    p1, p2, p3 = (np.asarray(x) for x in PANDA_FRICTION.arrays)
+    for v in speeds:
+        dq = np.full(7, v)
+        got = PANDA_FRICTION.torque(dq)
+        out = np.empty(7)
+        gaz_friction_torque(dq, p1, p2, p3, out)
+        want = [_closed_form(v, p1[i], p2[i], p3[i]) for i in range(7)]
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(out, want, rtol=1e-12, atol=1e-15)
+    # Joint 4 at 0.5 rad/s, worked by hand: 1.2794 / (1 + e^-2.9975) - 1.2794 / (1 + e^-0.20234) = 0.5144 Nm.
+    assert PANDA_FRICTION.torque(np.full(7, 0.5))[3] == pytest.approx(0.5144, abs=1e-4)
+
+
+def test_shape_is_odd_ish_and_opposes_motion() -> None:
+    v = np.linspace(0.01, 3.0, 50)[:, None] * np.ones(7)
+    pos, neg = PANDA_FRICTION.torque(v), PANDA_FRICTION.torque(-v)
+    assert np.all(pos > 0.0) and np.all(neg < 0.0)  # sign(tau_f) = sign(dq): it dissipates
+    p1, p2, p3 = PANDA_FRICTION.arrays
+    # Nearly odd: the asymmetry comes from the phi3 offset alone, bounded by phi1 |1 - 2 s0|, s0 = tau_f's offset term.
+    s0 = 1.0 / (1.0 + np.exp(-p2 * p3))
+    assert np.all(np.abs(pos + neg) <= p1 * np.abs(1.0 - 2.0 * s0) + 1e-12)
+    assert np.all(np.abs(1.0 - 2.0 * s0) < 0.25)
+    # Monotone in speed.
+    assert np.all(np.diff(pos, axis=0) >= 0.0) and np.all(np.diff(pos[:10], axis=0) > 0.0)
+
+
+def test_saturation_levels() -> None:
+    p1, p2, p3 = PANDA_FRICTION.arrays
+    s0 = 1.0 / (1.0 + np.exp(-p2 * p3))
+    hi, lo = PANDA_FRICTION.saturation_nm()
+    np.testing.assert_allclose(hi, p1 * (1.0 - s0))
+    np.testing.assert_allclose(lo, -p1 * s0)
+    np.testing.assert_allclose(hi - lo, p1)  # the sigmoid's full height is phi1
+    np.testing.assert_allclose(PANDA_FRICTION.torque(np.full(7, 50.0)), hi, rtol=1e-12)
+    np.testing.assert_allclose(PANDA_FRICTION.torque(np.full(7, -50.0)), lo, rtol=1e-12)
+    assert np.all(np.isfinite(PANDA_FRICTION.torque(np.full(7, 1e6))))  # no overflow
+
+
+def test_slope_at_rest() -> None:
+    p1, p2, p3 = PANDA_FRICTION.arrays
+    s0 = 1.0 / (1.0 + np.exp(-p2 * p3))
+    eps = 1e-7
+    slope = (PANDA_FRICTION.torque(np.full(7, eps)) - PANDA_FRICTION.torque(np.full(7, -eps))) / (2 * eps)
+    np.testing.assert_allclose(slope, p1 * p2 * s0 * (1.0 - s0), rtol=1e-6)
+
+
+def test_link_side_torque_is_the_sensor_torque_less_friction() -> None:
+    tau_j = np.linspace(-5.0, 5.0, 7)
+    dq = np.linspace(-1.0, 1.0, 7)
+    np.testing.assert_allclose(
+        PANDA_FRICTION.applied_link_torque(tau_j, dq), tau_j - PANDA_FRICTION.torque(dq), rtol=1e-15
+    )
+
+
+def test_iiwa_is_the_panda_scaled_by_the_torque_limits() -> None:
+    ratio = np.asarray(ROBOTS["iiwa"].effort_limits_nm) / np.asarray(ROBOTS["panda"].effort_limits_nm)
+    np.testing.assert_allclose(np.asarray(IIWA_FRICTION.phi1_nm) / np.asarray(PANDA_FRICTION.phi1_nm), ratio)
+    assert IIWA_FRICTION.phi2_s_per_rad == PANDA_FRICTION.phi2_s_per_rad
+    assert IIWA_FRICTION.phi3_radps == PANDA_FRICTION.phi3_radps
+    assert set(FRICTION) == set(ROBOTS)
+
+
+def test_bad_input_is_refused() -> None:
+    with pytest.raises(ValueError, match="equal"):
+        GazFriction(phi1_nm=(1.0,), phi2_s_per_rad=(1.0, 2.0), phi3_radps=(0.0,))
+    with pytest.raises(ValueError, match="phi2_s_per_rad"):
+        GazFriction(phi1_nm=(1.0,), phi2_s_per_rad=(0.0,), phi3_radps=(0.0,))
+    with pytest.raises(ValueError, match="6"):
+        PANDA_FRICTION.torque(np.zeros(6))
+    with pytest.raises(ValueError, match="ur5"):
+        check_friction_robot("ur5")
+    assert check_friction_robot("panda") is PANDA_FRICTION

@@ -3,7 +3,7 @@
 **Panda.** Gaz, Cognetti, Oliva, Robuffo Giordano & De Luca, "Dynamic Identification of the Franka
 Emika Panda Robot With Retrieval of Feasible Parameters Using Penalty-Based Optimization", IEEE RA-L
 4(4):4147-4154, 2019; the values are the authors' public code (``marcocognetti/FrankaEmikaPandaDynModel``,
-``franka_model.h``), PHYSICS.md 7.2 [V]. Per joint,
+``franka_model.h``), docs/physics.md section 7.2 [V]. Per joint,
 
 ``tau_f(dq) = phi1 / (1 + exp(-phi2 (dq + phi3))) - phi1 / (1 + exp(-phi2 phi3))``,
 
@@ -13,7 +13,7 @@ saturates at ``phi1 (1 - s0)`` for fast positive motion and at ``-phi1 s0`` for 
 rest (a viscous-like smooth Coulomb term, no stiction).
 
 **Which side of the torque sensor.** The Panda's joint torque sensors sit after the gear, on the link
-side (PHYSICS.md 3), and Gaz et al. regressed the *measured* torques ``tau_J`` on
+side (docs/physics.md section 3), and Gaz et al. regressed the *measured* torques ``tau_J`` on
 ``M(q) ddq + C(q, dq) dq + g(q) + tau_f(dq)``. The gear's own (motor-side) friction is upstream of the
 sensor: it never appears in ``tau_J``, and the Panda's joint torque loop, which closes on ``tau_J``,
 overcomes it. What Gaz identified is therefore the friction between the sensor and the link (output
@@ -32,7 +32,7 @@ handed to PyBullet, with ``tau_J`` kept for the sensors.
 
 **iiwa.** Stürz, Affolter & Smith, "Parameter identification of the KUKA LBR iiwa robot including
 constraints on physical feasibility", IFAC-PapersOnLine 50(1), 2017, identified Coulomb and viscous
-friction per joint (PHYSICS.md 7.2), but their values could not be retrieved (the paper's text was not
+friction per joint (docs/physics.md section 7.2), but their values could not be retrieved (the paper's text was not
 reachable from here). The iiwa model is therefore the Panda's, scaled: ``phi1`` per joint by the ratio of
 the joints' torque limits (iiwa 14 datasheet 320/320/176/176/110/40/40 Nm over the Panda's
 87/87/87/87/12/12/12 Nm), ``phi2`` and ``phi3`` kept. The reason: both arms use strain-wave gears with
@@ -149,7 +149,7 @@ def _expit(x: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.where(x >= 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
 
 
-# Gaz et al., RA-L 4(4):4147-4154, 2019; FrankaEmikaPandaDynModel franka_model.h (PHYSICS.md 7.2) [V].
+# Gaz et al., RA-L 4(4):4147-4154, 2019; FrankaEmikaPandaDynModel franka_model.h (docs/physics.md section 7.2) [V].
 PANDA_FRICTION = GazFriction(
     phi1_nm=(0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489),
     phi2_s_per_rad=(5.1181, 9.0657, 10.136, 5.5903, 8.3469, 17.133, 10.336),

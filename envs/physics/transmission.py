@@ -14,7 +14,7 @@ stiffness that small vibrations about a loaded state see.
 **The joint.** A robot joint is the gear in series with the rest of its elasticity (the link-side
 torque sensor, bearings, structure). :class:`JointTransmission` keeps the gear per joint and a series
 stiffness chosen so that, under high load (the ``K3`` segment), the joint has the robot's nominal
-elasticity (``envs.model.robots``'s ``joint_elasticity_nm_per_rad``, PHYSICS.md 3 [R]);
+elasticity (``envs.model.robots``'s ``joint_elasticity_nm_per_rad``, docs/physics.md section 3 [R]);
 :meth:`JointTransmission.stiffness_at` gives the joint-stiffness vector at a joint-torque load, so the
 elastic-joint modes (``envs.world.modes.elastic_joint_modes``) can follow the load: lower for the free
 arm whose wrist carries almost nothing, higher while the arm presses on something.
@@ -248,7 +248,7 @@ class JointTransmission:
         return self.stiffness_at(joint_torque_nm) * self.mesh_error(joint_position_rad, phase_rad)
 
 
-# Nominal joint elasticities: envs.model.robots ROBOTS[...].joint_elasticity_nm_per_rad (PHYSICS.md 3 [R]).
+# Nominal joint elasticities: envs.model.robots ROBOTS[...].joint_elasticity_nm_per_rad (docs/physics.md section 3 [R]).
 TRANSMISSIONS: dict[str, JointTransmission] = {
     "panda": JointTransmission(
         gear_sizes=(20, 20, 20, 20, 14, 14, 14),  # [R] from the 87 / 12 Nm torque limits

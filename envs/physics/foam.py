@@ -52,7 +52,10 @@ loss factor to ``loss_factor`` (PHYSICS.md 7.1: 0.1-0.5 [R]); the clamped mode, 
 frequency, gets twice that damping ratio. This was chosen over a modal model of the continuous layer
 because it keeps the nonlinear static law exact, needs two states, and reproduces both boundary
 conditions' frequencies; its limit is one mode per boundary condition (no overtones) and a
-footprint-proportional mass (the mass accreting into a growing contact is not given momentum).
+footprint-proportional mass (the mass accreting into a growing contact is not given momentum: that
+force, ``v dm/dt = (16/3 pi^2) rho* h 2 pi R v^2``, is below 0.01 N at 0.25 m/s). A consequence worth
+knowing: since a sphere's contact grows from zero area, an impact excites the thickness mode only weakly
+(about 2 mN of ringing on a 5-7 N pulse at 2 kg, 0.25 m/s); the mode is there, the sphere barely drives it.
 
 Interfaces for the sub-stepped contact (``envs.physics.impact``): :func:`foam_substep` advances the
 layer mass one sub-step and returns the force on the tool with its tangent stiffness and damping (for
@@ -61,6 +64,7 @@ the linearly implicit tool update); :func:`foam_static_force` is the quasi-stati
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -72,6 +76,7 @@ __all__ = [
     "FOAM_NOMINAL",
     "FOAM_RANGES",
     "PROFILES",
+    "FoamImpact",
     "FoamLayer",
     "FoamSpec",
     "avalle_stress",
@@ -235,9 +240,7 @@ def sample_foam(rng: np.random.Generator, *, base: FoamSpec = FOAM_NOMINAL) -> F
             kw[name] = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
         else:
             kw[name] = float(rng.uniform(lo, hi))
-    fields = {f: getattr(base, f) for f in FoamSpec.__dataclass_fields__}
-    fields.update(kw)
-    return FoamSpec(**fields)
+    return dataclasses.replace(base, **kw)
 
 
 def _avalle_slope(
@@ -300,6 +303,25 @@ def _build_tables(spec: FoamSpec, *, linear_elastic: bool) -> _Tables:
 
 
 _PROFILE_CODE = {name: i for i, name in enumerate(PROFILES)}
+
+
+@dataclass(frozen=True)
+class FoamImpact:
+    """One free impact on the layer, from :meth:`FoamLayer.simulate_impact`.
+
+    Attributes:
+        force_n: force on the impactor per step, N.
+        delta_m: the impactor's indentation per step, m.
+        dt_s: step, s.
+        rebound_speed_mps: speed leaving the layer, m/s (>= 0 away from it).
+        peak_force_n: highest force, N.
+    """
+
+    force_n: NDArray[np.float64]
+    delta_m: NDArray[np.float64]
+    dt_s: float
+    rebound_speed_mps: float
+    peak_force_n: float
 
 
 class FoamLayer:
@@ -379,7 +401,7 @@ class FoamLayer:
             return np.zeros(_LOSS_POINTS)
         ratios = np.linspace(0.0, 1.0, _LOSS_POINTS)
         ratios[0] = d_ratio * 1e-3
-        u = np.linspace(0.0, 1.0, 801)
+        u = np.linspace(0.0, 1.0, 401)
         wts = np.ones_like(u)
         wts[1:-1:2], wts[2:-1:2] = 4.0, 2.0
         f, _ = self.static_force((ratios[:, None] * h * u[None, :]).ravel())
@@ -387,7 +409,7 @@ class FoamLayer:
         w_load = f @ wts
         lo, hi = np.full(ratios.size, -8.0), np.full(ratios.size, 6.0)  # log k
         log_u = np.log(np.maximum(u, 1e-300))
-        for _ in range(60):
+        for _ in range(44):
             mid = 0.5 * (lo + hi)
             w_un = (f * np.exp(np.exp(mid)[:, None] * log_u[None, :])) @ wts
             lost = 1.0 - w_un / w_load
@@ -414,13 +436,8 @@ class FoamLayer:
 
     def simulate_impact(
         self, *, mass_kg: float, speed_mps: float, dt_s: float = 2e-6, max_time_s: float = 1.0
-    ) -> dict[str, NDArray[np.float64] | float]:
-        """A free mass hitting the layer at ``speed_mps`` (symplectic Euler), for checks and figures.
-
-        Returns:
-            ``force_n`` and ``delta_m`` per step, ``dt_s``, ``rebound_speed_mps`` (>= 0 leaving) and
-            ``peak_force_n``.
-        """
+    ) -> FoamImpact:
+        """A free mass hitting the layer at ``speed_mps`` (symplectic Euler), for checks and figures."""
         if not (mass_kg > 0.0 and speed_mps > 0.0 and dt_s > 0.0):
             raise ValueError(f"mass, speed and dt must be positive, got {mass_kg!r}, {speed_mps!r}, {dt_s!r}")
         n = int(max_time_s / dt_s)
@@ -429,13 +446,13 @@ class FoamLayer:
         end, v_out = _impact_loop(
             mass_kg, speed_mps, dt_s, self.state, self.params, self.tables, self.loss_exponents, force, delta
         )
-        return {
-            "force_n": force[:end],
-            "delta_m": delta[:end],
-            "dt_s": dt_s,
-            "rebound_speed_mps": -v_out,
-            "peak_force_n": float(force[:end].max()) if end else 0.0,
-        }
+        return FoamImpact(
+            force_n=force[:end],
+            delta_m=delta[:end],
+            dt_s=dt_s,
+            rebound_speed_mps=float(-v_out),
+            peak_force_n=float(force[:end].max()) if end else 0.0,
+        )
 
     def substep_bound_s(self, *, per_period: float = 20.0) -> float:
         """Largest stable sub-step for :func:`foam_substep`: ``per_period`` steps per clamped-mode period at

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from functools import cache
 
 import numpy as np
 import pytest
@@ -13,8 +14,14 @@ from envs.physics.foam import FOAM_RANGES, FoamLayer, FoamSpec, foam_substep, sa
 H, R, E, RHO = 0.05, 0.025, 50e3, 30.0
 
 
-def _linear(profile: str, **kw: float) -> FoamLayer:
-    return FoamLayer(FoamSpec(profile=profile, hysteresis_loss=0.0, loss_factor=0.0, **kw), linear_elastic=True)
+def _linear(profile: str) -> FoamLayer:
+    return FoamLayer(FoamSpec(profile=profile, hysteresis_loss=0.0, loss_factor=0.0), linear_elastic=True)
+
+
+@cache
+def _layer(profile: str = "sphere", loss: float = 0.45) -> FoamLayer:
+    """A nominal layer (shared: the tests that mutate a layer's state build their own)."""
+    return FoamLayer(FoamSpec(profile=profile, hysteresis_loss=loss))
 
 
 def test_linear_winkler_paraboloid_is_todays_law_exactly() -> None:
@@ -26,7 +33,7 @@ def test_linear_winkler_paraboloid_is_todays_law_exactly() -> None:
 
 
 def test_avalle_law_tends_to_the_linear_law_at_small_strain() -> None:
-    layer = FoamLayer(FoamSpec(profile="paraboloid"))
+    layer = _layer("paraboloid")
     d = np.array([2e-5, 4e-5])
     dev = layer.static_force(d)[0] / (math.pi * R * E / H * d**2) - 1.0
     assert abs(dev[0]) < 3e-3
@@ -36,7 +43,7 @@ def test_avalle_law_tends_to_the_linear_law_at_small_strain() -> None:
 @pytest.mark.parametrize("profile", ["paraboloid", "sphere"])
 @pytest.mark.parametrize("delta", [0.002, 0.02, 0.03, 0.045])
 def test_closed_form_equals_the_winkler_integral(profile: str, delta: float) -> None:
-    layer = FoamLayer(FoamSpec(profile=profile))
+    layer = _layer(profile)
     spec = layer.spec
     if profile == "paraboloid":
         a, z = math.sqrt(2.0 * R * delta), lambda r: r * r / (2.0 * R)
@@ -47,20 +54,20 @@ def test_closed_form_equals_the_winkler_integral(profile: str, delta: float) -> 
 
 
 def test_flat_punch_is_area_times_stress() -> None:
-    layer = FoamLayer(FoamSpec(profile="flat"))
+    layer = _layer("flat")
     d = np.array([0.005, 0.02, 0.04])
     np.testing.assert_allclose(layer.static_force(d)[0], math.pi * R**2 * layer.spec.stress(d / H), rtol=1e-8)
 
 
 def test_sphere_and_paraboloid_agree_for_shallow_presses() -> None:
-    f_p = FoamLayer(FoamSpec(profile="paraboloid")).static_force(5e-4)[0][0]
-    f_s = FoamLayer(FoamSpec(profile="sphere")).static_force(5e-4)[0][0]
+    f_p = _layer("paraboloid").static_force(5e-4)[0][0]
+    f_s = _layer("sphere").static_force(5e-4)[0][0]
     assert f_s == pytest.approx(f_p, rel=5e-4 / R)
 
 
 @pytest.mark.parametrize("profile", ["paraboloid", "sphere"])
 def test_densification_makes_the_force_rise_steeply(profile: str) -> None:
-    layer = FoamLayer(FoamSpec(profile=profile))
+    layer = _layer(profile)
     e_d = layer.spec.densification_strain
     k_plateau, k_dense = layer.static_force(np.array([0.4, e_d + 0.2]) * H)[1]
     assert k_dense > 10.0 * k_plateau
@@ -75,7 +82,7 @@ def test_densification_makes_the_force_rise_steeply(profile: str) -> None:
 @pytest.mark.parametrize("loss", [0.3, 0.45, 0.6])
 @pytest.mark.parametrize("strain_max", [0.1, 0.5, 0.8, 0.95])
 def test_hysteresis_loop_loses_the_stated_fraction(loss: float, strain_max: float) -> None:
-    layer = FoamLayer(FoamSpec(hysteresis_loss=loss))
+    layer = _layer("sphere", loss)
     up = np.linspace(0.0, strain_max * H, 4001)
     path = np.concatenate([up, up[::-1]])
     f = layer.quasi_static_path(path)
@@ -101,14 +108,14 @@ def test_partial_unloading_and_reloading_stay_below_the_loading_curve() -> None:
 def test_impact_never_returns_more_energy_than_it_took(mass: float, speed: float) -> None:
     spec = FoamSpec(hysteresis_loss=0.45, loss_factor=0.01)
     r = FoamLayer(spec).simulate_impact(mass_kg=mass, speed_mps=speed, dt_s=5e-6)
-    e = r["rebound_speed_mps"] / speed
+    e = r.rebound_speed_mps / speed
     assert 0.0 < e < 1.0
     # Rate-independent loop, light layer: the energy returned is (1 - loss) of what was stored.
     assert e == pytest.approx(math.sqrt(1.0 - spec.hysteresis_loss), abs=0.03)
     lossy = FoamLayer(FoamSpec(hysteresis_loss=0.45, loss_factor=0.5)).simulate_impact(
         mass_kg=mass, speed_mps=speed, dt_s=5e-6
     )
-    assert lossy["rebound_speed_mps"] < r["rebound_speed_mps"]
+    assert lossy.rebound_speed_mps < r.rebound_speed_mps
 
 
 def _ring(layer: FoamLayer, delta: float, w0: float, n: int, dt: float) -> np.ndarray:
@@ -163,7 +170,7 @@ def test_substep_bound_resolves_the_stiffest_mode() -> None:
     fine = layer.simulate_impact(mass_kg=2.0, speed_mps=0.45, dt_s=1e-6)
     coarse = layer.simulate_impact(mass_kg=2.0, speed_mps=0.45, dt_s=dt)
     assert 1e-6 < dt < 1e-4
-    assert coarse["peak_force_n"] == pytest.approx(fine["peak_force_n"], rel=0.02)
+    assert coarse.peak_force_n == pytest.approx(fine.peak_force_n, rel=0.02)
 
 
 def test_press_depth_inverts_the_loading_curve() -> None:

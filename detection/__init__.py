@@ -7,6 +7,9 @@
 - :class:`MomentumObserver`: the model-based generalised-momentum observer on the joint streams;
   :class:`ContactGate` passes a classifier's detections only while it sees contact.
 - :class:`DetectionWrapper`: runs a detector on an env and puts its output in ``info["detection"]``.
+- :class:`ModalDetector`: the modal paper's accelerometer detector (320-sample windows at 3.2 kHz,
+  peak-frequency modal estimation in ``detection.modal``, BP networks trained by Levenberg-Marquardt
+  in ``detection.bpnet``): collision, the part it is on and its direction, every 0.05 s.
 - ``detection.datasets`` reads the HDF5 files that ``impactgym-dataset`` writes;
   ``detection.training`` turns them into labelled windows, ``detection.model`` trains and saves.
 """
@@ -14,9 +17,12 @@
 from __future__ import annotations
 
 from detection.base import NO_COLLISION, Detection, Detector
+from detection.bpnet import Architecture, BPNetwork, BPNetworkError, LMSettings, train_network
 from detection.datasets import DatasetError, Experiment, ExperimentInfo, ImpactDataset, Windows, sliding_windows
 from detection.features import SlidingSpectrum, SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation
+from detection.modal import ModalEstimate, ModalSettings, estimate_modes, window_spectra
+from detection.modal_detector import ModalDetector, ModalModels
 from detection.model import CLASSES, ModelError, SpectrumModel, load_model, save_model
 from detection.observer import ContactGate, JointFriction, ModelMismatch, MomentumObserver
 from detection.spectrum import SpectrumDetector
@@ -25,6 +31,9 @@ from detection.wrapper import DetectionWrapper
 __all__ = [
     "CLASSES",
     "NO_COLLISION",
+    "Architecture",
+    "BPNetwork",
+    "BPNetworkError",
     "ContactGate",
     "DatasetError",
     "Detection",
@@ -35,6 +44,11 @@ __all__ = [
     "GravityCompensation",
     "ImpactDataset",
     "JointFriction",
+    "LMSettings",
+    "ModalDetector",
+    "ModalEstimate",
+    "ModalModels",
+    "ModalSettings",
     "ModelError",
     "ModelMismatch",
     "MomentumObserver",
@@ -44,7 +58,10 @@ __all__ = [
     "SpectrumSettings",
     "Windows",
     "amplitude_spectra",
+    "estimate_modes",
     "load_model",
     "save_model",
     "sliding_windows",
+    "train_network",
+    "window_spectra",
 ]

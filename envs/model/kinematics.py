@@ -1,20 +1,28 @@
-"""Compiled forward kinematics of the serial arm, for the 1 kHz hot path.
+"""The forward kinematics of the serial arm: one implementation, compiled, for envs and detection alike.
 
-Pinocchio is the dynamics of record (mass matrix, gravity and Coriolis, inverse kinematics); this
-module computes only the frame placements and Jacobians the controller and the IMU need every
-millisecond, in one compiled call instead of a dozen binding calls. It reads the same URDF text,
-and the tests hold it against Pinocchio.
+Pinocchio is the dynamics of record (mass matrix, gravity and Coriolis, inverse kinematics, and the
+reference these kernels are tested against to 1e-9). This module computes the frame placements and
+Jacobians that the controller and the IMU need every millisecond, in one compiled call instead of a
+dozen binding calls, and the sensor orientation that gravity compensation needs (the detectors'
+streaming cycle and the batch features). It reads the same URDF text PyBullet and Pinocchio load.
+
+* :class:`SerialChain` parses the URDF into a :class:`ChainModel` (the constants of the kernels).
+* :func:`forward_kinematics` fills a :class:`Frames` buffer: positions, rotations and Jacobians.
+* :func:`frame_rotation` and :func:`frame_rotations` give one frame's orientation only (no
+  Jacobian), for one configuration or a batch of them; the same products in the same order as
+  :func:`forward_kinematics`, so the two agree bit for bit.
 """
 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["SerialChain"]
+__all__ = ["ChainModel", "Frames", "SerialChain", "forward_kinematics", "frame_rotation", "frame_rotations"]
 
 
 def _rpy_matrix(rpy: tuple[float, float, float]) -> NDArray[np.float64]:
@@ -38,6 +46,37 @@ def _origin(joint: ET.Element) -> NDArray[np.float64]:
     t[:3, :3] = _rpy_matrix(tuple(rpy))
     t[:3, 3] = xyz
     return t
+
+
+class ChainModel(NamedTuple):
+    """The constants of a serial chain, as the compiled kernels take them.
+
+    Attributes:
+        pre: (n, 4, 4) fixed transform from each joint's parent frame to the joint frame (the
+            previous actuated joint's child link, through any fixed joints between).
+        axes: (n, 3) unit rotation axis of each joint, in its own frame.
+        tails: (m, 4, 4) fixed transform from the child link of joint ``parents[k]`` to frame ``k``.
+        parents: (m,) int64 index of the joint whose child link carries frame ``k``.
+    """
+
+    pre: NDArray[np.float64]
+    axes: NDArray[np.float64]
+    tails: NDArray[np.float64]
+    parents: NDArray[np.int64]
+
+
+class Frames(NamedTuple):
+    """Output buffers of :func:`forward_kinematics` for ``m`` frames of an ``n``-joint chain.
+
+    Attributes:
+        pos: (m, 3) frame origins in the base frame, m.
+        rot: (m, 3, 3) base-from-frame rotations.
+        jac: (m, 6, n) Jacobians at the frame origins (linear over angular, base-aligned).
+    """
+
+    pos: NDArray[np.float64]
+    rot: NDArray[np.float64]
+    jac: NDArray[np.float64]
 
 
 class SerialChain:
@@ -103,23 +142,53 @@ class SerialChain:
             self.parents[k] = child_of[link]
         self.frames = tuple(frames)
         self.dof = n
+        self.model = ChainModel(self.pre, self.axes, self.tails, self.parents)
+
+    def frame_index(self, frame: str) -> int:
+        """Index of ``frame`` among the chain's frames; a ValueError names the ones it has."""
+        if frame not in self.frames:
+            raise ValueError(f"frame {frame!r} is not one of this chain's frames {list(self.frames)}")
+        return self.frames.index(frame)
+
+    def frames_buffer(self) -> Frames:
+        """Zeroed output buffers for :func:`forward_kinematics` of every frame."""
+        m = len(self.frames)
+        return Frames(np.zeros((m, 3)), np.zeros((m, 3, 3)), np.zeros((m, 6, self.dof)))
 
     def compute(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Positions (m, 3), rotations (m, 3, 3) and world-aligned Jacobians (m, 6, n) of the frames."""
-        pos = np.empty((len(self.frames), 3))
-        rot = np.empty((len(self.frames), 3, 3))
-        jac = np.empty((len(self.frames), 6, self.dof))
-        _chain_fk(q, self.pre, self.axes, self.tails, self.parents, pos, rot, jac)
-        return pos, rot, jac
+        out = self.frames_buffer()
+        forward_kinematics(np.asarray(q, dtype=np.float64), self.model, out)
+        return out.pos, out.rot, out.jac
+
+    def rotation(self, q: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
+        """Base-from-frame rotation (3, 3) of ``frame`` at joint positions ``q`` (rad)."""
+        out = np.empty((3, 3))
+        frame_rotation(np.asarray(q, dtype=np.float64), self.model, self.frame_index(frame), out)
+        return out
+
+    def rotations(self, q: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
+        """Rotations (T, 3, 3) of ``frame`` at each row of ``q`` (T, n), in one compiled call."""
+        qs = np.ascontiguousarray(q, dtype=np.float64)
+        out = np.empty((qs.shape[0], 3, 3))
+        frame_rotations(qs, self.model, self.frame_index(frame), out)
+        return out
 
 
 @njit(cache=True)
-def _chain_fk(q, pre, axes, tails, parents, pos, rot, jac):  # pragma: no cover - compiled
+def forward_kinematics(q, chain, out):  # pragma: no cover - compiled
     """Serial forward kinematics with Jacobians (linear over angular, world-aligned, at each frame).
+
+    Args:
+        q: (n,) joint positions, rad.
+        chain: the :class:`ChainModel`.
+        out: the :class:`Frames` to fill.
 
     Frame ``k`` is fixed by ``tails[k]`` to the child link of joint ``parents[k]``; only the joints
     up to that one move it (the other Jacobian columns are zero).
     """
+    pre, axes, tails, parents = chain
+    pos, rot, jac = out
     n = q.size
     r = np.eye(3)
     p = np.zeros(3)
@@ -134,25 +203,16 @@ def _chain_fk(q, pre, axes, tails, parents, pos, rot, jac):  # pragma: no cover 
         for a in range(3):
             joint_pos[i, a] = p[a]
             joint_axis[i, a] = r[a, 0] * x + r[a, 1] * y + r[a, 2] * z
-        c, s = np.cos(q[i]), np.sin(q[i])
-        v = 1.0 - c
-        m = tmp
-        m[0, 0], m[0, 1], m[0, 2] = c + x * x * v, x * y * v - z * s, x * z * v + y * s
-        m[1, 0], m[1, 1], m[1, 2] = y * x * v + z * s, c + y * y * v, y * z * v - x * s
-        m[2, 0], m[2, 1], m[2, 2] = z * x * v - y * s, z * y * v + x * s, c + z * z * v
-        for a in range(3):
-            r0, r1, r2 = r[a, 0], r[a, 1], r[a, 2]
-            for b in range(3):
-                link_rot[i, a, b] = r0 * m[0, b] + r1 * m[1, b] + r2 * m[2, b]
+        _rodrigues(x, y, z, q[i], tmp)
+        _mul3(r, tmp, link_rot[i])
         r[:, :] = link_rot[i]
         link_pos[i] = p
     for k in range(tails.shape[0]):
         j = parents[k]
-        rl, pl, rk = link_rot[j], link_pos[j], rot[k]
+        rl, pl = link_rot[j], link_pos[j]
         for a in range(3):
             pos[k, a] = pl[a] + rl[a, 0] * tails[k, 0, 3] + rl[a, 1] * tails[k, 1, 3] + rl[a, 2] * tails[k, 2, 3]
-            for b in range(3):
-                rk[a, b] = rl[a, 0] * tails[k, 0, b] + rl[a, 1] * tails[k, 1, b] + rl[a, 2] * tails[k, 2, b]
+        _mul3(rl, tails[k], rot[k])
         for i in range(n):
             if i > j:
                 for a in range(6):
@@ -166,6 +226,47 @@ def _chain_fk(q, pre, axes, tails, parents, pos, rot, jac):  # pragma: no cover 
             jac[k, 3, i] = ax
             jac[k, 4, i] = ay
             jac[k, 5, i] = az
+
+
+@njit(cache=True)
+def frame_rotation(q, chain, k, out):  # pragma: no cover - compiled
+    """Rotation (3, 3) of frame ``k`` at ``q`` into ``out``: the rotations of :func:`forward_kinematics`
+    up to the frame's link, then its tail, with the same products in the same order."""
+    pre, axes, tails, parents = chain
+    r = np.eye(3)
+    tmp = np.empty((3, 3))
+    m = np.empty((3, 3))
+    for i in range(parents[k] + 1):
+        _mul3(r, pre[i], tmp)
+        _rodrigues(axes[i, 0], axes[i, 1], axes[i, 2], q[i], m)
+        _mul3(tmp, m, r)
+    _mul3(r, tails[k], out)
+
+
+@njit(cache=True)
+def frame_rotations(q, chain, k, out):  # pragma: no cover - compiled
+    """:func:`frame_rotation` for each row of ``q`` (T, n) into ``out`` (T, 3, 3)."""
+    for t in range(q.shape[0]):
+        frame_rotation(q[t], chain, k, out[t])
+
+
+@njit(cache=True)
+def _rodrigues(x, y, z, angle, m):  # pragma: no cover - compiled
+    """Rotation by ``angle`` about the unit axis ``(x, y, z)`` into ``m`` (3, 3)."""
+    c, s = np.cos(angle), np.sin(angle)
+    v = 1.0 - c
+    m[0, 0], m[0, 1], m[0, 2] = c + x * x * v, x * y * v - z * s, x * z * v + y * s
+    m[1, 0], m[1, 1], m[1, 2] = y * x * v + z * s, c + y * y * v, y * z * v - x * s
+    m[2, 0], m[2, 1], m[2, 2] = z * x * v - y * s, z * y * v + x * s, c + z * z * v
+
+
+@njit(cache=True)
+def _mul3(a, b, out):  # pragma: no cover - compiled
+    """``out <- a[:3, :3] @ b[:3, :3]``, each entry summed in index order (``out`` is neither input)."""
+    for i in range(3):
+        a0, a1, a2 = a[i, 0], a[i, 1], a[i, 2]
+        for j in range(3):
+            out[i, j] = a0 * b[0, j] + a1 * b[1, j] + a2 * b[2, j]
 
 
 @njit(cache=True)

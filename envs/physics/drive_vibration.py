@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["DriveVibration", "DriveVibrationSpec"]
+__all__ = ["DriveTones", "DriveVibration", "DriveVibrationSpec", "drive_tones"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -45,29 +46,56 @@ class DriveVibrationSpec:
             )
 
 
+class DriveTones(NamedTuple):
+    """The tones' state, as :func:`drive_tones` takes it: 2 tones per joint (meshing, then commutation).
+
+    Attributes:
+        phase: (2 dof,) phase of each tone, rad (advanced in place).
+        freq_per_radps: (2 dof,) tone frequency per rad/s of its joint's speed, Hz.
+        amp_per_radps: (2 dof,) amplitude per rad/s of its joint's speed, m/s^2.
+        directions: (2 dof, 3) unit direction of each tone, world frame.
+    """
+
+    phase: NDArray[np.float64]
+    freq_per_radps: NDArray[np.float64]
+    amp_per_radps: NDArray[np.float64]
+    directions: NDArray[np.float64]
+
+
 class DriveVibration:
-    """Drive vibration felt at the flange: tones in the world frame and a white broadband part."""
+    """Drive vibration felt at the flange: tones in the world frame and a white broadband part.
+
+    :attr:`tones` holds the tones' arrays; :meth:`reset` writes into them, so the tuple stays valid.
+    """
 
     def __init__(self, spec: DriveVibrationSpec, dof: int, *, bin_dt_s: float, block_bins: int) -> None:
         self.spec = spec
         self.dof = dof
         self.bin_dt_s = bin_dt_s
         self.block_dt_s = block_bins * bin_dt_s
-        self.directions = np.zeros((2 * dof, 3))
-        self.phase = np.zeros(2 * dof)
-        self.freq_per_radps = np.zeros(2 * dof)
-        self.amp_per_radps = np.zeros(2 * dof)
+        self.tones = DriveTones(np.zeros(2 * dof), np.zeros(2 * dof), np.zeros(2 * dof), np.zeros((2 * dof, 3)))
+
+    @property
+    def directions(self) -> NDArray[np.float64]:
+        """(2 dof, 3) unit direction of each tone, world frame."""
+        return self.tones.directions
+
+    @property
+    def phase(self) -> NDArray[np.float64]:
+        """(2 dof,) phase of each tone, rad."""
+        return self.tones.phase
 
     def reset(self, rng: np.random.Generator) -> None:
         """Draw this episode's directions and phases."""
         d = rng.standard_normal((2 * self.dof, 3))
-        self.directions = d / np.linalg.norm(d, axis=-1, keepdims=True)  # meshing tones, then commutation
-        self.phase = rng.uniform(0.0, 2.0 * math.pi, 2 * self.dof)
+        t = self.tones
+        t.directions[:] = d / np.linalg.norm(d, axis=-1, keepdims=True)  # meshing tones, then commutation
+        t.phase[:] = rng.uniform(0.0, 2.0 * math.pi, 2 * self.dof)
         s = self.spec
-        self.freq_per_radps = np.repeat(
+        t.freq_per_radps[:] = np.repeat(
             [2.0 * s.gear_ratio / (2.0 * math.pi), s.motor_pole_pairs * s.gear_ratio / (2.0 * math.pi)], self.dof
         )
-        self.amp_per_radps = np.repeat([s.mesh_mps2_per_radps, s.commutation_mps2_per_radps], self.dof)
+        t.amp_per_radps[:] = np.repeat([s.mesh_mps2_per_radps, s.commutation_mps2_per_radps], self.dof)
 
     def broadband_rms(self, joint_speed_radps: NDArray[np.float64]) -> float:
         """RMS (m/s^2, per axis, on the bin grid) of the white broadband part; isotropic, so frame-free."""
@@ -75,8 +103,16 @@ class DriveVibration:
 
 
 @njit(cache=True)
-def _tones(phase, freq_per_radps, amp_per_radps, directions, speed, dt, out):  # pragma: no cover - compiled
-    """Advance each tone's phase over ``dt`` (in place) and sum the tones along their directions."""
+def drive_tones(tones, speed, dt, out):  # pragma: no cover - compiled
+    """Advance each tone's phase over ``dt`` (in place) and sum the tones along their directions.
+
+    Args:
+        tones: the :class:`DriveTones`.
+        speed: (dof,) joint speeds, rad/s.
+        dt: the time step, s.
+        out: (3,) the tones' sum, world frame, m/s^2.
+    """
+    phase, freq_per_radps, amp_per_radps, directions = tones
     out[:] = 0.0
     dof = speed.size
     for i in range(phase.size):

@@ -18,13 +18,14 @@ Both are integrated exactly (zero-order hold on the 25 us force bins) by a compi
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 from scipy.linalg import eigh, expm
 
-__all__ = ["ModalBank", "elastic_joint_modes"]
+__all__ = ["ModalBank", "ModalKernel", "elastic_joint_modes", "modal_block", "modal_sensor_block"]
 
 
 def elastic_joint_modes(
@@ -39,6 +40,22 @@ def elastic_joint_modes(
     """
     w2, phi = eigh(np.diag(stiffness_nm_per_rad), mass_matrix)
     return np.sqrt(np.maximum(w2, 0.0)) / (2.0 * math.pi), phi
+
+
+class ModalKernel(NamedTuple):
+    """A bank's discretisation and state, as the compiled kernels take it.
+
+    Attributes:
+        ad: (m, 2, 2) exact one-bin transition of each mode's (displacement, velocity).
+        bd: (m, 2) its response to a unit modal force held over the bin.
+        state: (m, 2) displacement and velocity of each mode, updated in place.
+        bin_dt_s: width of the force bins, s.
+    """
+
+    ad: NDArray[np.float64]
+    bd: NDArray[np.float64]
+    state: NDArray[np.float64]
+    bin_dt_s: float
 
 
 class ModalBank:
@@ -65,20 +82,25 @@ class ModalBank:
         self.bin_dt_s = bin_dt_s
         w = 2.0 * math.pi * freqs
         self.omega2 = w * w
-        self._ad = np.empty((self.m, 2, 2))
-        self._bd = np.empty((self.m, 2))
+        ad = np.empty((self.m, 2, 2))
+        bd = np.empty((self.m, 2))
         for i in range(self.m):
             a = np.array([[0.0, 1.0], [-(w[i] ** 2), -2.0 * zeta[i] * w[i]]])
             big = np.zeros((3, 3))
             big[:2, :2] = a * bin_dt_s
             big[1, 2] = bin_dt_s
             e = expm(big)
-            self._ad[i], self._bd[i] = e[:2, :2], e[:2, 2]
-        self.reset()
+            ad[i], bd[i] = e[:2, :2], e[:2, 2]
+        self.kernel = ModalKernel(ad, bd, np.zeros((self.m, 2)), float(bin_dt_s))
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """(m, 2) displacement and velocity of each mode (the kernel's array, updated in place)."""
+        return self.kernel.state
 
     def reset(self) -> None:
         """Every mode at rest."""
-        self.state = np.zeros((self.m, 2))
+        self.kernel.state[:] = 0.0
 
     def step(
         self, force: NDArray[np.float64], gain: NDArray[np.float64]
@@ -95,7 +117,7 @@ class ModalBank:
         """
         n = force.size
         acc, vel = np.empty((n, self.m)), np.empty((n, self.m))
-        _modal_block(self._ad, self._bd, self.state, force, gain, self.bin_dt_s, acc, vel)
+        modal_block(self.kernel, force, gain, acc, vel)
         return acc, vel, self.state[:, 0].copy()
 
     def step_into_sensor(
@@ -119,12 +141,17 @@ class ModalBank:
         Returns:
             The largest linear acceleration added, m/s^2 (to decide when the bank is at rest).
         """
-        return _modal_sensor_block(self._ad, self._bd, self.state, force, gain, self.bin_dt_s, lin, ang, rot, out)
+        return modal_sensor_block(self.kernel, force, gain, lin, ang, rot, out)
 
 
 @njit(cache=True)
-def _modal_block(ad, bd, state, force, gain, h, acc, vel):  # pragma: no cover - compiled
-    """Exact ZOH recursion of each mode over the bins; ``state`` updated in place."""
+def modal_block(bank, force, gain, acc, vel):  # pragma: no cover - compiled
+    """Exact ZOH recursion of each mode of ``bank`` (a :class:`ModalKernel`) over the bins.
+
+    Writes the mean modal acceleration per bin into ``acc`` (n, m) and the velocity at each bin end
+    into ``vel`` (n, m); the bank's state is updated in place.
+    """
+    ad, bd, state, h = bank
     for i in range(ad.shape[0]):
         x, v = state[i, 0], state[i, 1]
         for k in range(force.size):
@@ -138,8 +165,12 @@ def _modal_block(ad, bd, state, force, gain, h, acc, vel):  # pragma: no cover -
 
 
 @njit(cache=True)
-def _modal_sensor_block(ad, bd, state, force, gain, h, lin, ang, rot, out):  # pragma: no cover - compiled
-    """Modal recursion with the sensor projection, ``out[k] += R^T (lin acc_k, ang vel_k)``."""
+def modal_sensor_block(bank, force, gain, lin, ang, rot, out):  # pragma: no cover - compiled
+    """Modal recursion of ``bank`` with the sensor projection, ``out[k] += R^T (lin acc_k, ang vel_k)``.
+
+    Arguments as :meth:`ModalBank.step_into_sensor`; returns the largest linear acceleration added.
+    """
+    ad, bd, state, h = bank
     m = ad.shape[0]
     lin_s = rot.T @ lin  # (3, m), sensor frame
     ang_s = rot.T @ ang

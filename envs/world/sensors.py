@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -21,9 +22,13 @@ from scipy.signal import butter
 __all__ = [
     "G0",
     "ImuSpec",
+    "JointSensorKernel",
     "JointSensorSpec",
     "JointSensors",
     "MemsChannels",
+    "MemsKernel",
+    "joint_readings",
+    "mems_block",
 ]
 
 G0 = 9.80665  # standard gravity, m/s^2
@@ -76,6 +81,25 @@ class ImuSpec:
     def gyro_lsb_radps(self) -> float:
         """Gyroscope resolution, rad/s per LSB."""
         return math.radians(self.gyro_range_dps) / 2 ** (self.gyro_bits - 1)
+
+
+class MemsKernel(NamedTuple):
+    """A MEMS chain on whole-bin sample instants, as :func:`mems_block` takes it.
+
+    Attributes:
+        fused: (n_out + 2, 2 + block_bins) the picked outputs' and the next state's response to the
+            filter state and the block's inputs (``[[obs, T], [A^n, ctrl]]`` at the picks).
+        state: (2, n_channels) the anti-alias filter's state, updated in place.
+        noise_sigma: (n_channels,) white-noise RMS per bin.
+        full_scale: (n_channels,) clip level.
+        lsb: (n_channels,) quantisation step.
+    """
+
+    fused: NDArray[np.float64]
+    state: NDArray[np.float64]
+    noise_sigma: NDArray[np.float64]
+    full_scale: NDArray[np.float64]
+    lsb: NDArray[np.float64]
 
 
 class MemsChannels:
@@ -141,21 +165,24 @@ class MemsChannels:
         # On a whole number of bins per sample, and whole samples per block, the picks never move.
         whole = abs(period - round(period)) < 1e-9 and abs(n / period - round(n / period)) < 1e-9
         self._fixed_picks = np.arange(round(period) - 1, n, round(period)) if whole else None
+        self._state = np.zeros((2, self.n_channels))
+        self.kernel: MemsKernel | None = None  # the compiled block's arguments, on fixed picks only
         if self._fixed_picks is not None:
             picks = self._fixed_picks
-            self._fused = np.vstack(
+            fused = np.vstack(
                 [
                     np.hstack([self._obs[picks], self._toeplitz[picks]]),
                     np.hstack([self._a_n, self._ctrl_t]),
                 ]
             )
+            self.kernel = MemsKernel(fused, self._state, self.noise_sigma, self.full_scale, self.lsb)
         self.reset()
 
     def reset(self, *, initial: NDArray[np.float64] | None = None) -> None:
         """Start the filter settled at the constant input ``initial`` (zero if None), clock at 0."""
         x0 = np.zeros(self.n_channels) if initial is None else np.asarray(initial, dtype=float)
         # Block-periodic steady state: x = A^n x + sum_j ctrl_j x0.
-        self._state = np.linalg.solve(np.eye(2) - self._a_n, self._ctrl.sum(axis=0)[:, None] * x0[None, :])
+        self._state[:] = np.linalg.solve(np.eye(2) - self._a_n, self._ctrl.sum(axis=0)[:, None] * x0[None, :])
         self._last = x0.copy()
         self._next = self.sample_period_bins  # position of the next sample, bins from the block start
         self._noise_left = 0
@@ -178,26 +205,16 @@ class MemsChannels:
         if signal.shape != (self.block_bins, self.n_channels):
             raise ValueError(f"signal must have shape {(self.block_bins, self.n_channels)}, got {signal.shape}")
         extra = self._no_extra if extra_noise is None else extra_noise
-        if self._fixed_picks is not None:
+        if self.kernel is not None:
             # One product gives the picked outputs and the next state: [[obs, T], [A^n, ctrl]] @ [x; u].
             samples = np.empty((self._fixed_picks.size, self.n_channels))
-            _fused_block(
-                self._fused,
-                self._state,
-                signal,
-                self._noise(rng),
-                self.noise_sigma,
-                extra,
-                self.full_scale,
-                self.lsb,
-                samples,
-            )
+            mems_block(self.kernel, signal, self.draw_noise(rng), extra, samples)
             self._last = samples[-1]
             return samples
-        u = signal + self._noise(rng) * np.sqrt(self.noise_sigma**2 + extra**2)
+        u = signal + self.draw_noise(rng) * np.sqrt(self.noise_sigma**2 + extra**2)
         # General rate: filter every bin, then sample on the sensor clock.
         y = self._obs @ self._state + self._toeplitz @ u
-        self._state = self._a_n @ self._state + self._ctrl_t @ u
+        self._state[:] = self._a_n @ self._state + self._ctrl_t @ u
         times = np.arange(self._next, self.block_bins + 1e-9, self.sample_period_bins)
         self._next = (times[-1] + self.sample_period_bins if times.size else self._next) - self.block_bins
         ends = np.vstack([self._last[None, :], y])  # values at positions 0 (last block's end) .. n
@@ -213,12 +230,9 @@ class MemsChannels:
         """Whether samples fall on whole bins at the same places in every block (the fast path)."""
         return self._fixed_picks is not None
 
-    def compiled_args(self, rng: np.random.Generator) -> tuple[NDArray[np.float64], ...]:
-        """Arguments of :func:`_fused_block` for the next block (fast path only), noise drawn."""
-        return self._fused, self._state, self._noise(rng), self.noise_sigma, self.full_scale, self.lsb
-
-    def _noise(self, rng: np.random.Generator) -> NDArray[np.float64]:
-        """Unit white noise for one block, drawn from ``rng`` in batches of blocks (it is the hot path)."""
+    def draw_noise(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """Unit white noise (block_bins, n_channels) for the next block, drawn from ``rng`` in batches
+        of blocks (it is the hot path); a view that a later draw may overwrite."""
         if self._noise_left == 0:
             self._noise_buf = rng.standard_normal((64, self.block_bins, self.n_channels))
             self._noise_left = 64
@@ -254,6 +268,26 @@ class JointSensorSpec:
             raise ValueError(f"position_resolution_rad must be positive, got {self.position_resolution_rad!r}")
 
 
+class JointSensorKernel(NamedTuple):
+    """The joint sensors' settings and biases, as :func:`joint_readings` takes them.
+
+    Attributes:
+        bias: (dof,) this episode's torque biases, Nm (written in place on reset).
+        resolution: encoder quantisation, rad.
+        vel_noise: velocity noise RMS, rad/s.
+        torque_noise: torque noise RMS, Nm.
+        vel_range: velocity saturation, rad/s.
+        torque_range: torque saturation, Nm.
+    """
+
+    bias: NDArray[np.float64]
+    resolution: float
+    vel_noise: float
+    torque_noise: float
+    vel_range: float
+    torque_range: float
+
+
 class JointSensors:
     """Measured joint torque, position and velocity from the true ones."""
 
@@ -262,10 +296,18 @@ class JointSensors:
         self.dof = dof
         self.bias = np.zeros(dof)
         self._noise_left = 0
+        self.kernel = JointSensorKernel(
+            self.bias,
+            spec.position_resolution_rad,
+            spec.velocity_noise_radps,
+            spec.torque_noise_nm,
+            spec.velocity_range_radps,
+            spec.torque_range_nm,
+        )
 
     def reset(self, rng: np.random.Generator) -> None:
         """Draw this episode's torque biases."""
-        self.bias = rng.uniform(-self.spec.torque_bias_nm, self.spec.torque_bias_nm, self.dof)
+        self.bias[:] = rng.uniform(-self.spec.torque_bias_nm, self.spec.torque_bias_nm, self.dof)
         self._noise_left = 0
 
     def measure(
@@ -277,44 +319,33 @@ class JointSensors:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``(q, dq, tau)`` as the sensors report them."""
         out = np.empty((3, self.dof))
-        _joint_readings(q, dq, tau, *self.compiled_args(rng), out)
+        joint_readings(q, dq, tau, self.kernel, self.draw_noise(rng), out)
         return out[0], out[1], out[2]
 
-    def compiled_args(self, rng: np.random.Generator) -> tuple:
-        """Arguments of :func:`_joint_readings` after ``(q, dq, tau)``, for the next reading."""
-        s = self.spec
+    def draw_noise(self, rng: np.random.Generator) -> NDArray[np.float64]:
+        """Unit white noise (2, dof) for the next reading (velocity, torque), drawn in batches."""
         if self._noise_left == 0:  # drawn in batches: this runs every millisecond
             self._noise_buf = rng.standard_normal((256, 2, self.dof))
             self._noise_left = 256
         self._noise_left -= 1
-        return (
-            self.bias,
-            self._noise_buf[self._noise_left],
-            s.position_resolution_rad,
-            s.velocity_noise_radps,
-            s.torque_noise_nm,
-            s.velocity_range_radps,
-            s.torque_range_nm,
-        )
+        return self._noise_buf[self._noise_left]
 
 
 @njit(cache=True)
-def _fused_block(
-    fused: NDArray[np.float64],
-    state: NDArray[np.float64],
-    signal: NDArray[np.float64],
-    noise: NDArray[np.float64],
-    noise_sigma: NDArray[np.float64],
-    extra: NDArray[np.float64],
-    full_scale: NDArray[np.float64],
-    lsb: NDArray[np.float64],
-    out: NDArray[np.float64],
-) -> None:  # pragma: no cover - compiled
-    """Noise, filter and pick at whole-bin sample instants, clip, quantise; ``state`` updated in place.
+def mems_block(mems, signal, noise, extra, out):  # pragma: no cover - compiled
+    """Noise, filter and pick at whole-bin sample instants, clip, quantise; the filter state in place.
+
+    Args:
+        mems: the :class:`MemsKernel`.
+        signal: (block_bins, n_channels) true input on the bins.
+        noise: (block_bins, n_channels) unit white noise.
+        extra: (n_channels,) RMS of further white noise (the drives' broadband part).
+        out: (n_out, n_channels) the samples.
 
     Each output row is ``fused[r, :2] @ x0 + sum_j fused[r, 2 + j] u_j``, accumulated in that order;
     the rows' sums advance together over the bins (independent chains, the same arithmetic each).
     """
+    fused, state, noise_sigma, full_scale, lsb = mems
     n_out = out.shape[0]
     n_bins, n_ch = signal.shape
     n_rows = n_out + 2
@@ -335,10 +366,12 @@ def _fused_block(
 
 
 @njit(cache=True)
-def _joint_readings(
-    q, dq, tau, bias, noise, resolution, vel_noise, torque_noise, vel_range, torque_range, out
-):  # pragma: no cover - compiled
-    """Quantised positions, noisy velocities, biased noisy torques, each within range (rows of ``out``)."""
+def joint_readings(q, dq, tau, sensors, noise, out):  # pragma: no cover - compiled
+    """Quantised positions, noisy velocities, biased noisy torques, each within range (rows of ``out``).
+
+    ``sensors`` is the :class:`JointSensorKernel`, ``noise`` (2, dof) unit noise (velocity, torque).
+    """
+    bias, resolution, vel_noise, torque_noise, vel_range, torque_range = sensors
     for i in range(q.size):
         out[0, i] = np.rint(q[i] / resolution) * resolution
         out[1, i] = min(max(dq[i] + vel_noise * noise[0, i], -vel_range), vel_range)

@@ -108,7 +108,7 @@ def test_imu_at_rest_reads_gravity_in_the_sensor_frame(robot: str) -> None:
         run = _run(env, seed=0, steps=200)
         acc = np.vstack([o["imu_acc"] for o in run["obs"][1:]])  # the static phase lasts 0.3 s
         world = env.unwrapped.world
-        expected = np.array([0.0, 0.0, 9.81]) @ world._imu_rot  # specific force: up, in the sensor frame
+        expected = np.array([0.0, 0.0, 9.81]) @ world.sensing.imu_rot  # specific force: up, in the sensor frame
     assert np.linalg.norm(acc, axis=1).mean() == pytest.approx(9.81, abs=0.005)
     assert np.allclose(acc.mean(axis=0), expected, atol=0.01)
     assert acc.std(axis=0).max() < 3 * 70e-6 * G0 * math.sqrt(1.11 * 1962) * 1.5  # noise density bound
@@ -145,15 +145,15 @@ def test_friction_of_a_pressed_tool_never_chatters(direction: float) -> None:
         env.reset(seed=0)
         world = env.unwrapped.world
         applied, limits = [], []
-        original = world._friction
+        original = world.coupling.friction
 
         def recording(*args):
             force = original(*args)
             applied.append(force.copy())
-            limits.append(world.material.friction * world._last_normal_n)
+            limits.append(world.material.friction * world.coupling.last_normal_n)
             return force
 
-        world._friction = recording
+        world.coupling.friction = recording
         _run(env, seed=0)
     forces = np.array(applied)
     magnitude = np.linalg.norm(forces, axis=1)
@@ -214,9 +214,9 @@ def test_control_period_sets_the_block_size() -> None:
         ({"material": "glass"}, r"unknown material 'glass'; allowed: none, foam, cardboard"),
         ({"robot": "ur5"}, r"unknown robot 'ur5'; allowed: panda, iiwa"),
         ({"location": "C9"}, r"unknown location 'C9'; allowed: C2, C3"),
-        ({"speed_mps": 0.9}, r"speed_mps must be in \[0.05, 0.45\] m/s, got 0.9"),
-        ({"speed_mps": float("nan")}, r"speed_mps must be in \[0.05, 0.45\] m/s, got nan"),
-        ({"direction_deg": 10}, r"direction_deg must be in \[30.0, 90.0\] deg, got 10"),
+        ({"speed_mps": 0.9}, r"speed_mps must be a number in \[0.05, 0.45\] m/s, got 0.9"),
+        ({"speed_mps": float("nan")}, r"speed_mps must be a number in \[0.05, 0.45\] m/s, got nan"),
+        ({"direction_deg": 10}, r"direction_deg must be a number in \[30.0, 90.0\] deg, got 10"),
         ({"control_dt_s": 0.0015}, r"control_dt_s must be a whole number of milliseconds.*0.0015"),
         ({"render_mode": "ascii"}, r"unknown render_mode 'ascii'"),
     ],
@@ -300,7 +300,7 @@ def test_a_failed_reset_leaves_the_env_usable() -> None:
         env.reset(seed=0)
         with pytest.raises(ValueError, match="location_offset_m must be 3 numbers"):
             env.reset(options={"location_offset_m": 5})
-        with pytest.raises(ValueError, match="location_offset_m must be in"):
+        with pytest.raises(ValueError, match=r"location_offset_m must be a number in \[-0.2, 0.2\] m, got 0.5"):
             env.reset(options={"location_offset_m": [0.0, 0.0, 0.5]})
         obs, _ = env.reset(seed=1)
         obs, *_ = env.step(np.zeros(6, np.float32))

@@ -442,10 +442,13 @@ def select_peaks(
     p_m = -np.sort(-prom, axis=1)[:, k - 1]  # the m-th largest prominence (0: fewer than m peaks)
     # Steps 2-5: Δ_n = Δ0 - n δ for the first n whose set has at least m peaks (m-th prominence > Δ_n),
     # and at the latest the first n with Δ_n <= 0 (every local maximum).
-    grid = d0 - np.arange(int(np.ceil(d0 / dd)) + 2) * dd
-    n_last = int(np.argmax(grid <= 0))
-    n = np.minimum(np.searchsorted(-grid, -p_m, side="right"), n_last)  # count of Δ_n >= p_m
-    delta = grid[n]
+    n_last = int(np.ceil(d0 / dd))
+    n_last += d0 - n_last * dd > 0  # the first n with Δ_n <= 0, exactly as Δ_n is computed
+    n_last -= n_last > 0 and d0 - (n_last - 1) * dd <= 0
+    n = np.where(p_m > d0, 0.0, np.floor((d0 - p_m) / dd) + 1.0)  # the first n with Δ_n < p_m ...
+    n = np.where((n > 0) & (d0 - (n - 1) * dd < p_m), n - 1, n)  # ... corrected for rounding
+    n = np.where(d0 - n * dd >= p_m, n + 1, n)
+    delta = d0 - np.minimum(n, n_last) * dd
     chosen = (prom > delta[:, None]) & (prom > 0)
     score = np.where(chosen, power, -np.inf)
     order = np.argsort(-score, axis=1, kind="stable")[:, :m]

@@ -129,6 +129,17 @@ def test_peak_selection_matches_the_literal_steps(settings):
         assert np.allclose(power, amp[want] ** 2)
 
 
+def test_a_fine_tolerance_step_keeps_the_m_most_prominent_peaks():
+    rng = np.random.default_rng(11)
+    f = S.band_bins * S.bin_hz
+    s = ModalSettings(tolerance=1e3, tolerance_step=1e-9)  # 10^12 steps of step 5, never looped over
+    for amp in rng.random((20, f.size)):
+        prom = peak_prominences((amp**2)[None])[0] / (amp**2).max()
+        top = np.argsort(-prom)[: s.n_modes]
+        freqs, _ = select_peaks(amp, f, s)
+        assert sorted(freqs.tolist()) == sorted(f[top].tolist())
+
+
 def test_a_spectrum_with_too_few_maxima_gives_what_it_has():
     f = S.band_bins * S.bin_hz
     amp = np.exp(-(((f - 300) / 40) ** 2)) + 0.5 * np.exp(-(((f - 900) / 40) ** 2))

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detection.base import COLLISION, NO_COLLISION, Detection
-from detection.bpnet import BPNetwork, BPNetworkError, read_npz
+from detection.bpnet import BPNetwork, BPNetworkError, LMSettings, TrainingReport, read_npz, train_network
 from detection.modal import (
     DIRECTIONS,
     ISOLATION_CLASSES,
@@ -44,11 +44,20 @@ from detection.modal import (
     window_spectra,
 )
 
-__all__ = ["DETECTION_CLASSES", "MODELS_FORMAT", "ModalDetector", "ModalModels"]
+__all__ = [
+    "DEFAULT_ARCHITECTURES",
+    "DETECTION_CLASSES",
+    "MODELS_FORMAT",
+    "ModalDetector",
+    "ModalModels",
+    "train_modal_models",
+]
 
 DETECTION_CLASSES = (NO_COLLISION, COLLISION)  # BP1's classes, in code order (0, 1)
 MODELS_FORMAT = "impactgym-modal-models"
 MODELS_FORMAT_VERSION = 1
+# The two-hidden-layer networks of Tables 5-7 (27-6-4-1 is also Sec. 4.3's "typical structure").
+DEFAULT_ARCHITECTURES = {"detection": "27-6-4-1", "isolation": "27-10-5-1", "direction": "33-10-6-2"}
 _TASK_CLASSES = {"detection": DETECTION_CLASSES, "isolation": ISOLATION_CLASSES, "direction": DIRECTIONS}
 
 
@@ -195,6 +204,82 @@ class ModalModels:
                 h, a, source=f"{path} ({task})", architecture=want.get(task), classes=_TASK_CLASSES[task]
             )
         return cls(settings=ModalSettings.from_dict(header["settings"]), **nets)  # type: ignore[arg-type]
+
+
+def train_modal_models(
+    joint_pos: NDArray[np.floating],
+    estimate: ModalEstimate,
+    *,
+    collision: NDArray[np.bool_],
+    part: NDArray[np.integer],
+    direction: NDArray[np.integer],
+    settings: ModalSettings,
+    architectures: Mapping[str, str] | None = None,
+    lm: LMSettings | None = None,
+) -> tuple[ModalModels, dict[str, TrainingReport]]:
+    """Train BP1, BP2 and BP3 on labelled windows as Sec. 4 does.
+
+    BP1 learns every window; BP2 the collision windows (Sec. 4.2: "all the vibration modal data of
+    actual collision"); BP3 the collision windows on a part with a direction sensor (links 4-6 by
+    default, Table 7) that BP2 also places on such a part, its ``bp2`` column being BP2's own
+    output on them, as it will be in use.
+
+    Args:
+        joint_pos: ``(W, dof)`` joint positions at the windows' ends, rad.
+        estimate: the windows' modal estimate (made with ``settings``).
+        collision: ``(W,)`` whether each window holds a collision.
+        part: ``(W,)`` index into ``ISOLATION_CLASSES`` of each collision's part (ignored elsewhere).
+        direction: ``(W,)`` index into ``DIRECTIONS`` (ignored where no collision).
+        settings: the modal settings of ``estimate``.
+        architectures: per task the architecture name (default :data:`DEFAULT_ARCHITECTURES`); a
+            task mapped to None (``direction`` only) is not trained.
+        lm: Levenberg-Marquardt settings for all three.
+
+    Returns:
+        The models and each task's :class:`TrainingReport`.
+
+    Raises:
+        ValueError: bad shapes or architectures, or too few samples of a task to train it.
+    """
+    arch = dict(DEFAULT_ARCHITECTURES) | dict(architectures or {})
+    unknown = sorted(set(arch) - set(_TASK_CLASSES))
+    if unknown:
+        raise ValueError(f"unknown tasks {unknown}; allowed: {', '.join(_TASK_CLASSES)}")
+    w = estimate.frequencies_hz.shape[0]
+    hit = np.asarray(collision, dtype=bool).reshape(-1)
+    part = np.asarray(part).reshape(-1)
+    direction = np.asarray(direction).reshape(-1)
+    if not (hit.size == part.size == direction.size == w):
+        raise ValueError(
+            f"collision, part and direction must have {w} entries, got {hit.size}, {part.size}, {direction.size}"
+        )
+    q = np.asarray(joint_pos, dtype=np.float64)
+    q = np.broadcast_to(q, (w, q.shape[-1])) if q.ndim == 1 else q
+    reports: dict[str, TrainingReport] = {}
+
+    def fit(task: str, x: NDArray[np.float64], y: NDArray[np.integer]) -> BPNetwork:
+        if np.unique(y).size < 2:
+            raise ValueError(f"the {task} network needs samples of at least two classes, got {np.unique(y).tolist()}")
+        net, reports[task] = train_network(
+            arch[task], x, y, classes=_TASK_CLASSES[task], settings=lm, metadata={"task": task}
+        )
+        return net
+
+    bp1 = fit("detection", features("detection", q, estimate, settings), hit.astype(np.int64))
+    sub = _rows(estimate, hit)
+    x2 = features("isolation", q[hit], sub, settings)
+    bp2 = fit("isolation", x2, part[hit])
+    bp3 = None
+    if arch.get("direction") is not None:
+        if bp2.arch.n_outputs != 1:
+            raise ValueError(f"BP3 takes BP2's single output; {bp2.architecture} has {bp2.arch.n_outputs}")
+        y2 = bp2.forward(x2)[:, 0]
+        decided = bp2.predict(x2)
+        has = np.array([d is not None for d in settings.direction_sensors])
+        use = has[part[hit]] & has[decided]
+        x3 = features("direction", q[hit][use], _rows(sub, use), settings, bp2_output=y2[use], part=decided[use])
+        bp3 = fit("direction", x3, direction[hit][use])
+    return ModalModels(settings=settings, detection=bp1, isolation=bp2, direction=bp3), reports
 
 
 def _rows(estimate: ModalEstimate, rows: NDArray[np.bool_]) -> ModalEstimate:

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from detection.base import COLLISION, Detection
-from detection.bpnet import BPNetworkError, LMSettings, train_network
-from detection.modal import DIRECTIONS, ISOLATION_CLASSES, ModalSettings, estimate_modes, features, window_spectra
-from detection.modal_detector import DETECTION_CLASSES, ModalDetector, ModalModels
+from detection.bpnet import BPNetworkError, LMSettings
+from detection.modal import DIRECTIONS, ISOLATION_CLASSES, ModalSettings, estimate_modes, window_spectra
+from detection.modal_detector import ModalDetector, ModalModels, train_modal_models
 from detection.wrapper import DetectionWrapper
 
 S = ModalSettings()
@@ -60,25 +60,44 @@ def training_windows(n_each: int, seed: int):
     return estimate_modes(a, f, S), np.array(labels)
 
 
+ARCHS = {"detection": "27-4-1", "isolation": "27-4-1", "direction": "33-5-2"}
+
+
+def train(est, lab, **kwargs):
+    return train_modal_models(
+        np.zeros(DOF),
+        est,
+        collision=lab[:, 0] == 1,
+        part=lab[:, 1],
+        direction=lab[:, 2],
+        settings=S,
+        lm=LMSettings(seed=0, restarts=2),
+        **kwargs,
+    )
+
+
 @pytest.fixture(scope="module")
 def models() -> ModalModels:
     est, lab = training_windows(50, seed=0)
-    q = np.zeros(DOF)
-    lm = LMSettings(seed=0, restarts=2)
-    bp1, _ = train_network(
-        "27-4-1", features("detection", q, est, S), lab[:, 0], classes=DETECTION_CLASSES, settings=lm
-    )
-    hit = lab[:, 0] == 1
-    sub = type(est)(est.frequencies_hz[hit], est.modal[hit], est.peak_freqs_hz[hit], est.peak_power[hit])
-    x2 = features("isolation", q, sub, S)
-    bp2, _ = train_network("27-4-1", x2, lab[hit, 1], classes=ISOLATION_CLASSES, settings=lm)
-    y2 = bp2.forward(x2)[:, 0]
-    part = bp2.predict(x2)
-    on = part == 1  # BP3 runs where BP2 says links 4-6 (the part with the end-effector's triaxial sensor)
-    sub3 = type(est)(sub.frequencies_hz[on], sub.modal[on], sub.peak_freqs_hz[on], sub.peak_power[on])
-    x3 = features("direction", q, sub3, S, bp2_output=y2[on], part=part[on])
-    bp3, _ = train_network("33-5-2", x3, lab[hit, 2][on], classes=DIRECTIONS, settings=lm)
-    return ModalModels(settings=S, detection=bp1, isolation=bp2, direction=bp3)
+    models, reports = train(est, lab, architectures=ARCHS)
+    assert set(reports) == {"detection", "isolation", "direction"}
+    return models
+
+
+def test_training_follows_the_architectures_and_can_leave_out_bp3(models):
+    assert [models.detection.architecture, models.isolation.architecture, models.direction.architecture] == [
+        "27-4-1",
+        "27-4-1",
+        "33-5-2",
+    ]
+    est, lab = training_windows(8, seed=6)
+    no_bp3, reports = train(est, lab, architectures={"detection": "27-3-1", "isolation": "27-3-1", "direction": None})
+    assert no_bp3.direction is None and "direction" not in reports
+    assert (no_bp3.classify(np.zeros(DOF), est)["direction"] == -1).all()
+    with pytest.raises(ValueError, match="unknown tasks \\['speed'\\]"):
+        train(est, lab, architectures={"speed": "1-1"})
+    with pytest.raises(ValueError, match=r"a 26-3-1 network takes 26 features; x has shape \(\d+, 27\)"):
+        train(est, lab, architectures={"detection": "27-3-1", "isolation": "26-3-1"})
 
 
 def test_the_batch_procedure_classifies_unseen_windows(models):

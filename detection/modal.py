@@ -86,6 +86,7 @@ __all__ = [
     "feature_names",
     "features",
     "group_frequencies",
+    "impact_window_stop",
     "isolation_class",
     "modal_matrix",
     "peak_prominences",
@@ -328,6 +329,25 @@ def window_ends(n_samples: int, settings: ModalSettings) -> NDArray[np.int64]:
     hop, size = settings.hop_samples, settings.window_samples
     first = -(-size // hop) * hop
     return np.arange(first, n_samples + 1, hop, dtype=np.int64)
+
+
+def impact_window_stop(onset_index: int, settings: ModalSettings, *, after_samples: int | None = None) -> int:
+    """Stop index (exclusive) of the first window that holds an impact and ``after_samples`` after it.
+
+    The sample a data set takes for a collision starting at sample ``onset_index`` (of a record whose
+    windows follow :func:`window_ends`); ``after_samples`` defaults to one hop (the impact fills at
+    least the window's last 50 %).
+
+    >>> impact_window_stop(1000, ModalSettings()), impact_window_stop(10, ModalSettings())
+    (1280, 320)
+    """
+    after = settings.hop_samples if after_samples is None else after_samples
+    if not (_is_int(onset_index) and onset_index >= 0):
+        raise ValueError(f"onset_index must be an integer >= 0, got {onset_index!r}")
+    if not (_is_int(after) and 1 <= after <= settings.window_samples):
+        raise ValueError(f"after_samples must be an integer in [1, {settings.window_samples}], got {after!r}")
+    hop, first = settings.hop_samples, -(-settings.window_samples // settings.hop_samples) * settings.hop_samples
+    return max(first, -(-(onset_index + after) // hop) * hop)
 
 
 def _taper(settings: ModalSettings) -> NDArray[np.float64]:

@@ -9,9 +9,12 @@ Observation keys :class:`ModalDetector` reads, per env step:
 
 - every ``settings.sensors`` key: that step's block of accelerometer samples at
   ``settings.sample_rate_hz``, oldest first, m/s^2: ``acc_j2`` ``(K,)`` (uniaxial beside joint 2,
-  perpendicular to joints 1 and 2) and ``acc_ee`` ``(K, 3)`` (triaxial beside the end effector, world
-  x, y, z axes: the direction classes are world axes) by default. ``K`` may vary from step to step but
-  is the same for every sensor; a flattened ``(3K,)`` triaxial block is also taken.
+  perpendicular to joints 1 and 2) and ``acc_ee`` ``(K, 3)`` (triaxial beside the end effector, its
+  x, y, z axes) by default; float32 or float64. ``K`` may vary from step to step but is the same for
+  every sensor; a flattened ``(3K,)`` triaxial block is also taken. The direction classes are the
+  labels' axes (the base frame's, :func:`detection.modal.direction_class`); the networks learn the
+  sensor-to-base mapping from ``q2, q3``, so a sensor whose axes stay near the base axes over the
+  working poses makes it easiest.
 - ``joint_pos_key`` (default ``joint_pos``): ``(dof,)`` joint positions at the step's end, rad;
   ``settings.joint_indices`` (default 1, 2) pick joints 2 and 3.
 

@@ -16,6 +16,7 @@ from detection.modal import (
     feature_names,
     features,
     group_frequencies,
+    impact_window_stop,
     isolation_class,
     peak_prominences,
     select_peaks,
@@ -54,6 +55,17 @@ def test_window_ends_follow_a_50_percent_overlap():
     assert window_ends(319, S).tolist() == []
     assert window_ends(1000, S).tolist() == [320, 480, 640, 800, 960]
     assert S.cycle_s == pytest.approx(0.05) and S.bin_hz == pytest.approx(10.0)
+
+
+@pytest.mark.parametrize("onset", [0, 5, 159, 160, 161, 999, 1000, 4321])
+def test_the_impact_window_is_the_first_whole_window_with_a_hop_after_the_onset(onset):
+    stop = impact_window_stop(onset, S)
+    ends = window_ends(onset + 2000, S)
+    assert stop in ends.tolist() and stop - onset >= S.hop_samples
+    earlier = ends[ends < stop]
+    assert earlier.size == 0 or earlier[-1] - onset < S.hop_samples
+    with pytest.raises(ValueError, match="after_samples must be an integer in \\[1, 320\\], got 0"):
+        impact_window_stop(onset, S, after_samples=0)
 
 
 @pytest.mark.parametrize("taper", ["hann", "rect"])

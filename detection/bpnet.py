@@ -220,7 +220,7 @@ class TrainingReport:
     stop: str
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)  # arrays: compared by identity
 class BPNetwork:
     """A trained BP network with its input/output scaling and its classes.
 

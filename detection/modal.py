@@ -540,7 +540,7 @@ def modal_matrix(
     return np.where(np.isnan(om)[:, None, :], 0.0, phi)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # arrays: compared by identity
 class ModalEstimate:
     """The modal estimation of a batch of windows.
 
@@ -666,6 +666,9 @@ def features(
         pi = np.asarray(part).reshape(-1)
         if y2.size != w or pi.size != w:
             raise ValueError(f"bp2_output and part must have {w} entries, got {y2.size} and {pi.size}")
+        bad = ~np.isin(pi, np.arange(len(ISOLATION_CLASSES)))
+        if bad.any():
+            raise ValueError(f"part must index {ISOLATION_CLASSES}, got {pi[bad][:3].tolist()}")
         dirs = np.empty((w, 3, phi.shape[2]))
         for p, sensor in enumerate(settings.direction_sensors):
             rows = pi == p
@@ -677,9 +680,6 @@ def features(
                     f"{settings.direction_sensors!r}); BP3 applies to parts with one"
                 )
             dirs[rows] = phi[rows][:, list(settings.sensor_channels(sensor)), :]
-        bad = ~np.isin(pi, np.arange(len(ISOLATION_CLASSES)))
-        if bad.any():
-            raise ValueError(f"part must index {ISOLATION_CLASSES}, got {pi[bad][:3].tolist()}")
         cols.append(dirs.reshape(w, -1))
         cols.append(_ratio(dirs[:, [0, 0], :], dirs[:, [1, 2], :], settings).reshape(w, -1))
         cols.append(y2[:, None])

@@ -64,7 +64,7 @@ DEFAULT_ARCHITECTURES = {"detection": "27-6-4-1", "isolation": "27-10-5-1", "dir
 _TASK_CLASSES = {"detection": DETECTION_CLASSES, "isolation": ISOLATION_CLASSES, "direction": DIRECTIONS}
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)  # networks: compared by identity
 class ModalModels:
     """BP1, BP2 and (optionally) BP3 with the settings of their features.
 

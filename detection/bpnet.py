@@ -208,7 +208,7 @@ class TrainingReport:
     """How a training ended.
 
     Attributes:
-        epochs: LM iterations run (of the kept restart).
+        epochs: LM steps taken (of the kept restart).
         train_mse: training mean squared error of the kept weights (normalised outputs).
         validation_mse: validation error of the kept weights, or None without validation.
         stop: why it stopped: "epochs", "goal", "min_grad", "mu_max" or "validation".
@@ -496,7 +496,6 @@ def _lm(theta, sizes, x, t, xv, tv, s: LMSettings) -> tuple[NDArray[np.float64],
     stop, epochs = "epochs", 0
     eye = np.eye(theta.size)
     for epoch in range(1, s.epochs + 1):
-        epochs = epoch
         if mse <= s.goal_mse:
             stop = "goal"
             break
@@ -525,6 +524,7 @@ def _lm(theta, sizes, x, t, xv, tv, s: LMSettings) -> tuple[NDArray[np.float64],
         if not improved:
             stop = "mu_max"
             break
+        epochs = epoch  # steps taken
         if has_val:
             v = val_mse(theta)
             if v < best_val:

@@ -30,6 +30,7 @@ from torch import nn
 
 from detection.features import SpectrumSettings
 from envs.contract import CLASSES  # "no collision", then the materials of Tab. I, in Fig. 7's order
+from envs.validate import check_int, check_positive
 
 __all__ = [
     "CLASSES",
@@ -96,12 +97,9 @@ class TrainingSettings:
     class_weights: bool = True
 
     def __post_init__(self) -> None:
-        if not (self.learning_rate > 0 and math.isfinite(self.learning_rate)):
-            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
+        check_positive("learning_rate", self.learning_rate)
         for name in ("batch_size", "eval_every_batches", "patience", "max_epochs", "hidden"):
-            value = getattr(self, name)
-            if not (isinstance(value, int) and value >= 1):
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            check_int(name, getattr(self, name), lo=1)
 
 
 @dataclass

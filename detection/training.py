@@ -26,6 +26,7 @@ from detection.features import SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation, magnitude
 from detection.labelling import LABELLINGS, label_by_contact, label_by_onset, label_experiment
 from detection.model import CLASSES, _umask
+from envs.validate import check_choice, check_int
 
 __all__ = ["SPLITS", "TrainingSet", "build_training_set", "experiment_features", "provenance", "split_of"]
 
@@ -90,8 +91,7 @@ class TrainingSet:
 
     def part(self, split: str) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
         """``(features, labels)`` of one split ("train", "val" or "test")."""
-        if split not in SPLITS:
-            raise ValueError(f"unknown split {split!r}; allowed: {', '.join(SPLITS)}")
+        check_choice("split", split, SPLITS)
         mask = self.split == SPLITS.index(split)
         return self.features[mask], self.labels[mask]
 
@@ -178,7 +178,6 @@ def _label_one(args: tuple[str, str, SpectrumSettings, int, int, tuple[int, int,
         "labels": np.array([CLASSES.index(c) for c in labels], dtype=np.int64),
         "time_s": times[idx],
         "split": SPLITS.index(split_of(info.repetition, repetitions=sum(split), train=split[0], val=split[1])),
-        "onset_time_s": info.onset_time_s,
     }
 
 
@@ -256,10 +255,8 @@ def build_training_set(
                 raise DatasetError(f"experiment {name} ran the {info.robot}; the settings are for the {settings.robot}")
     if len(split) != 3 or any(not isinstance(n, int) or n < 0 for n in split) or split[0] < 1:
         raise ValueError(f"split must be 3 counts (train >= 1, val, test), got {split!r}")
-    if isinstance(n_clusters, bool) or not isinstance(n_clusters, int) or n_clusters < 1:
-        raise ValueError(f"n_clusters must be an integer >= 1, got {n_clusters!r}")
-    if labelling not in LABELLINGS:
-        raise ValueError(f"unknown labelling {labelling!r}; allowed: {', '.join(LABELLINGS)}")
+    check_int("n_clusters", n_clusters, lo=1)
+    check_choice("labelling", labelling, LABELLINGS)
     tasks = [(path, name, settings, seed, n_clusters, tuple(split), labelling) for name in chosen]
     results: list[dict[str, Any]] = []
     if workers <= 1:

@@ -1,6 +1,8 @@
 """Measure one scripted impact: onset, peak force, contact duration, dominant IMU frequency.
 
-Shared by the demo (the README's main job until the reaction demo exists) and the benchmark.
+:func:`measure_impact` runs one ImpactProtocol episode under the scripted controller and measures
+its first impact (:class:`ImpactMeasurement`); ``scripts.benchmark`` prints these figures per
+material next to the closed-form values of docs/physics.md section 6.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import envs
 
 __all__ = ["ImpactMeasurement", "dominant_frequency_hz", "measure_impact"]
 
-IMU_RATE_HZ = 10_000.0
+IMU_RATE_HZ = 10_000.0  # IMU paper Sec. IV, the env's ImuSpec
 
 
 @dataclass(frozen=True, kw_only=True)

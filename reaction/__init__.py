@@ -6,6 +6,11 @@ action (:class:`Stop`, :class:`Retract`, :class:`Retry`, :class:`OpenLid`, :clas
 ``reaction.wrapper`` is the Gymnasium wrapper that runs it over the agent's actions
 (:class:`ReactionWrapper`, on top of a detection wrapper). It knows the detection result type and the
 envs' action contract, and imports nothing from ``envs`` (no PyBullet).
+
+Whole episodes are in two modules this package does not import (they make PackItem envs):
+``reaction.episode`` (``load_detector``, the demo's detector stack; ``make_env``; ``run_episode``
+and its ``EpisodeResult``) and ``reaction.evaluation`` (many episodes, scored as
+``scripts.evaluate_reaction`` prints them).
 """
 
 from __future__ import annotations

@@ -1,14 +1,16 @@
-"""One PackItem episode under the placing agent, with the spectrum detector and a reaction policy.
+"""One PackItem episode under the placing agent, with the demo's detector stack and a reaction policy.
 
-The shared runner of ``scripts.demo`` and ``scripts.evaluate_reaction``. The stack is::
+What ``scripts.demo`` and ``scripts.evaluate_reaction`` run, as a library: :func:`load_detector`
+(the detector stack the demo uses), :func:`make_env` (the stack on a PackItem env),
+:func:`run_episode` (one episode, scored as an :class:`EpisodeResult`, optionally traced). The stack is::
 
     ReactionWrapper(DetectionWrapper(gym.make("ImpactGym/PackItem-v0", scene=..., episode_s=...), detector), policy)
 
-driven by :class:`envs.tasks.pack_item.PlacingPolicy` until the env terminates (the item is placed) or
+driven by :class:`envs.agents.PlacingPolicy` until the env terminates (the item is placed) or
 truncates (``episode_s``). Each scene has its own episode length (:data:`EPISODE_S`, measured:
 the longest run of its expected reaction plus a margin).
 
-Definitions used by both scripts:
+Definitions used by both scripts (and :mod:`reaction.evaluation`):
 
 * reaction latency: from the contact onset (``info["onset_time_s"]``, the first instant of contact
   on the env's 25 us grid) to the start of the first strategy (``info["reaction"]["started_s"]``,
@@ -36,7 +38,9 @@ from numpy.typing import NDArray
 from detection import ContactGate, Detection, DetectionWrapper, MomentumObserver, SpectrumDetector
 from detection.gravity import GravityCompensation, magnitude
 from detection.spectrum import ONSET_MODEL
-from envs.tasks.pack_item import SCENES, PlacingPolicy
+from envs.agents import PlacingPolicy
+from envs.tasks.pack_item import SCENES
+from envs.validate import check_choice
 from reaction import HUMAN_LABELS, ReactionPolicy, ReactionWrapper
 
 __all__ = [
@@ -102,13 +106,9 @@ def check_scenes(text: str) -> tuple[str, ...]:
         ValueError: an unknown scene, or none (the message names the allowed scenes).
     """
     names = [s.strip() for s in text.split(",") if s.strip()]
-    allowed = ", ".join(SCENES)
     if not names:
-        raise ValueError(f"--scenes names no scene; allowed: {allowed}")
-    for name in names:
-        if name not in SCENES:
-            raise ValueError(f"unknown scene {name!r}; allowed: {allowed}")
-    return tuple(dict.fromkeys(names))
+        raise ValueError(f"--scenes names no scene; allowed: {', '.join(SCENES)}")
+    return tuple(dict.fromkeys(check_choice("scene", name, SCENES) for name in names))
 
 
 # ReactionWrapper's decision_s: 0 acts on the first detection (braking at once and choosing the

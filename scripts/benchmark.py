@@ -43,8 +43,8 @@ from typing import Any
 import gymnasium as gym
 
 import envs
-from envs.physics.materials import MATERIAL_NAMES
-from scripts.impact_report import measure_impact
+from envs.contract import MATERIAL_NAMES
+from envs.measurement import measure_impact
 
 __all__ = ["main"]
 
@@ -221,24 +221,22 @@ def bench_dataset(full: bool) -> dict[str, Any]:
     import tempfile
     from pathlib import Path
 
-    from scripts import generate_dataset as gd
+    from envs.datasets import GridSpec, RunOptions, generate
 
     workers = os.cpu_count() or 1
     out: dict[str, Any] = {"dataset_workers": workers}
     with tempfile.TemporaryDirectory() as tmp:
-        grid = gd.GridSpec(
+        grid = GridSpec(
             locations=("C2",), directions_deg=(90.0,), speeds_mps=(0.2,), repetitions=2, no_collision_repetitions=0
         )
-        sub = gd.generate(grid, gd.RunOptions(out=Path(tmp) / "sub.h5", workers=workers, progress=False))
+        sub = generate(grid, RunOptions(out=Path(tmp) / "sub.h5", workers=workers, progress=False))
         out.update(
             dataset_bytes_per_impact=sub.dataset_bytes_per_impact,
             dataset_subgrid_impacts=sub.written,
             dataset_subgrid_s=sub.seconds,
         )
         if full:
-            summary = gd.generate(
-                gd.GridSpec(), gd.RunOptions(out=Path(tmp) / "full.h5", workers=workers, progress=False)
-            )
+            summary = generate(GridSpec(), RunOptions(out=Path(tmp) / "full.h5", workers=workers, progress=False))
             out.update(
                 dataset_full_grid_s=summary.seconds,
                 dataset_full_grid_experiments=summary.written,
@@ -253,9 +251,9 @@ def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
     """Cycle time of the streaming spectrum detector, and its detection delay per material."""
     import numpy as np
 
+    from detection.evaluation import live_run
     from detection.spectrum import SpectrumDetector
     from envs.agents.protocol import ProtocolController
-    from scripts.evaluate_spectrum import MATERIALS, live_run
 
     detector = SpectrumDetector.pretrained()
     observations = []
@@ -283,7 +281,7 @@ def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
             times[k] = clock() - t0
         delays: dict[str, Any] = {}
         detected: dict[str, int] = {}
-        for j, material in enumerate(MATERIALS):
+        for j, material in enumerate(MATERIAL_NAMES):
             runs = [
                 live_run(
                     env,

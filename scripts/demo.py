@@ -48,7 +48,7 @@ from PIL import Image, ImageDraw
 
 from detection import ModelError
 from envs.tasks.pack_item import SCENES
-from scripts.reaction_run import (
+from reaction.episode import (
     EpisodeResult,
     EpisodeTrace,
     check_scenes,

@@ -1,10 +1,14 @@
-"""The dataset reader against synthetic files whose streams are known sample by sample."""
+"""The dataset reader (``envs.datasets.reader``, re-exported by ``detection.datasets``) against synthetic files
+whose streams are known sample by sample."""
 
 from __future__ import annotations
 
+import dataclasses
 import doctest
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import h5py
@@ -12,6 +16,8 @@ import numpy as np
 import pytest
 
 import detection.datasets as datasets
+import envs.datasets
+import envs.datasets.reader
 from detection.datasets import (
     DatasetError,
     ExperimentRecord,
@@ -64,18 +70,23 @@ def _record(index: int, material: str, *, direction_deg: float = 90.0, steps: in
 def dataset_path(tmp_path: Path) -> Path:
     path = tmp_path / "synthetic.h5"
     create_dataset_file(path, settings={"grid": "synthetic"}, fingerprint="f", envs_version="0.0.test", n_experiments=4)
-    records = [_record(2, "metal", direction_deg=45.0), _record(0, "foam"), _record(1, "foam", direction_deg=45.0)]
+    records = [
+        _record(2, "metal", direction_deg=45.0),
+        _record(0, "foam"),
+        _record(1, "foam", direction_deg=45.0),
+        _record(3, "none"),
+    ]
     with h5py.File(path, "r+") as f:
         for r in records:
             write_experiment(f, r)
         # An experiment cut short: it stays under /_incomplete and the reader never shows it.
-        f.require_group("_incomplete").create_group("none_3").create_dataset("imu_acc", data=np.zeros((5, 3)))
+        f.require_group("_incomplete").create_group("none_4").create_dataset("imu_acc", data=np.zeros((5, 3)))
     return path
 
 
 def test_reader_lists_whole_experiments_in_grid_order(dataset_path: Path) -> None:
     with ImpactDataset(dataset_path) as ds:
-        assert ds.names == ("foam_0", "foam_1", "metal_2")
+        assert ds.names == ("foam_0", "foam_1", "metal_2", "none_3")
         assert not ds.complete and ds.settings == {"grid": "synthetic"}
         info = ds.info("metal_2")
         assert info.direction_deg == 45.0 and info.seed == 1002 and info.onset_time_s == 0.4
@@ -88,8 +99,9 @@ def test_select_filters_by_scenario(dataset_path: Path) -> None:
         assert [i.name for i in ds.select(material="foam")] == ["foam_0", "foam_1"]
         assert [i.name for i in ds.select(direction_deg=45)] == ["foam_1", "metal_2"]
         assert [i.name for i in ds.select(material=("foam", "metal"), direction_deg=[45.0], repetition=1)] == ["foam_1"]
-        assert [i.name for i in ds.select(collision=True, speed_mps=0.1 + 1e-12)] == list(ds.names)
-        with pytest.raises(ValueError, match=r"material 'wood'.*present: 'foam', 'metal'"):
+        assert [i.name for i in ds.select(collision=True, speed_mps=0.1 + 1e-12)] == list(ds.names[:3])
+        assert [i.name for i in ds.select(collision=False)] == ["none_3"]
+        with pytest.raises(ValueError, match=r"material 'wood'.*present: 'foam', 'metal', 'none'"):
             ds.select(material="wood")
         with pytest.raises(KeyError, match="no experiment 'x'"):
             ds.load("x")
@@ -142,7 +154,7 @@ def test_sliding_windows_edges() -> None:
     w, stop = sliding_windows(np.arange(10.0), size=4, step=4)
     assert stop.tolist() == [4, 8] and w[1].tolist() == [4.0, 5.0, 6.0, 7.0]
     for bad in (0, -1, 2.5, True):
-        with pytest.raises(ValueError, match="size must be a positive int"):
+        with pytest.raises(ValueError, match="size must be an integer >= 1"):
             sliding_windows(np.arange(10.0), size=bad, step=1)
 
 
@@ -186,5 +198,41 @@ def test_streams_are_stored_compressed_and_chunked(dataset_path: Path) -> None:
 
 
 def test_doctests() -> None:
-    result = doctest.testmod(datasets)
+    result = doctest.testmod(envs.datasets.reader)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_no_contact_onset_is_inf_as_in_the_env_though_the_file_stores_nan(dataset_path: Path) -> None:
+    with h5py.File(dataset_path, "r") as f:
+        assert math.isnan(f["experiments/none_3"].attrs["onset_time_s"])  # format version 1, unchanged
+    with ImpactDataset(dataset_path) as ds:
+        free = ds.info("none_3")
+        assert free.onset_time_s == math.inf and not free.collision and free.label == "no_collision"
+        assert ds.info("foam_0").onset_time_s == 0.4
+
+
+def test_reprs_show_the_scenario_and_shapes_not_the_arrays(dataset_path: Path) -> None:
+    with ImpactDataset(dataset_path) as ds:
+        exp = ds.load("metal_2")
+        text = repr(exp)
+        assert text.startswith("Experiment('metal_2': panda, metal at C2, 45 deg, 0.1 m/s, repetition 0, seed 1002;")
+        assert "imu_acc (6010, 3)" in text and "joint_torque (601, 7)" in text and len(text) < 400
+        assert "scenario_json" not in repr(exp.info) and "seed=1002" in repr(exp.info)
+        w = exp.windows("imu_acc", size=4096, step=10)
+        assert repr(w) == f"Windows('metal_2', 'imu_acc', data {w.data.shape} float32)"
+
+
+def test_grid_task_and_reader_info_share_one_definition_of_the_experiment_key() -> None:
+    key = [f.name for f in dataclasses.fields(envs.datasets.ExperimentKey)]
+    assert key == ["name", "index", "robot", "material", "location", "direction_deg", "speed_mps", "repetition", "seed"]
+    for cls in (envs.datasets.ExperimentTask, envs.datasets.ExperimentInfo):
+        assert issubclass(cls, envs.datasets.ExperimentKey)
+        assert [f.name for f in dataclasses.fields(cls)][: len(key)] == key
+
+
+def test_detection_reexports_the_reader_and_neither_loads_pybullet() -> None:
+    assert datasets.ImpactDataset is envs.datasets.ImpactDataset
+    assert datasets.ExperimentInfo is envs.datasets.ExperimentInfo
+    code = "import sys, detection.datasets, envs.datasets; print('pybullet' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -1,29 +1,53 @@
-"""The benchmark, through its main() with tiny settings."""
+"""The benchmark, through its main() with tiny settings: its JSON's keys and types (never an order of
+timings: those are the benchmark's output, and a loaded machine reorders them), and its frequency
+estimate against a known ringing."""
 
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 
+from envs.measurement import dominant_frequency_hz
 from scripts import benchmark
-from scripts.impact_report import dominant_frequency_hz
+
+
+def _positive(x: object) -> bool:
+    return isinstance(x, float) and math.isfinite(x) and x > 0.0
 
 
 def test_benchmark_json_has_the_figures(capsys, monkeypatch) -> None:
     monkeypatch.setattr(benchmark, "MATERIAL_NAMES", ("metal",))
     assert benchmark.main(["--json", "--episodes", "1", "--sections", "rtf,materials"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["rtf_impact_protocol"] > 0 and len(out["rtf_episodes"]) == 1
-    # The loop with fewer calls in it runs faster: the floor figures bound the env's from above.
-    assert out["rtf_pybullet_only"] > out["rtf_pybullet_and_control"] > out["rtf_impact_protocol"]
-    # The default episode (foam) spends part of its steps in contact; the arm's PyBullet calls,
-    # timed inside the env, are part of every step.
+    for key in ("rtf_impact_protocol", "rtf_pybullet_only", "rtf_pybullet_and_control", "benchmark_wall_s"):
+        assert _positive(out[key]), (key, out[key])
+    assert isinstance(out["rtf_episodes"], list) and len(out["rtf_episodes"]) == 1
+    assert all(_positive(x) for x in out["rtf_episodes"])
+    assert set(out["rtf_per_material"]) == {"none", "metal"} and all(map(_positive, out["rtf_per_material"].values()))
+    assert isinstance(out["machine"], dict) and isinstance(out["pinned_core"], (int, type(None)))
+    # The default episode (foam) spends part of its steps in contact.
     parts = out["step_breakdown"]
+    assert set(parts) == {
+        "steps",
+        "contact_step_fraction",
+        "step_us_mean",
+        "step_us_in_contact_mean",
+        "step_us_free_mean",
+        "pybullet_calls_us_mean",
+    }
     assert parts["steps"] == 3000 and 0.0 < parts["contact_step_fraction"] < 1.0
-    assert 0.0 < parts["pybullet_calls_us_mean"] < parts["step_us_mean"]
-    assert min(parts["step_us_in_contact_mean"], parts["step_us_free_mean"]) > 0.0
+    assert all(_positive(parts[k]) for k in parts if k.endswith("_us_mean"))
     metal = out["materials"]["metal"]
+    assert set(metal) == {
+        "contact_duration_s",
+        "peak_force_n",
+        "episode_peak_force_n",
+        "dominant_freq_hz",
+        "physics_md_contact_duration_s",
+        "physics_md_peak_force_n",
+    }
     assert metal["contact_duration_s"] > 0 and metal["physics_md_peak_force_n"] == 4400.0
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from reaction.episode import EpisodeTrace
 from scripts import demo
-from scripts.reaction_run import EpisodeTrace
 
 
 def test_the_human_scene_prints_its_row_and_saves_its_figure(capsys, tmp_path) -> None:

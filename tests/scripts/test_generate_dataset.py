@@ -23,7 +23,10 @@ import numpy as np
 import pytest
 
 import envs
-from detection.datasets import STREAMS, ExperimentRecord, ImpactDataset
+from envs import datasets
+from envs.contract import MATERIAL_NAMES
+from envs.datasets import STREAMS, ExperimentRecord, ImpactDataset
+from envs.datasets import backends as backends_module
 from scripts import generate_dataset as gd
 
 ROOT = Path(__file__).absolute().parents[2]
@@ -79,11 +82,11 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str,
 
 
 def test_default_grid_is_table_one() -> None:
-    tasks = gd.build_tasks(gd.GridSpec())
+    tasks = datasets.build_tasks(datasets.GridSpec())
     impacts = [t for t in tasks if t.material != "none"]
     assert len(impacts) == 6000
     per_material = Counter(t.material for t in impacts)
-    assert per_material == {m: (600 if m in ("wood", "metal") else 800) for m in gd.TABLE_I_MATERIALS}
+    assert per_material == {m: (600 if m in ("wood", "metal") else 800) for m in MATERIAL_NAMES}
     assert not any(t.speed_mps > 0.2 for t in impacts if t.material in ("wood", "metal"))
     assert len([t for t in tasks if t.material == "none"]) == 2 * 5 * 4 * 2
     assert len({t.name for t in tasks}) == len(tasks) and len({t.seed for t in tasks}) == len(tasks)
@@ -92,11 +95,11 @@ def test_default_grid_is_table_one() -> None:
 
 def test_seeds_depend_on_the_scenario_only() -> None:
     grid, _ = gd.settings_from_args("--materials metal --locations C3 --speeds 0.1 --repetitions 3".split())
-    full = {t.name: t for t in gd.build_tasks(gd.GridSpec())}
-    for task in gd.build_tasks(grid):
+    full = {t.name: t for t in datasets.build_tasks(datasets.GridSpec())}
+    for task in datasets.build_tasks(grid):
         assert full[task.name].seed == task.seed
     other, _ = gd.settings_from_args(["--seed", "1"])
-    assert gd.build_tasks(other)[0].seed != gd.build_tasks(gd.GridSpec())[0].seed
+    assert datasets.build_tasks(other)[0].seed != datasets.build_tasks(datasets.GridSpec())[0].seed
 
 
 def test_toml_config_gives_the_same_settings_as_flags(tmp_path: Path) -> None:
@@ -111,18 +114,18 @@ def test_toml_config_gives_the_same_settings_as_flags(tmp_path: Path) -> None:
         "--speed-limits metal=0.1 --workers 2 --out x.h5".split()
     )
     assert from_toml == from_flags
-    assert len(gd.build_tasks(from_toml[0])) == 2 * 2 * 3 + 1 * 2 * 3 + 2 * 2 * 2
+    assert len(datasets.build_tasks(from_toml[0])) == 2 * 2 * 3 + 1 * 2 * 3 + 2 * 2 * 2
     overridden, _ = gd.settings_from_args(["--config", str(config), "--repetitions", "1"])
     assert overridden.repetitions == 1 and overridden.materials == ("foam", "metal")
     table1 = gd.settings_from_args(["--config", str(ROOT / "scripts" / "configs" / "table1.toml")])[0]
-    assert table1 == gd.GridSpec()
+    assert table1 == datasets.GridSpec()
 
 
 def test_bad_settings_name_the_allowed_values(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert gd.main(["--materials", "foam,glass"]) == 2
     assert "unknown material 'glass'; allowed: foam, cardboard" in capsys.readouterr().err
     assert gd.main(["--speeds", "0.9"]) == 2
-    assert "speeds_mps must be in [0.05, 0.45] m/s, got 0.9" in capsys.readouterr().err
+    assert "speeds_mps must be a number in [0.05, 0.45] m/s, got 0.9" in capsys.readouterr().err
     assert gd.main(["--materials", "none"]) == 2
     assert "--no-collision-repetitions" in capsys.readouterr().err
     config = tmp_path / "bad.toml"
@@ -130,7 +133,7 @@ def test_bad_settings_name_the_allowed_values(tmp_path: Path, capsys: pytest.Cap
     assert gd.main(["--config", str(config)]) == 2
     assert "unknown settings ['repetitons']; allowed: robot, materials" in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown backend 'dask'; allowed: process, ray"):
-        gd.RunOptions(backend="dask")
+        datasets.RunOptions(backend="dask")
 
 
 def test_tiny_grid_end_to_end(reference: tuple[Path, dict[str, Any]]) -> None:
@@ -150,16 +153,18 @@ def test_tiny_grid_end_to_end(reference: tuple[Path, dict[str, Any]]) -> None:
                 assert info.peak_force_n >= float(exp["contact_force_n"].max()) * (1 - 1e-6)
                 assert info.specimen["stiffness"] > 0
             else:
-                assert math.isnan(info.onset_time_s) and info.peak_force_n == 0.0 and info.specimen is None
+                assert info.onset_time_s == math.inf and info.peak_force_n == 0.0 and info.specimen is None
         assert len(ds.select(collision=False)) == 1
 
 
 def test_stored_streams_are_the_env_rollout_and_windows_match_it(reference: tuple[Path, dict[str, Any]]) -> None:
     path, _ = reference
     grid, _ = gd.settings_from_args(TINY)
-    task = next(t for t in gd.build_tasks(grid) if t.material == "metal")
+    task = next(t for t in datasets.build_tasks(grid) if t.material == "metal")
     obs_rows: dict[str, list[np.ndarray]] = {k: [] for k in ("imu_acc", "joint_torque")}
-    with gym.make(gd.ENV_ID, material="metal", location="C2", direction_deg=90.0, speed_mps=0.2, episode_s=1.0) as env:
+    with gym.make(
+        datasets.ENV_ID, material="metal", location="C2", direction_deg=90.0, speed_mps=0.2, episode_s=1.0
+    ) as env:
         ctrl = envs.ProtocolController(env)
         obs, info = env.reset(seed=task.seed)
         forces = [info["contact_force_n"].copy()]
@@ -203,7 +208,7 @@ def test_one_and_two_workers_give_identical_data(reference: tuple[Path, dict[str
     assert _data(out) == _data(path)
 
 
-def _synthetic(task: gd.ExperimentTask) -> ExperimentRecord:
+def _synthetic(task: datasets.ExperimentTask) -> ExperimentRecord:
     t = 11
     z = np.full
     streams = {k: z((10 * t, 3), task.index, np.float32) for k in ("imu_acc", "imu_gyro")}
@@ -211,14 +216,7 @@ def _synthetic(task: gd.ExperimentTask) -> ExperimentRecord:
     streams.update({k: z((t, 7), task.index, np.float32) for k in ("joint_pos", "joint_vel", "joint_torque")})
     streams.update({k: z((t, 3), task.index, np.float32) for k in ("ee_pos", "ee_vel")})
     attrs = {
-        "index": task.index,
-        "robot": task.robot,
-        "material": task.material,
-        "location": task.location,
-        "direction_deg": task.direction_deg,
-        "speed_mps": task.speed_mps,
-        "repetition": task.repetition,
-        "seed": task.seed,
+        **task.key_attrs(),
         "scenario": "{}",
         "specimen": "null",
         "onset_time_s": math.nan,
@@ -240,15 +238,15 @@ def test_failures_and_lost_workers_are_reported_and_retried_on_rerun(
             if len(calls) == 1 and i == 1:
                 yield task, RuntimeError("simulated failure")
             elif len(calls) == 1 and i == 3:
-                raise gd._WorkersLost("simulated lost worker")
+                raise backends_module.WorkersLost("simulated lost worker")
             else:
                 yield task, _synthetic(task)
 
-    monkeypatch.setattr(gd, "_process_results", flaky)
+    monkeypatch.setattr(backends_module, "process_results", flaky)
     out = tmp_path / "flaky.h5"
     assert gd.main([*TINY, "--out", str(out), "--json"]) == 1
     summary = json.loads(capsys.readouterr().out)
-    names = [t.name for t in gd.build_tasks(gd.settings_from_args(TINY)[0])]
+    names = [t.name for t in datasets.build_tasks(gd.settings_from_args(TINY)[0])]
     assert calls == [names, names[3:]]  # the pool is restarted for what was not handled
     assert summary["failed"] == [[names[1], "RuntimeError: simulated failure"]]
     assert summary["worker_restarts"] == 1 and summary["written"] == N_TINY - 1 and not summary["complete"]
@@ -264,7 +262,7 @@ def test_failures_and_lost_workers_are_reported_and_retried_on_rerun(
 
 
 def test_doctests() -> None:
-    result = doctest.testmod(gd)
+    result = doctest.testmod(datasets.grid)
     assert result.attempted > 0 and result.failed == 0
 
 

@@ -3,6 +3,9 @@
 Importing ``envs`` registers the ``ImpactGym`` ids and loads no PyBullet (entry points are
 strings). ``gym.make("ImpactGym/ImpactProtocol-v0")`` after ``import envs``, or
 ``gym.make("envs:ImpactGym/ImpactProtocol-v0")`` without it.
+
+Every env is :class:`envs.core.ImpactGymEnv` with a task (``envs/tasks/``); a new env is a task
+file and one entry of the registry table below (``envs/core.py`` says how to write the task).
 """
 
 from __future__ import annotations
@@ -11,21 +14,25 @@ from typing import Any
 
 import gymnasium as gym
 
-__all__ = ["ENV_IDS", "ProtocolController", "__version__"]
+__all__ = ["ENV_IDS", "PlacingPolicy", "ProtocolController", "__version__"]
 
 __version__ = "0.1.0"
 
-ENV_IDS: tuple[str, ...] = ("ImpactGym/ImpactProtocol-v0", "ImpactGym/PackItem-v0")
+# id -> entry point (the task file's env class)
+_ENVS: dict[str, str] = {
+    "ImpactGym/ImpactProtocol-v0": "envs.tasks.impact_protocol:ImpactProtocolEnv",
+    "ImpactGym/PackItem-v0": "envs.tasks.pack_item:PackItemEnv",
+}
+ENV_IDS: tuple[str, ...] = tuple(_ENVS)
 
-if "ImpactGym/ImpactProtocol-v0" not in gym.registry:
-    gym.register(id="ImpactGym/ImpactProtocol-v0", entry_point="envs.tasks.impact_protocol:ImpactProtocolEnv")
-if "ImpactGym/PackItem-v0" not in gym.registry:
-    gym.register(id="ImpactGym/PackItem-v0", entry_point="envs.tasks.pack_item:PackItemEnv")
+for _id, _entry_point in _ENVS.items():
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point=_entry_point)
 
 
 def __getattr__(name: str) -> Any:
-    if name == "ProtocolController":
-        from envs.agents.protocol import ProtocolController
+    if name in ("PlacingPolicy", "ProtocolController"):
+        import envs.agents
 
-        return ProtocolController
+        return getattr(envs.agents, name)
     raise AttributeError(f"module 'envs' has no attribute {name!r}")

@@ -28,7 +28,7 @@ from gymnasium import spaces
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from envs.validate import is_number
+from envs.validate import check_positive, is_number
 
 __all__ = [
     "BODY_REGION_NAMES",
@@ -47,6 +47,7 @@ __all__ = [
     "Detection",
     "action_of_velocity",
     "action_space",
+    "check_speed",
     "limit_acceleration",
     "twist_of",
 ]
@@ -87,7 +88,7 @@ MATERIAL_NAMES: tuple[str, ...] = (
 )  # IMU paper Tab. I, in Fig. 7's order; envs.physics.materials.MATERIALS holds their parameters
 BODY_REGION_NAMES: tuple[str, ...] = ("hand", "lower_arm", "upper_arm")  # the PRMS-like body surrogates
 NO_COLLISION = "no_collision"  # the spectrum classifier's class for "nothing is touching"
-COLLISION = "collision"  # the label of a detector that knows no material (docs/design.md section 5): an unnamed contact
+COLLISION = "collision"  # a detector's label for a contact it cannot name (docs/design.md section 5)
 CLASSES: tuple[str, ...] = (NO_COLLISION, *MATERIAL_NAMES)  # the classifier's classes, Fig. 7's order
 
 
@@ -136,6 +137,18 @@ def action_of_velocity(v_mps: ArrayLike, *, clip: bool = True) -> NDArray[np.flo
     out = np.zeros(6, dtype=np.float32)
     out[:3] = np.clip(a, -1.0, 1.0) if clip else a
     return out
+
+
+def check_speed(name: str, value: object) -> float:
+    """``value`` as a float: a positive linear speed no faster than the action's full scale, m/s.
+
+    Raises:
+        ValueError: not a positive number, or above :data:`MAX_LINEAR_SPEED_MPS`.
+    """
+    v = check_positive(name, value, unit="m/s")
+    if v > MAX_LINEAR_SPEED_MPS:
+        raise ValueError(f"{name} must be at most the action's full scale {MAX_LINEAR_SPEED_MPS} m/s, got {value!r}")
+    return v
 
 
 def limit_acceleration(

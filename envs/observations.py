@@ -1,9 +1,9 @@
-"""The sensor observations and the twist action that every ImpactGym env shares.
+"""The sensor observations that every ImpactGym env shares (the observation builder of :mod:`envs.core`).
 
-The observation keys of docs/design.md section 5 (``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``,
-``joint_torque``, ``ee_pos``, ``ee_vel``) with their finite bounds, the observation dict built from
-a :class:`envs.world.impact_world.WorldStep`, and the action: a Cartesian twist of the tool in ``[-1, 1]``,
-scaled to :data:`MAX_LINEAR_SPEED_MPS` and :data:`MAX_ANGULAR_SPEED_RADPS`.
+The spaces of the sensor keys :data:`envs.contract.SENSOR_KEYS` (docs/design.md section 5:
+``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``, ``joint_torque``, ``ee_pos``, ``ee_vel``) with
+their finite bounds, and the observation dict built from a :class:`envs.world.impact_world.WorldStep`.
+The action (a Cartesian twist of the tool) is :mod:`envs.contract`'s.
 """
 
 from __future__ import annotations
@@ -12,26 +12,12 @@ import math
 
 import numpy as np
 from gymnasium import spaces
-from numba import njit
 from numpy.typing import NDArray
 
 from envs.world.impact_world import EE_SPEED_RANGE_MPS, WorldStep
 from envs.world.sensors import G0, ImuSpec, JointSensorSpec
 
-__all__ = [
-    "MAX_ANGULAR_SPEED_RADPS",
-    "MAX_LINEAR_SPEED_MPS",
-    "TWIST_SCALE",
-    "action_space",
-    "box",
-    "sensor_observation",
-    "sensor_spaces",
-    "twist_of",
-]
-
-MAX_LINEAR_SPEED_MPS = 0.5  # action 1.0 on a linear axis
-MAX_ANGULAR_SPEED_RADPS = 1.0  # action 1.0 on an angular axis
-TWIST_SCALE = np.array([MAX_LINEAR_SPEED_MPS] * 3 + [MAX_ANGULAR_SPEED_RADPS] * 3)
+__all__ = ["box", "sensor_observation", "sensor_spaces"]
 
 
 def box(lo: float, hi: float, shape: tuple[int, ...]) -> spaces.Box:
@@ -69,35 +55,3 @@ def sensor_observation(r: WorldStep, *, flatten_imu: bool) -> dict[str, NDArray[
         "ee_pos": r.ee_pos,
         "ee_vel": r.ee_vel,
     }
-
-
-def action_space() -> spaces.Box:
-    """``Box(-1, 1, (6,), float32)``: the tool twist ``[v, w]``, base frame."""
-    return spaces.Box(-1.0, 1.0, shape=(6,), dtype=np.float32)
-
-
-def twist_of(action: NDArray[np.floating]) -> NDArray[np.float64]:
-    """The clipped, scaled twist (m/s, rad/s) of an action.
-
-    Raises:
-        ValueError: the action does not have shape (6,) or is not finite.
-    """
-    a = np.asarray(action, dtype=np.float64)
-    if a.shape != (6,):
-        raise ValueError(f"action must have shape (6,), got {a.shape}")
-    twist = _twist(a, TWIST_SCALE)
-    if twist is None:
-        raise ValueError(f"action must be finite, got {a.tolist()}")
-    return twist
-
-
-@njit(cache=True)
-def _twist(action, scale):  # pragma: no cover - compiled
-    """The clipped, scaled command, or None when the action is not finite."""
-    out = np.empty(6)
-    for i in range(6):
-        x = action[i]
-        if not np.isfinite(x):
-            return None
-        out[i] = min(max(x, -1.0), 1.0) * scale[i]
-    return out

@@ -37,7 +37,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from envs.contract import MAX_LINEAR_SPEED_MPS, Detection, action_of_velocity
+from envs.contract import MAX_LINEAR_SPEED_MPS, Detection, action_of_velocity, check_speed
 from envs.validate import check_fraction, check_int, check_positive, check_vector, is_number
 
 __all__ = [
@@ -134,12 +134,6 @@ def _vec3(obs: Mapping[str, Any], key: str) -> NDArray[np.float64]:
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ValueError(f"obs[{key!r}] must be 3 finite numbers, got {v.tolist()}")
     return v
-
-
-def _check_speed(name: str, value: Any) -> None:
-    check_positive(name, value, unit="m/s")
-    if value > MAX_LINEAR_SPEED_MPS:
-        raise ValueError(f"{name} must be at most the action's full scale {MAX_LINEAR_SPEED_MPS} m/s, got {value!r}")
 
 
 def _history(obs: Mapping[str, Any], ee_vel_history: ArrayLike | None) -> NDArray[np.float64]:
@@ -359,7 +353,7 @@ class Retract(Strategy):
 
     def __post_init__(self) -> None:
         check_positive("distance_m", self.distance_m)
-        _check_speed("speed_mps", self.speed_mps)
+        check_speed("speed_mps", self.speed_mps)
         check_positive("gain_per_s", self.gain_per_s)
         check_positive("tolerance_m", self.tolerance_m)
         check_positive("still_speed_mps", self.still_speed_mps)
@@ -465,9 +459,9 @@ class Retry(Strategy):
         object.__setattr__(self, "offsets_m", tuple((float(a), float(b)) for a, b in offsets))
         n = len(offsets)
         check_int("max_tries", self.max_tries, lo=1, hi=n)  # at most len(offsets_m)
-        _check_speed("approach_speed_mps", self.approach_speed_mps)
+        check_speed("approach_speed_mps", self.approach_speed_mps)
         check_positive("pass_depth_m", self.pass_depth_m)
-        _check_speed("speed_mps", self.speed_mps)
+        check_speed("speed_mps", self.speed_mps)
         check_positive("gain_per_s", self.gain_per_s)
         check_positive("tolerance_m", self.tolerance_m)
         check_positive("still_speed_mps", self.still_speed_mps)
@@ -730,7 +724,7 @@ class OpenLid(Strategy):
         check_positive("angular_rate_radps", self.angular_rate_radps)
         check_positive("overshoot_rad", self.overshoot_rad)
         check_positive("retreat_m", self.retreat_m)
-        _check_speed("speed_mps", self.speed_mps)
+        check_speed("speed_mps", self.speed_mps)
         check_positive("gain_per_s", self.gain_per_s)
         check_positive("tolerance_m", self.tolerance_m)
         super().__post_init__()

@@ -15,7 +15,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from envs.observations import MAX_LINEAR_SPEED_MPS
+from envs.contract import MAX_LINEAR_SPEED_MPS
+from envs.validate import check_positive
 
 __all__ = ["ProtocolController"]
 
@@ -29,11 +30,9 @@ class ProtocolController:
     """
 
     def __init__(self, env: gym.Env, *, position_gain_per_s: float = 20.0) -> None:
-        if not position_gain_per_s > 0.0:
-            raise ValueError(f"position_gain_per_s must be positive, got {position_gain_per_s!r}")
+        self.gain = check_positive("position_gain_per_s", position_gain_per_s, unit="1/s")
         self.env = env
         self._base = env.unwrapped
-        self.gain = position_gain_per_s
         self._plan = None
 
     def act(self, obs: Mapping[str, NDArray[np.float32]], info: Mapping[str, Any]) -> NDArray[np.float32]:

@@ -4,26 +4,29 @@ The arm starts at rest at a static pose, and the action (a Cartesian velocity of
 centre) drives it; :class:`envs.agents.protocol.ProtocolController` replays the paper's protocol (static
 pose, accelerate, straight line into the surface, collide, return). Each episode draws a specimen
 of the material, the sensors' biases and the structural spread from the env's RNG.
+
+* :class:`ImpactProtocolTask`: the task (scenario, plan, specimen, reward) on :class:`envs.core.ImpactGymEnv`.
+* :class:`ImpactProtocolEnv`: the registered env, the base env with this task.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from collections.abc import Mapping
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
-from numpy.typing import NDArray
 
+from envs.core import EpisodeSetup, GroundTruth, ImpactGymEnv, Target, Task
 from envs.model.robots import check_robot
-from envs.observations import action_space, sensor_observation, sensor_spaces, twist_of
-from envs.physics.materials import MATERIALS, sample_specimen
+from envs.physics.materials import MATERIALS, Specimen, sample_specimen
 from envs.tasks.scenario import ImpactScenario, ProtocolPlan
-from envs.world.impact_world import WORLD_DT_S, ImpactWorld
+from envs.validate import check_number
+from envs.world.impact_world import WORLD_DT_S, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
+from envs.world.sim import Simulation
 
-__all__ = ["ImpactProtocolEnv"]
+__all__ = ["MIN_EPISODE_S", "ImpactProtocolEnv", "ImpactProtocolTask"]
 
 MIN_EPISODE_S = 3.0  # IMU paper Sec. III-B: each experiment lasts about 3 s
 _SCENARIO_OPTIONS = (
@@ -38,7 +41,90 @@ _SCENARIO_OPTIONS = (
 )
 
 
-class ImpactProtocolEnv(gym.Env):
+class ImpactProtocolTask(Task):
+    """The protocol's scenario: one straight-line impact on a material or a body surrogate.
+
+    Args: as :class:`ImpactProtocolEnv` (but ``flatten_imu`` and ``render_mode``, the base env's).
+
+    Attributes:
+        scenario: the env's scenario (its settings; reset options override them per episode).
+        episode_scenario: the current episode's scenario, seed included (replays it as options).
+        plan: the current episode's plan (None before the first reset).
+        specimen: the current episode's specimen (None: no target).
+    """
+
+    reset_options = _SCENARIO_OPTIONS
+    fixed_options = ("control_dt_s",)
+
+    def __init__(
+        self,
+        *,
+        robot: str = "panda",
+        material: str = "foam",
+        location: str = "C2",
+        direction_deg: float = 90.0,
+        speed_mps: float = 0.25,
+        control_dt_s: float = 0.001,
+        azimuth_deg: float = 0.0,
+        location_offset_m: tuple[float, float, float] | list[float] = (0.0, 0.0, 0.0),
+        specimen_spread: bool = True,
+        episode_s: float | None = None,
+    ) -> None:
+        self.scenario = ImpactScenario(
+            robot=robot,
+            material=material,
+            location=location,
+            direction_deg=direction_deg,
+            speed_mps=speed_mps,
+            azimuth_deg=azimuth_deg,
+            location_offset_m=_offset(location_offset_m),
+        )
+        self.robot = check_robot(robot)
+        self.control_dt_s = _check_control_dt(control_dt_s) * WORLD_DT_S
+        if episode_s is not None:
+            episode_s = check_number("episode_s", episode_s, lo=0, hi=60, lo_open=True, unit="s")
+        self.episode_s = episode_s
+        self.specimen_spread = bool(specimen_spread)
+        self.imu_spec = ImuSpec()
+        self.joint_sensor_spec = JointSensorSpec()
+        self.episode_scenario = self.scenario
+        self.plan: ProtocolPlan | None = None
+        self.specimen: Specimen | None = None
+
+    def reset(self, options: Mapping[str, Any], *, seed: int, rng: np.random.Generator) -> EpisodeSetup:
+        """Replace the scenario's settings by ``options`` for this episode; draw its specimen."""
+        options = dict(options)
+        if "location_offset_m" in options:
+            options["location_offset_m"] = _offset(options["location_offset_m"])
+        scenario = self.scenario.replace(**options, seed=seed)
+        robot = check_robot(scenario.robot)
+        plan = ProtocolPlan.for_scenario(
+            scenario,
+            location_m=np.array(robot.locations_m[scenario.location]),
+            sphere_radius_m=robot.tool.sphere_radius_m,
+        )
+        specimen = None
+        if scenario.material != "none":
+            specimen = sample_specimen(MATERIALS[scenario.material], rng if self.specimen_spread else None)
+        self.episode_scenario, self.plan, self.specimen = scenario, plan, specimen
+        return EpisodeSetup(
+            robot=robot,
+            start_m=plan.start_m,
+            duration_s=self.episode_s or max(MIN_EPISODE_S, plan.duration_s + 0.3),
+            material=scenario.material,
+            specimen=specimen,
+        )
+
+    def build_scene(self, sim: Simulation) -> Target:
+        """No bodies of its own: the world shows the target (a plate, or a body surrogate's pad)."""
+        return Target(specimen=self.specimen, plan=self.plan)
+
+    def reward(self, reading: WorldStep, truth: GroundTruth, success: bool) -> float:
+        """Minus the step's peak contact force in kN."""
+        return -1e-3 * truth.step_peak_force_n
+
+
+class ImpactProtocolEnv(ImpactGymEnv):
     """A robot arm hits a material or a body surrogate and feels it.
 
     Args:
@@ -67,12 +153,15 @@ class ImpactProtocolEnv(gym.Env):
     which no NaN passes, so "not yet" is the time that never comes: test with ``math.isinf``).
 
     Reward: minus the step's peak contact force in kN (the protocol is for data, not for a task).
-    """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}
+    Reset options: ``seed`` and any scenario setting (``robot`` of the same joint count, ``material``,
+    ``location``, ``direction_deg``, ``speed_mps``, ``azimuth_deg``, ``location_offset_m``), for that
+    episode only; ``episode_scenario.to_dict()`` replays an episode.
+    """
 
     def __init__(
         self,
+        *,
         robot: str = "panda",
         material: str = "foam",
         location: str = "C2",
@@ -86,172 +175,44 @@ class ImpactProtocolEnv(gym.Env):
         episode_s: float | None = None,
         render_mode: str | None = None,
     ) -> None:
-        self.scenario = ImpactScenario(
+        task = ImpactProtocolTask(
             robot=robot,
             material=material,
             location=location,
             direction_deg=direction_deg,
             speed_mps=speed_mps,
+            control_dt_s=control_dt_s,
             azimuth_deg=azimuth_deg,
-            location_offset_m=_offset(location_offset_m),
+            location_offset_m=location_offset_m,
+            specimen_spread=specimen_spread,
+            episode_s=episode_s,
         )
-        steps = _check_control_dt(control_dt_s)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"unknown render_mode {render_mode!r}; allowed: None, {', '.join(self.metadata['render_modes'])}"
-            )
-        if episode_s is not None and (
-            isinstance(episode_s, bool) or not (isinstance(episode_s, int | float) and 0.0 < episode_s <= 60.0)
-        ):
-            raise ValueError(f"episode_s must be None or in (0, 60] s, got {episode_s!r}")
-        self.control_dt_s = steps * WORLD_DT_S
-        self.specimen_spread = bool(specimen_spread)
-        self.flatten_imu = bool(flatten_imu)
-        self.episode_s = episode_s
-        self.render_mode = render_mode
-        self.imu_spec = ImuSpec()
-        self.joint_sensor_spec = joints = JointSensorSpec()
-        self._world: ImpactWorld | None = None
-        self._rng = np.random.default_rng(0)
-        self._world_robot: str | None = None
-        self.plan: ProtocolPlan | None = None
-        self.specimen = None
-        self.episode_scenario = self.scenario
-        self.observation_space = spaces.Dict(
-            sensor_spaces(
-                self.imu_spec,
-                joints,
-                dof=check_robot(robot).dof,
-                control_dt_s=self.control_dt_s,
-                flatten_imu=self.flatten_imu,
-            )
-        )
-        self.action_space = action_space()
-
-    # ------------------------------------------------------------------ gym API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Start an episode; ``options`` may override any scenario setting for this episode only.
-
-        Raises:
-            ValueError: an unknown option or a bad value (the message names the allowed ones).
-        """
-        super().reset(seed=seed)
-        options = dict(options or {})
-        if "control_dt_s" in options:
-            raise ValueError(
-                "control_dt_s cannot change per episode: it sets the observation shape "
-                f"(got {options['control_dt_s']!r}); make a new env instead"
-            )
-        unknown = sorted(set(options) - set(_SCENARIO_OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown reset options {unknown}; allowed: {', '.join(_SCENARIO_OPTIONS)}")
-        if "location_offset_m" in options:
-            options["location_offset_m"] = _offset(options["location_offset_m"])
-        # The episode's own seed draws its specimen, biases, spreads and noise: a stored scenario
-        # (with its seed) replays its episode through reset(options=scenario.to_dict()).
-        if options.get("seed") is None:
-            options["seed"] = int(self.np_random.integers(2**31))
-        scenario = self.scenario.replace(**options)
-        robot = check_robot(scenario.robot)
-        if robot.dof != self.observation_space["joint_pos"].shape[0]:
-            raise ValueError(
-                f"robot {scenario.robot!r} has {robot.dof} joints; this env was made for "
-                f"{self.observation_space['joint_pos'].shape[0]}"
-            )
-        self.episode_scenario = scenario
-        self._rng = np.random.default_rng(scenario.seed)
-        if self._world is None or self._world_robot != scenario.robot:
-            if self._world is not None:
-                self._world.close()
-                self._world, self._world_robot = None, None
-            self._world = ImpactWorld(
-                robot,
-                control_dt_s=self.control_dt_s,
-                render_mode=self.render_mode,
-                imu=self.imu_spec,
-                joint_sensors=self.joint_sensor_spec,
-            )
-            self._world_robot = scenario.robot
-        world = self._world
-        plan = ProtocolPlan.for_scenario(
-            scenario,
-            location_m=np.array(robot.locations_m[scenario.location]),
-            sphere_radius_m=robot.tool.sphere_radius_m,
-        )
-        q0 = world.start_configuration(plan.start_m)  # raises before anything changes if out of reach
-        self.plan = plan
-        if scenario.material == "none":
-            self.specimen = None
-        else:
-            self.specimen = sample_specimen(MATERIALS[scenario.material], self._rng if self.specimen_spread else None)
-        world.set_target(self.specimen, plan)
-        self._duration_s = self.episode_s or max(MIN_EPISODE_S, plan.duration_s + 0.3)
-        self._onset = math.inf
-        self._peak = 0.0
-        reading = world.reset(q0, self._rng)
-        return self._obs(reading), self._info(reading)
-
-    def step(self, action: NDArray[np.float32]):
-        """Apply a Cartesian velocity command for one control step.
-
-        Raises:
-            ValueError: the action has the wrong shape or is not finite.
-            RuntimeError: ``step`` before ``reset``.
-        """
-        world = self._world
-        if world is None:
-            raise RuntimeError("call reset() before step()")
-        reading = world.step(twist_of(action), self._rng)
-        step_peak = 0.0
-        if not math.isnan(reading.first_contact_s) or reading.in_contact or self._peak > 0.0:
-            if math.isinf(self._onset) and not math.isnan(reading.first_contact_s):
-                self._onset = reading.first_contact_s
-            step_peak = reading.peak_force_n
-            self._peak = max(self._peak, step_peak)
-        truncated = world.time_s >= self._duration_s - 1e-9
-        return self._obs(reading), -1e-3 * step_peak, False, truncated, self._info(reading)
-
-    def render(self) -> NDArray[np.uint8] | None:
-        """An RGB frame for ``render_mode="rgb_array"``; the GUI shows itself for "human"."""
-        if self.render_mode == "rgb_array" and self._world is not None:
-            return self._world.render()
-        return None
-
-    def close(self) -> None:
-        """Release PyBullet; safe to call twice."""
-        if self._world is not None:
-            self._world.close()
-            self._world = None
-            self._world_robot = None
-
-    # ------------------------------------------------------------------ helpers
-    @property
-    def world(self) -> ImpactWorld:
-        """The simulated world (for scripts and the protocol controller)."""
-        if self._world is None:
-            raise RuntimeError("call reset() first")
-        return self._world
+        super().__init__(task, flatten_imu=flatten_imu, render_mode=render_mode)
 
     @property
-    def duration_s(self) -> float:
-        """This episode's length, s."""
-        return self._duration_s
+    def scenario(self) -> ImpactScenario:
+        """The env's scenario (its settings)."""
+        return self.task.scenario
 
-    def _obs(self, r) -> dict[str, NDArray[np.float32]]:
-        return sensor_observation(r, flatten_imu=self.flatten_imu)
+    @property
+    def episode_scenario(self) -> ImpactScenario:
+        """The current episode's scenario, seed included: ``reset(options=...to_dict())`` replays it."""
+        return self.task.episode_scenario
 
-    def _info(self, r) -> dict[str, Any]:
-        info = {
-            "time_s": float(self._world.time_s),
-            "material": self.episode_scenario.material,
-            "contact_force_n": r.contact_force_n.astype(np.float32),
-            "in_contact": bool(r.in_contact),
-            "onset_time_s": float(self._onset),
-            "peak_force_n": float(self._peak),
-        }
-        if self.specimen is not None and self.specimen.material.body is not None:
-            info["iso_limit_n"] = float(self.specimen.material.body.transient_limit_n)
-        return info
+    @property
+    def plan(self) -> ProtocolPlan | None:
+        """The current episode's plan (what :class:`envs.agents.ProtocolController` follows)."""
+        return self.task.plan
+
+    @property
+    def specimen(self) -> Specimen | None:
+        """The current episode's specimen (None: no target)."""
+        return self.task.specimen
+
+    @property
+    def specimen_spread(self) -> bool:
+        """Whether a specimen is drawn per episode."""
+        return self.task.specimen_spread
 
 
 def _check_control_dt(control_dt_s: Any) -> int:

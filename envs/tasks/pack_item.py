@@ -12,7 +12,11 @@ force, which only the vibration tells apart:
 
 The struck surface lies at the height of the Panda's location C2, as in ImpactProtocol's plan, so
 the impacts resemble the IMU paper's C2 / 90 deg experiments. :class:`PlacingPolicy` is the
-scripted agent: align above the box, descend vertically at 0.2 m/s, stop at the place depth.
+scripted agent (in :mod:`envs.agents.placing`): align above the box, descend vertically at 0.2 m/s,
+stop at the place depth.
+
+* :class:`PackItemTask`: the task (scene, episode draws, success, reward) on :class:`envs.core.ImpactGymEnv`.
+* :class:`PackItemEnv`: the registered env, the base env with this task.
 """
 
 from __future__ import annotations
@@ -20,20 +24,21 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
-from typing import Any, ClassVar
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from envs.core import EpisodeSetup, GroundTruth, ImpactGymEnv, Target, Task
 from envs.model.robots import check_robot
-from envs.observations import MAX_LINEAR_SPEED_MPS, action_space, box, sensor_observation, sensor_spaces, twist_of
+from envs.observations import box
 from envs.physics.materials import MATERIALS, Specimen, sample_specimen
 from envs.tasks.scenario import ProtocolPlan
-from envs.world.impact_world import WORLD_DT_S, ImpactWorld, SurfaceFootprint, WorldStep
+from envs.validate import check_choice, check_non_negative, check_number, check_seed
+from envs.world.impact_world import WORLD_DT_S, SurfaceFootprint, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
-from envs.world.sim import BoxPart
+from envs.world.sim import BoxPart, Simulation
 
 __all__ = [
     "BODIES",
@@ -43,7 +48,7 @@ __all__ = [
     "PackEpisode",
     "PackGeometry",
     "PackItemEnv",
-    "PlacingPolicy",
+    "PackItemTask",
 ]
 
 SCENES: tuple[str, ...] = ("packaging", "closed_box", "human", "free")
@@ -57,7 +62,6 @@ _TABLE_RGBA = (0.45, 0.45, 0.48, 1.0)
 _STAND_RGBA = (0.3, 0.3, 0.3, 1.0)
 _HANDLE_RGBA = (0.15, 0.15, 0.15, 1.0)
 _SCENE_BODIES = ("box", "insert", "limb", "limb_stand")
-_HOLD_ABOVE_M = 0.005  # PlacingPolicy aligns this far above its approach height
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -223,14 +227,12 @@ class PackEpisode:
     seed: int
 
     def __post_init__(self) -> None:
-        _check_choice("scene", self.scene, SCENES)
-        _check_choice("packaging_material", self.packaging_material, PACKAGING_MATERIALS)
-        _check_choice("lid_material", self.lid_material, LID_MATERIALS)
-        _check_choice("body", self.body, BODIES)
+        check_choice("scene", self.scene, SCENES)
+        check_choice("packaging_material", self.packaging_material, PACKAGING_MATERIALS)
+        check_choice("lid_material", self.lid_material, LID_MATERIALS)
+        check_choice("body", self.body, BODIES)
         object.__setattr__(self, "positioning_error_m", _check_error(self.positioning_error_m))
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer) or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative int or None, got {self.seed!r}")
-        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "seed", check_seed(self.seed))
 
     @property
     def material(self) -> str:
@@ -247,25 +249,267 @@ class PackEpisode:
         return asdict(self)
 
 
-def _check_choice(name: str, value: Any, allowed: tuple[str, ...], *, random: bool = False) -> str:
-    choices = (("random",) if random else ()) + allowed
-    if not isinstance(value, str) or value not in choices:
-        raise ValueError(f"unknown {name} {value!r}; allowed: {', '.join(choices)}")
-    return value
-
-
 def _check_error(value: Any) -> float:
     lim = _MAX_POSITIONING_ERROR_M
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        x = math.nan
-    if isinstance(value, bool) or not (math.isfinite(x) and -lim <= x <= lim):
-        raise ValueError(f"positioning_error_m must be a number in [{-lim}, {lim}] m, got {value!r}")
-    return x
+    return check_number("positioning_error_m", value, lo=-lim, hi=lim, unit="m")
 
 
-class PackItemEnv(gym.Env):
+class PackItemTask(Task):
+    """The packaging cell: the scene drawn per episode, the place point, success and reward.
+
+    Args: as :class:`PackItemEnv` (but ``flatten_imu`` and ``render_mode``, the base env's).
+
+    Attributes:
+        geometry: the cell.
+        plan: the surface the world instruments (the struck surface's plane, a vertical descent).
+        episode: the current episode (None before the first reset).
+        specimen: the current episode's obstacle specimen (None in the free scene).
+    """
+
+    reset_options = _RESET_OPTIONS
+
+    def __init__(
+        self,
+        *,
+        robot: str = "panda",
+        scene: str = "random",
+        packaging_material: str = "random",
+        lid_material: str = "random",
+        body: str = "random",
+        positioning_error_m: float | None = None,
+        episode_s: float = 6.0,
+        success_reward: float = 1.0,
+        force_penalty_per_kn: float = 0.1,
+        time_penalty_per_s: float = 0.1,
+    ) -> None:
+        if robot != "panda":
+            raise ValueError(f"PackItem is a Panda cell; robot must be 'panda', got {robot!r}")
+        self.robot = spec = check_robot(robot)
+        self.scene = check_choice("scene", scene, ("random", *SCENES))
+        self.packaging_material = check_choice(
+            "packaging_material", packaging_material, ("random", *PACKAGING_MATERIALS)
+        )
+        self.lid_material = check_choice("lid_material", lid_material, ("random", *LID_MATERIALS))
+        self.body = check_choice("body", body, ("random", *BODIES))
+        self.positioning_error_m = None if positioning_error_m is None else _check_error(positioning_error_m)
+        self.episode_s = check_number("episode_s", episode_s, lo=0, hi=60, lo_open=True, unit="s")
+        self.success_reward = check_non_negative("success_reward", success_reward)
+        self.force_penalty_per_kn = check_non_negative("force_penalty_per_kn", force_penalty_per_kn)
+        self.time_penalty_per_step = check_non_negative("time_penalty_per_s", time_penalty_per_s) * WORLD_DT_S
+        self.control_dt_s = WORLD_DT_S
+        self.imu_spec = ImuSpec()
+        self.joint_sensor_spec = JointSensorSpec()
+        self.geometry = geo = PackGeometry()
+        self.episode: PackEpisode | None = None
+        self.specimen: Specimen | None = None
+        self._lid_angle: float | None = None  # the hinge angle, closed_box scene only
+        radius = spec.tool.sphere_radius_m
+        touch = np.array([*geo.center_xy_m, geo.surface_z_m + radius])
+        # The world reads only the surface (point and normal); the rest is PlacingPolicy's descent.
+        self.plan = ProtocolPlan(
+            start_m=geo.start_m,
+            touch_m=touch,
+            direction=np.array([0.0, 0.0, -1.0]),
+            normal=np.array([0.0, 0.0, 1.0]),
+            surface_point_m=touch - np.array([0.0, 0.0, radius]),
+            speed_mps=0.2,
+        )
+        self._goal = geo.goal_m
+        self._belief = self._goal.astype(np.float32)
+        self._is_body = False
+        self._success_possible = True
+
+    # ---------------------------------------------------------------------------------- the task
+    def observation_spaces(self) -> dict[str, spaces.Space]:
+        """``goal_pos``: where the agent believes the item goes."""
+        return {"goal_pos": box(-2.0, 2.0, (3,))}
+
+    def build_static(self, sim: Simulation) -> None:
+        """The table the box stands on."""
+        half, centre = self.geometry.table()
+        sim.create_box("table", half_extents_m=half, position_m=centre, rgba=_TABLE_RGBA)
+
+    def reset(self, options: Mapping[str, Any], *, seed: int, rng: np.random.Generator) -> EpisodeSetup:
+        """Draw the episode (options over the env's settings over draws) and its obstacle's specimen."""
+        episode = self._draw_episode(options, seed, rng)
+        specimen = None if episode.scene == "free" else sample_specimen(MATERIALS[episode.material], rng)
+        self.episode, self.specimen = episode, specimen
+        error = np.array([episode.positioning_error_m, 0.0, 0.0])
+        self._belief = (self._goal + error).astype(np.float32)
+        self._is_body = episode.scene == "human"
+        self._success_possible = episode.scene != "human"
+        # The arm starts at rest above where it believes the slot is (it brought the item there), so
+        # the only motion before the contact is the descent, as in the IMU paper's protocol.
+        return EpisodeSetup(
+            robot=self.robot,
+            start_m=self.geometry.start_m + error,
+            duration_s=self.episode_s,
+            material=episode.material,
+            specimen=specimen,
+        )
+
+    def build_scene(self, sim: Simulation) -> Target:
+        """The episode's bodies, and the instrumented target with its footprint."""
+        episode, geo = self.episode, self.geometry
+        for name in _SCENE_BODIES:
+            sim.remove_body(name)
+        self._lid_angle = None
+        (x, y), a = geo.center_xy_m, geo.interior_half_m
+        if episode.scene == "closed_box":
+            mat = self.specimen.material
+            hinge = geo.hinge_m
+            outer, t = geo.outer_half_m, geo.lid_thickness_m
+            sim.create_hinged_lid(
+                "box",
+                base_parts=geo.box_parts(),
+                base_rgba=_BOX_RGBA,
+                hinge_m=hinge,
+                axis=(0.0, 1.0, 0.0),  # positive angle lifts the front edge
+                lid=BoxPart(half_extents_m=(outer, outer, 0.5 * t), position_m=(-outer, 0.0, 0.0)),
+                lid_mass_kg=_LID_MASS_KG[mat.name],
+                lid_rgba=mat.rgba,
+                handle=BoxPart(
+                    half_extents_m=(0.5 * geo.handle_length_m, geo.handle_half_width_m, 0.5 * t),
+                    position_m=(-geo.handle_radius_m, 0.0, 0.0),
+                ),
+                handle_mass_kg=_HANDLE_MASS_KG,
+                handle_rgba=_HANDLE_RGBA,
+                upper_limit_rad=geo.lid_upper_limit_rad,
+                damping_nms_per_rad=geo.lid_damping_nms_per_rad,
+            )
+            self._lid_angle = 0.0
+            self._hinge = np.array(hinge)
+            self._push = geo.handle_push_m(self.robot.tool.sphere_radius_m)
+            return Target(
+                specimen=self.specimen,
+                plan=self.plan,
+                footprint=SurfaceFootprint(center_m=(x, y), half_extents_m=(outer, outer)),
+                target_parts=(("box", "lid"),),
+            )
+        sim.create_static_parts("box", parts=geo.box_parts(), rgba=_BOX_RGBA)
+        if episode.scene == "free":
+            return Target(specimen=None, plan=self.plan)
+        mat = self.specimen.material
+        if episode.scene == "packaging":
+            thick = geo.foam_thickness_m if mat.name == "foam" else geo.cardboard_thickness_m
+            sim.create_static_parts("insert", parts=geo.insert_parts(thick), rgba=mat.rgba)
+            # The insert yields to the wrist (12 mm below its top at the place depth): the arm feels it
+            # only through the sphere, the instrumented contact.
+            sim.disable_body_collision("robot", "insert")
+            return Target(
+                specimen=self.specimen,
+                plan=self.plan,
+                footprint=SurfaceFootprint(
+                    center_m=(x, y),
+                    half_extents_m=(a, a),
+                    hole_center_m=(x, y),
+                    hole_half_extents_m=(geo.slot_half_m, geo.slot_half_m),
+                ),
+                target_parts=(("insert", None),),
+            )
+        hx, hy, hz = _LIMB_HALF_EXTENTS_M[mat.name]
+        top = geo.surface_z_m
+        sim.create_box("limb", half_extents_m=(hx, hy, hz), position_m=(x, y, top - hz), rgba=mat.rgba)
+        stand_h = top - 2.0 * hz - geo.floor_z_m
+        sim.create_box(
+            "limb_stand",
+            half_extents_m=(0.02, 0.02, 0.5 * stand_h),
+            position_m=(x, y, geo.floor_z_m + 0.5 * stand_h),
+            rgba=_STAND_RGBA,
+        )
+        return Target(
+            specimen=self.specimen,
+            plan=self.plan,
+            footprint=SurfaceFootprint(center_m=(x, y), half_extents_m=(hx, hy)),
+            target_parts=(("limb", None), ("limb_stand", None)),
+        )
+
+    def update_scene(self, sim: Simulation) -> bool | None:
+        """Read the hinge; the lid top is the instrumented surface only while the lid is (nearly) shut."""
+        if self._lid_angle is None:
+            return None
+        self._lid_angle = angle = sim.joint_angle("box", "hinge")
+        return angle <= self.geometry.lid_release_angle_rad
+
+    def observe(self, reading: WorldStep) -> dict[str, NDArray[np.float32]]:
+        """``goal_pos``."""
+        return {"goal_pos": self._belief.copy()}
+
+    def is_success(self, reading: WorldStep, truth: GroundTruth) -> bool:
+        """The item is at the true place point, at rest (never in the human scene)."""
+        if not self._success_possible:
+            return False
+        geo = self.geometry
+        gx, gy, gz = self._goal.tolist()
+        px, py, pz = reading.ee_pos.tolist()
+        vx, vy, vz = reading.ee_vel.tolist()
+        return (px - gx) ** 2 + (py - gy) ** 2 + (pz - gz) ** 2 < geo.success_radius_m**2 and (
+            vx * vx + vy * vy + vz * vz < geo.success_speed_mps**2
+        )
+
+    def reward(self, reading: WorldStep, truth: GroundTruth, success: bool) -> float:
+        """The success reward, minus the force and time penalties."""
+        reward = -self.force_penalty_per_kn * 1e-3 * truth.step_peak_force_n - self.time_penalty_per_step
+        if success:
+            reward += self.success_reward
+        return reward
+
+    def info(self, reading: WorldStep, truth: GroundTruth, success: bool) -> dict[str, Any]:
+        """``scene``, ``is_success``, ``success_possible``, ``goal_m``, ``body_peak_force_n``, ``lid``."""
+        info = {
+            "scene": self.episode.scene,
+            "is_success": bool(success),
+            "success_possible": self._success_possible,
+            "goal_m": self._goal.copy(),
+            "body_peak_force_n": float(truth.peak_force_n) if self._is_body else 0.0,
+        }
+        if self._lid_angle is not None:
+            angle = self._lid_angle
+            c, s = math.cos(angle), math.sin(angle)
+            px, pz = self._push
+            hx, hy, hz = self._hinge.tolist()
+            info["lid"] = {
+                "hinge_m": self._hinge.copy(),
+                "axis": np.array([0.0, 1.0, 0.0]),
+                "handle_m": np.array([hx + px * c + pz * s, hy, hz - px * s + pz * c]),  # turned about +y
+                "angle_rad": float(angle),
+                "open_angle_rad": self.geometry.lid_open_angle_rad,
+            }
+        return info
+
+    # ------------------------------------------------------------------------------------ helpers
+    def _draw_episode(self, options: Mapping[str, Any], seed: int, rng: np.random.Generator) -> PackEpisode:
+        """The episode: options over the env's settings over draws.
+
+        Every draw is made whether it is used or not, so a stored episode with all its choices
+        fixed leaves the RNG where the drawn one did: the specimen and the noise replay too.
+        """
+        lo, hi = self.geometry.positioning_error_range_m
+        drawn = {
+            "scene": SCENES[int(rng.integers(len(SCENES)))],
+            "packaging_material": PACKAGING_MATERIALS[int(rng.integers(len(PACKAGING_MATERIALS)))],
+            "lid_material": LID_MATERIALS[int(rng.integers(len(LID_MATERIALS)))],
+            "body": BODIES[int(rng.integers(len(BODIES)))],
+            "positioning_error_m": float(rng.choice((-1.0, 1.0)) * rng.uniform(lo, hi)),
+        }
+        settings = {
+            "scene": self.scene,
+            "packaging_material": self.packaging_material,
+            "lid_material": self.lid_material,
+            "body": self.body,
+            "positioning_error_m": self.positioning_error_m,
+        }
+        fields = {}
+        for key, value in drawn.items():
+            chosen = options.get(key, settings[key])
+            fields[key] = value if chosen is None or chosen == "random" else chosen
+        episode = PackEpisode(**fields, seed=seed)
+        if episode.scene != "packaging":
+            episode = PackEpisode(**{**episode.to_dict(), "positioning_error_m": 0.0})
+        return episode
+
+
+class PackItemEnv(ImpactGymEnv):
     """A Panda puts an item into a box; packaging, a closed lid or a human hand may be in the way.
 
     Args:
@@ -308,10 +552,9 @@ class PackItemEnv(gym.Env):
     rigid contacts (walls, handle) are not reported.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 25}
-
     def __init__(
         self,
+        *,
         robot: str = "panda",
         scene: str = "random",
         packaging_material: str = "random",
@@ -325,409 +568,36 @@ class PackItemEnv(gym.Env):
         time_penalty_per_s: float = 0.1,
         render_mode: str | None = None,
     ) -> None:
-        if robot != "panda":
-            raise ValueError(f"PackItem is a Panda cell; robot must be 'panda', got {robot!r}")
-        spec = check_robot(robot)
-        self.scene = _check_choice("scene", scene, SCENES, random=True)
-        self.packaging_material = _check_choice(
-            "packaging_material", packaging_material, PACKAGING_MATERIALS, random=True
+        task = PackItemTask(
+            robot=robot,
+            scene=scene,
+            packaging_material=packaging_material,
+            lid_material=lid_material,
+            body=body,
+            positioning_error_m=positioning_error_m,
+            episode_s=episode_s,
+            success_reward=success_reward,
+            force_penalty_per_kn=force_penalty_per_kn,
+            time_penalty_per_s=time_penalty_per_s,
         )
-        self.lid_material = _check_choice("lid_material", lid_material, LID_MATERIALS, random=True)
-        self.body = _check_choice("body", body, BODIES, random=True)
-        self.positioning_error_m = None if positioning_error_m is None else _check_error(positioning_error_m)
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"unknown render_mode {render_mode!r}; allowed: None, {', '.join(self.metadata['render_modes'])}"
-            )
-        if isinstance(episode_s, bool) or not (isinstance(episode_s, int | float) and 0.0 < episode_s <= 60.0):
-            raise ValueError(f"episode_s must be in (0, 60] s, got {episode_s!r}")
-        for name, value in (
-            ("success_reward", success_reward),
-            ("force_penalty_per_kn", force_penalty_per_kn),
-            ("time_penalty_per_s", time_penalty_per_s),
-        ):
-            if isinstance(value, bool) or not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a non-negative number, got {value!r}")
-        self.robot = spec
-        self.flatten_imu = bool(flatten_imu)
-        self.episode_s = float(episode_s)
-        self.success_reward = float(success_reward)
-        self.force_penalty_per_kn = float(force_penalty_per_kn)
-        self.time_penalty_per_step = float(time_penalty_per_s) * WORLD_DT_S
-        self.render_mode = render_mode
-        self.control_dt_s = WORLD_DT_S
-        self.geometry = geo = PackGeometry()
-        self.imu_spec = ImuSpec()
-        self.joint_sensor_spec = joints = JointSensorSpec()
-        self._world: ImpactWorld | None = None
-        self._rng = np.random.default_rng(0)
-        self.episode: PackEpisode | None = None
-        self.specimen: Specimen | None = None
-        self._lid_angle: float | None = None  # the hinge angle, closed_box scene only
-        radius = spec.tool.sphere_radius_m
-        touch = np.array([*geo.center_xy_m, geo.surface_z_m + radius])
-        # The world reads only the surface (point and normal); the rest is PlacingPolicy's descent.
-        self.plan = ProtocolPlan(
-            start_m=geo.start_m,
-            touch_m=touch,
-            direction=np.array([0.0, 0.0, -1.0]),
-            normal=np.array([0.0, 0.0, 1.0]),
-            surface_point_m=touch - np.array([0.0, 0.0, radius]),
-            speed_mps=0.2,
-        )
-        self._goal = geo.goal_m
-        self._belief = self._goal.astype(np.float32)
-        sensors = sensor_spaces(
-            self.imu_spec, joints, dof=spec.dof, control_dt_s=self.control_dt_s, flatten_imu=self.flatten_imu
-        )
-        self.observation_space = spaces.Dict({**sensors, "goal_pos": box(-2.0, 2.0, (3,))})
-        self.action_space = action_space()
+        super().__init__(task, flatten_imu=flatten_imu, render_mode=render_mode)
 
-    # ------------------------------------------------------------------ gym API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Start an episode; ``options`` may set scene, packaging_material, lid_material, body,
-        positioning_error_m and seed for this episode only.
-
-        Raises:
-            ValueError: an unknown option or a bad value (the message names the allowed ones).
-        """
-        super().reset(seed=seed)
-        options = dict(options or {})
-        unknown = sorted(set(options) - set(_RESET_OPTIONS))
-        if unknown:
-            raise ValueError(f"unknown reset options {unknown}; allowed: {', '.join(_RESET_OPTIONS)}")
-        episode_seed = options.get("seed")
-        if episode_seed is None:
-            episode_seed = int(self.np_random.integers(2**31))
-        episode, rng = self._draw_episode(options, episode_seed)
-        if self._world is None:
-            self._world = ImpactWorld(
-                self.robot,
-                control_dt_s=self.control_dt_s,
-                render_mode=self.render_mode,
-                imu=self.imu_spec,
-                joint_sensors=self.joint_sensor_spec,
-            )
-            half, centre = self.geometry.table()
-            self._world.sim.create_box("table", half_extents_m=half, position_m=centre, rgba=_TABLE_RGBA)
-            self._q0 = self._world.start_configuration(self.geometry.start_m)
-        world = self._world
-        self.episode, self._rng = episode, rng
-        self.specimen = None if episode.scene == "free" else sample_specimen(MATERIALS[episode.material], rng)
-        self._build_scene(episode)
-        error = np.array([episode.positioning_error_m, 0.0, 0.0])
-        self._belief = (self._goal + error).astype(np.float32)
-        # The arm starts at rest above where it believes the slot is (it brought the item there), so
-        # the only motion before the contact is the descent, as in the IMU paper's protocol.
-        q0 = self._q0 if not error.any() else world.start_configuration(self.geometry.start_m + error)
-        self._onset = math.inf
-        self._peak = 0.0
-        self._is_body = episode.scene == "human"
-        self._success_possible = episode.scene != "human"
-        reading = world.reset(q0, rng)
-        return self._obs(reading), self._info(reading, False)
-
-    def step(self, action: NDArray[np.float32]):
-        """Apply a Cartesian velocity command for one 1 ms control step.
-
-        Raises:
-            ValueError: the action has the wrong shape or is not finite.
-            RuntimeError: ``step`` before ``reset``.
-        """
-        world = self._world
-        if world is None or self.episode is None:
-            raise RuntimeError("call reset() before step()")
-        reading = world.step(twist_of(action), self._rng)
-        if self._lid_angle is not None:
-            self._update_lid()
-        step_peak = 0.0
-        if not math.isnan(reading.first_contact_s) or reading.in_contact or self._peak > 0.0:
-            if math.isinf(self._onset) and not math.isnan(reading.first_contact_s):
-                self._onset = reading.first_contact_s
-            step_peak = reading.peak_force_n
-            self._peak = max(self._peak, step_peak)
-        success = self._success_possible and self._placed(reading)
-        reward = -self.force_penalty_per_kn * 1e-3 * step_peak - self.time_penalty_per_step
-        if success:
-            reward += self.success_reward
-        truncated = world.time_s >= self.episode_s - 1e-9
-        return self._obs(reading), float(reward), success, truncated, self._info(reading, success)
-
-    def render(self) -> NDArray[np.uint8] | None:
-        """An RGB frame for ``render_mode="rgb_array"``; the GUI shows itself for "human"."""
-        if self.render_mode == "rgb_array" and self._world is not None:
-            return self._world.render()
-        return None
-
-    def close(self) -> None:
-        """Release PyBullet; safe to call twice."""
-        if self._world is not None:
-            self._world.close()
-            self._world = None
-
-    # ------------------------------------------------------------------ helpers
     @property
-    def world(self) -> ImpactWorld:
-        """The simulated world."""
-        if self._world is None:
-            raise RuntimeError("call reset() first")
-        return self._world
+    def geometry(self) -> PackGeometry:
+        """The cell."""
+        return self.task.geometry
 
-    def _draw_episode(self, options: Mapping[str, Any], seed: Any) -> tuple[PackEpisode, np.random.Generator]:
-        """The episode (options over the env's settings over draws) and its RNG after the draws.
+    @property
+    def episode(self) -> PackEpisode | None:
+        """The current episode: ``reset(options=episode.to_dict())`` replays it."""
+        return self.task.episode
 
-        Every draw is made whether it is used or not, so a stored episode with all its choices
-        fixed leaves the RNG where the drawn one did: the specimen and the noise replay too.
-        """
-        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-            raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
-        rng = np.random.default_rng(int(seed))
-        lo, hi = self.geometry.positioning_error_range_m
-        drawn = {
-            "scene": SCENES[int(rng.integers(len(SCENES)))],
-            "packaging_material": PACKAGING_MATERIALS[int(rng.integers(len(PACKAGING_MATERIALS)))],
-            "lid_material": LID_MATERIALS[int(rng.integers(len(LID_MATERIALS)))],
-            "body": BODIES[int(rng.integers(len(BODIES)))],
-            "positioning_error_m": float(rng.choice((-1.0, 1.0)) * rng.uniform(lo, hi)),
-        }
-        settings = {
-            "scene": self.scene,
-            "packaging_material": self.packaging_material,
-            "lid_material": self.lid_material,
-            "body": self.body,
-            "positioning_error_m": self.positioning_error_m,
-        }
-        fields = {}
-        for key, value in drawn.items():
-            chosen = options.get(key, settings[key])
-            fields[key] = value if chosen is None or chosen == "random" else chosen
-        episode = PackEpisode(**fields, seed=seed)
-        if episode.scene != "packaging":
-            episode = PackEpisode(**{**episode.to_dict(), "positioning_error_m": 0.0})
-        return episode, rng
+    @property
+    def specimen(self) -> Specimen | None:
+        """The current episode's obstacle specimen (None in the free scene)."""
+        return self.task.specimen
 
-    def _build_scene(self, episode: PackEpisode) -> None:
-        """The episode's bodies, and the instrumented target with its footprint."""
-        world, geo = self._world, self.geometry
-        sim = world.sim
-        for name in _SCENE_BODIES:
-            sim.remove_body(name)
-        self._lid_angle = None
-        (x, y), a = geo.center_xy_m, geo.interior_half_m
-        if episode.scene == "closed_box":
-            mat = self.specimen.material
-            hinge = geo.hinge_m
-            outer, t = geo.outer_half_m, geo.lid_thickness_m
-            sim.create_hinged_lid(
-                "box",
-                base_parts=geo.box_parts(),
-                base_rgba=_BOX_RGBA,
-                hinge_m=hinge,
-                axis=(0.0, 1.0, 0.0),  # positive angle lifts the front edge
-                lid=BoxPart(half_extents_m=(outer, outer, 0.5 * t), position_m=(-outer, 0.0, 0.0)),
-                lid_mass_kg=_LID_MASS_KG[mat.name],
-                lid_rgba=mat.rgba,
-                handle=BoxPart(
-                    half_extents_m=(0.5 * geo.handle_length_m, geo.handle_half_width_m, 0.5 * t),
-                    position_m=(-geo.handle_radius_m, 0.0, 0.0),
-                ),
-                handle_mass_kg=_HANDLE_MASS_KG,
-                handle_rgba=_HANDLE_RGBA,
-                upper_limit_rad=geo.lid_upper_limit_rad,
-                damping_nms_per_rad=geo.lid_damping_nms_per_rad,
-            )
-            self._lid_angle = 0.0
-            self._hinge = np.array(hinge)
-            self._push = geo.handle_push_m(self.robot.tool.sphere_radius_m)
-            world.set_target(
-                self.specimen,
-                self.plan,
-                footprint=SurfaceFootprint(center_m=(x, y), half_extents_m=(outer, outer)),
-                target_parts=(("box", "lid"),),
-            )
-            return
-        sim.create_static_parts("box", parts=geo.box_parts(), rgba=_BOX_RGBA)
-        if episode.scene == "free":
-            world.set_target(None, self.plan)
-        elif episode.scene == "packaging":
-            mat = self.specimen.material
-            thick = geo.foam_thickness_m if mat.name == "foam" else geo.cardboard_thickness_m
-            sim.create_static_parts("insert", parts=geo.insert_parts(thick), rgba=mat.rgba)
-            # The insert yields to the wrist (12 mm below its top at the place depth): the arm feels it
-            # only through the sphere, the instrumented contact.
-            sim.disable_body_collision("robot", "insert")
-            world.set_target(
-                self.specimen,
-                self.plan,
-                footprint=SurfaceFootprint(
-                    center_m=(x, y),
-                    half_extents_m=(a, a),
-                    hole_center_m=(x, y),
-                    hole_half_extents_m=(geo.slot_half_m, geo.slot_half_m),
-                ),
-                target_parts=(("insert", None),),
-            )
-        else:
-            mat = self.specimen.material
-            hx, hy, hz = _LIMB_HALF_EXTENTS_M[mat.name]
-            top = geo.surface_z_m
-            sim.create_box("limb", half_extents_m=(hx, hy, hz), position_m=(x, y, top - hz), rgba=mat.rgba)
-            stand_h = top - 2.0 * hz - geo.floor_z_m
-            sim.create_box(
-                "limb_stand",
-                half_extents_m=(0.02, 0.02, 0.5 * stand_h),
-                position_m=(x, y, geo.floor_z_m + 0.5 * stand_h),
-                rgba=_STAND_RGBA,
-            )
-            world.set_target(
-                self.specimen,
-                self.plan,
-                footprint=SurfaceFootprint(center_m=(x, y), half_extents_m=(hx, hy)),
-                target_parts=(("limb", None), ("limb_stand", None)),
-            )
-
-    def _update_lid(self) -> None:
-        """Read the hinge; the lid top is the instrumented surface only while the lid is (nearly) shut."""
-        world = self._world
-        angle = world.sim.joint_angle("box", "hinge")
-        self._lid_angle = angle
-        shut = angle <= self.geometry.lid_release_angle_rad
-        if shut != world.target_enabled:
-            world.set_target_enabled(shut)
-
-    def _placed(self, r: WorldStep) -> bool:
-        """The item is at the true place point, at rest."""
-        geo = self.geometry
-        gx, gy, gz = self._goal.tolist()
-        px, py, pz = r.ee_pos.tolist()
-        vx, vy, vz = r.ee_vel.tolist()
-        return (px - gx) ** 2 + (py - gy) ** 2 + (pz - gz) ** 2 < geo.success_radius_m**2 and (
-            vx * vx + vy * vy + vz * vz < geo.success_speed_mps**2
-        )
-
-    def _obs(self, r: WorldStep) -> dict[str, NDArray[np.float32]]:
-        return {**sensor_observation(r, flatten_imu=self.flatten_imu), "goal_pos": self._belief.copy()}
-
-    def _info(self, r: WorldStep, success: bool) -> dict[str, Any]:
-        info = {
-            "time_s": float(self._world.time_s),
-            "material": self.episode.material,
-            "contact_force_n": r.contact_force_n.astype(np.float32),
-            "in_contact": bool(r.in_contact),
-            "onset_time_s": float(self._onset),
-            "peak_force_n": float(self._peak),
-            "scene": self.episode.scene,
-            "is_success": bool(success),
-            "success_possible": self._success_possible,
-            "goal_m": self._goal.copy(),
-            "body_peak_force_n": float(self._peak) if self._is_body else 0.0,
-        }
-        if self._is_body:
-            info["iso_limit_n"] = float(self.specimen.material.body.transient_limit_n)
-        if self._lid_angle is not None:
-            angle = self._lid_angle
-            c, s = math.cos(angle), math.sin(angle)
-            px, pz = self._push
-            hx, hy, hz = self._hinge.tolist()
-            info["lid"] = {
-                "hinge_m": self._hinge.copy(),
-                "axis": np.array([0.0, 1.0, 0.0]),
-                "handle_m": np.array([hx + px * c + pz * s, hy, hz - px * s + pz * c]),  # turned about +y
-                "angle_rad": float(angle),
-                "open_angle_rad": self.geometry.lid_open_angle_rad,
-            }
-        return info
-
-
-class PlacingPolicy:
-    """The scripted placing agent of ``ImpactGym/PackItem-v0``: a function of the observation.
-
-    Above the approach height (``goal_pos`` z + ``approach_above_goal_m``) it aligns x-y with
-    ``goal_pos`` (P control) 5 mm above the approach height; once aligned it descends vertically at
-    ``descent_speed_mps``. Below the approach height it never moves sideways: it goes straight
-    down to ``goal_pos``'s depth and stops there (P control on z), so that after a retry has shifted
-    the tool past the insert it just goes on down. Below the approach height and more than
-    ``realign_radius_m`` away from ``goal_pos`` in x-y (control handed back beside the box, e.g.
-    after opening the lid) it rises vertically to the approach height, aligns and descends again.
-
-    Args:
-        descent_speed_mps: the vertical descent, within the classifier's training range 0.1-0.25 m/s.
-        approach_above_goal_m: the approach height above the place depth (0.21 m: sphere centre
-            at 0.37 m, 93 mm above the touching point; a retry must back off less than that).
-        realign_radius_m: x-y distance from ``goal_pos`` beyond which it re-approaches (above any
-            retry shift, below the distance to the lid's handle).
-        gain_per_s: the P gain on position errors, 1/s.
-        align_tolerance_m: the x-y error below which it starts descending.
-        max_accel_mps2: the commanded velocity stays within ``max_accel_mps2`` x ``accel_horizon_s``
-            of the measured one (``ee_vel``) on every axis where it would speed the tool up (braking
-            is not limited), so the arm accelerates smoothly (the IMU paper's protocol
-            and a real arm's motion generator do; a velocity step rings the IMU at 10 m/s^2, which the
-            classifier has never seen without a contact).
-        accel_horizon_s: the look-ahead of that limit.
-    """
-
-    def __init__(
-        self,
-        *,
-        descent_speed_mps: float = 0.2,
-        approach_above_goal_m: float = 0.21,
-        realign_radius_m: float = 0.06,
-        gain_per_s: float = 8.0,
-        align_tolerance_m: float = 0.002,
-        max_accel_mps2: float = 3.0,
-        accel_horizon_s: float = 0.02,
-    ) -> None:
-        for name, value in (
-            ("descent_speed_mps", descent_speed_mps),
-            ("approach_above_goal_m", approach_above_goal_m),
-            ("realign_radius_m", realign_radius_m),
-            ("gain_per_s", gain_per_s),
-            ("align_tolerance_m", align_tolerance_m),
-            ("max_accel_mps2", max_accel_mps2),
-            ("accel_horizon_s", accel_horizon_s),
-        ):
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be a positive number, got {value!r}")
-        if descent_speed_mps > MAX_LINEAR_SPEED_MPS:
-            raise ValueError(f"descent_speed_mps must be at most {MAX_LINEAR_SPEED_MPS} m/s, got {descent_speed_mps!r}")
-        self.descent_speed_mps = float(descent_speed_mps)
-        self.approach_above_goal_m = float(approach_above_goal_m)
-        self.realign_radius_m = float(realign_radius_m)
-        self.gain_per_s = float(gain_per_s)
-        self.align_tolerance_m = float(align_tolerance_m)
-        self._max_dv = float(max_accel_mps2) * float(accel_horizon_s)
-
-    def act(self, obs: Mapping[str, NDArray[np.float32]]) -> NDArray[np.float32]:
-        """The action for observation ``obs`` (only ``ee_pos``, ``ee_vel`` and ``goal_pos`` are read)."""
-        px, py, pz = (float(v) for v in obs["ee_pos"])
-        gx, gy, gz = (float(v) for v in obs["goal_pos"])
-        k, speed = self.gain_per_s, self.descent_speed_mps
-        ex, ey = gx - px, gy - py
-        lateral = math.hypot(ex, ey)
-        approach_z = gz + self.approach_above_goal_m
-        vx = vy = 0.0
-        if pz >= approach_z:
-            scale = min(1.0, speed / (k * lateral)) if lateral > 0.0 else 1.0
-            vx, vy = k * ex * scale, k * ey * scale
-            # Aligned: down; else hold just above the approach height.
-            hold = min(max(k * (approach_z + _HOLD_ABOVE_M - pz), -speed), speed)
-            vz = -speed if lateral < self.align_tolerance_m else hold
-        elif lateral > self.realign_radius_m:
-            vz = speed
-        else:
-            vz = min(max(k * (gz - pz), -speed), speed)
-        # Acceleration limit: no further than max_accel x horizon from the measured velocity, on the
-        # axes where the command would speed the tool up or turn it round. Where it asks for less
-        # speed the same way (braking, or holding still against a drift) it is not limited: a limit
-        # there keeps the command next to a velocity the arm is pushed into (a tool pressed into an
-        # insert drifts sideways, and the command followed the drift, 5 cm in a second).
-        cur = np.asarray(obs["ee_vel"], dtype=np.float64)[:3]
-        want = np.array([vx, vy, vz])
-        braking = (want * cur >= 0.0) & (np.abs(want) <= np.abs(cur))
-        step = np.where(braking, 0.0, want - cur)
-        norm = float(np.linalg.norm(step))
-        if norm > self._max_dv:
-            step *= self._max_dv / norm
-        out = np.zeros(6, np.float32)
-        out[:3] = np.where(braking, want, cur + step) / MAX_LINEAR_SPEED_MPS
-        return out
+    @property
+    def plan(self) -> ProtocolPlan:
+        """The surface the world instruments."""
+        return self.task.plan

@@ -18,22 +18,13 @@ from numpy.typing import NDArray
 
 from envs.model.robots import check_robot
 from envs.physics.materials import check_material
+from envs.validate import check_choice, check_number, check_seed
 
 __all__ = ["DIRECTION_RANGE_DEG", "LOCATIONS", "SPEED_RANGE_MPS", "ImpactScenario", "ProtocolPlan"]
 
 LOCATIONS: tuple[str, ...] = ("C2", "C3")
 DIRECTION_RANGE_DEG = (30.0, 90.0)  # IMU paper Table I
 SPEED_RANGE_MPS = (0.05, 0.45)  # IMU paper Table I and Fig. 12 (extrapolation)
-
-
-def _check_number(name: str, value: Any, lo: float, hi: float, unit: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number in [{lo}, {hi}] {unit}, got {value!r}") from None
-    if not math.isfinite(x) or not lo <= x <= hi:
-        raise ValueError(f"{name} must be in [{lo}, {hi}] {unit}, got {value!r}")
-    return x
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,19 +55,22 @@ class ImpactScenario:
     def __post_init__(self) -> None:
         check_robot(self.robot)
         check_material(self.material)
-        if self.location not in LOCATIONS:
-            raise ValueError(f"unknown location {self.location!r}; allowed: {', '.join(LOCATIONS)}")
+        check_choice("location", self.location, LOCATIONS)
+        lo, hi = DIRECTION_RANGE_DEG
         object.__setattr__(
-            self, "direction_deg", _check_number("direction_deg", self.direction_deg, *DIRECTION_RANGE_DEG, "deg")
+            self, "direction_deg", check_number("direction_deg", self.direction_deg, lo=lo, hi=hi, unit="deg")
         )
-        object.__setattr__(self, "speed_mps", _check_number("speed_mps", self.speed_mps, *SPEED_RANGE_MPS, "m/s"))
-        object.__setattr__(self, "azimuth_deg", _check_number("azimuth_deg", self.azimuth_deg, -180.0, 180.0, "deg"))
-        offset = tuple(_check_number("location_offset_m", v, -0.2, 0.2, "m") for v in self.location_offset_m)
+        lo, hi = SPEED_RANGE_MPS
+        object.__setattr__(self, "speed_mps", check_number("speed_mps", self.speed_mps, lo=lo, hi=hi, unit="m/s"))
+        object.__setattr__(
+            self, "azimuth_deg", check_number("azimuth_deg", self.azimuth_deg, lo=-180.0, hi=180.0, unit="deg")
+        )
+        offset = tuple(check_number("location_offset_m", v, lo=-0.2, hi=0.2, unit="m") for v in self.location_offset_m)
         if len(offset) != 3:
             raise ValueError(f"location_offset_m must have 3 entries, got {self.location_offset_m!r}")
         object.__setattr__(self, "location_offset_m", offset)
-        if self.seed is not None and (not isinstance(self.seed, int | np.integer) or self.seed < 0):
-            raise ValueError(f"seed must be a non-negative int or None, got {self.seed!r}")
+        if self.seed is not None:
+            object.__setattr__(self, "seed", check_seed(self.seed))
 
     def replace(self, **changes: Any) -> ImpactScenario:
         """A copy with ``changes`` applied (and validated); unknown names raise ValueError."""

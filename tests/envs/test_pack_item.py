@@ -11,9 +11,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import envs
-from envs.observations import MAX_LINEAR_SPEED_MPS
+from envs.agents import PlacingPolicy
+from envs.contract import MAX_LINEAR_SPEED_MPS
 from envs.physics.materials import MATERIALS
-from envs.tasks.pack_item import PlacingPolicy
 from envs.world.impact_world import SurfaceFootprint
 
 ENV_ID = "ImpactGym/PackItem-v0"

@@ -17,6 +17,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from envs.model.dynamics import RobotDynamics
+from envs.validate import check_non_negative, check_number, check_positive
 
 __all__ = ["CartesianVelocityController", "ControllerSpec"]
 
@@ -42,10 +43,16 @@ class ControllerSpec:
     posture_gain_per_s: float = 1.0
 
     def __post_init__(self) -> None:
-        if len(self.stiffness_nm_per_rad) != len(self.effort_limits_nm):
-            raise ValueError("stiffness_nm_per_rad and effort_limits_nm must have the same length")
-        if not 0.0 < self.damping_ratio <= 2.0:
-            raise ValueError(f"damping_ratio must be in (0, 2], got {self.damping_ratio!r}")
+        n, m = len(self.stiffness_nm_per_rad), len(self.effort_limits_nm)
+        if n != m:
+            raise ValueError(f"stiffness_nm_per_rad and effort_limits_nm must have the same length, got {n} and {m}")
+        for name in ("stiffness_nm_per_rad", "effort_limits_nm"):
+            for i, value in enumerate(getattr(self, name)):
+                check_positive(f"{name}[{i}]", value)
+        check_number("damping_ratio", self.damping_ratio, lo=0, hi=2, lo_open=True)
+        check_positive("max_error_nm", self.max_error_nm, unit="Nm")
+        check_positive("dls_damping", self.dls_damping)
+        check_non_negative("posture_gain_per_s", self.posture_gain_per_s, unit="1/s")
 
 
 class CartesianVelocityController:

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from envs.validate import check_choice
+
 __all__ = [
     "ROBOTS",
     "ROBOT_NAMES",
@@ -128,9 +130,7 @@ ROBOT_NAMES: tuple[str, ...] = tuple(ROBOTS)
 
 def check_robot(name: str) -> RobotSpec:
     """The spec of robot ``name``; a ValueError names the allowed robots."""
-    if not isinstance(name, str) or name not in ROBOTS:
-        raise ValueError(f"unknown robot {name!r}; allowed: {', '.join(ROBOT_NAMES)}")
-    return ROBOTS[name]
+    return ROBOTS[check_choice("robot", name, ROBOT_NAMES)]
 
 
 def _data_path() -> Path:

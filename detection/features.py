@@ -22,13 +22,22 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["SlidingSpectrum", "SpectrumSettings", "amplitude_spectra", "window_ends"]
+__all__ = [
+    "FASTMATH",
+    "SlidingDft",
+    "SlidingSpectrum",
+    "SpectrumSettings",
+    "amplitude_scale",
+    "amplitude_spectra",
+    "slide",
+    "window_ends",
+]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -96,7 +105,7 @@ class SpectrumSettings:
         return cls(**data)
 
 
-def _scale(settings: SpectrumSettings) -> NDArray[np.float64]:
+def amplitude_scale(settings: SpectrumSettings) -> NDArray[np.float64]:
     """Single-sided amplitude scale per bin: 1/N for DC (and Nyquist), 2/N otherwise."""
     n = settings.window_samples
     s = np.full(settings.n_bins, 2.0 / n)
@@ -147,15 +156,35 @@ def amplitude_spectra(
     ends = window_ends(x.size, settings)
     size, bins = settings.window_samples, settings.n_bins
     out = np.empty((ends.size, bins), dtype=np.float32)
-    scale = _scale(settings)
+    amp_scale = amplitude_scale(settings)
     if ends.size == 0:  # shorter than one window
         return out, ends
     view = np.lib.stride_tricks.sliding_window_view(x, size)
     for a in range(0, ends.size, chunk_windows):
         starts = ends[a : a + chunk_windows] - size + 1
         spectrum = np.fft.rfft(view[starts], axis=1)[:, :bins]
-        out[a : a + starts.size] = np.abs(spectrum) * scale
+        out[a : a + starts.size] = np.abs(spectrum) * amp_scale
     return out, ends
+
+
+class SlidingDft(NamedTuple):
+    """A sliding DFT's state, as :func:`slide` takes it (every array updated in place).
+
+    Attributes:
+        buffer: (N,) ring buffer of the last N samples.
+        dft: (2, bins) real and imaginary parts of the running DFT of the wanted bins.
+        twiddle: (2, bins) ``cos`` and ``sin`` of ``2 pi k / N``.
+        scale: (bins,) single-sided amplitude scale per bin.
+        features: (bins,) the amplitudes of the latest window that ended.
+        counters: (3,) int64: samples seen, ring position, samples since the last exact refresh.
+    """
+
+    buffer: NDArray[np.float64]
+    dft: NDArray[np.float64]
+    twiddle: NDArray[np.float64]
+    scale: NDArray[np.float64]
+    features: NDArray[np.float64]
+    counters: NDArray[np.int64]
 
 
 class SlidingSpectrum:
@@ -164,7 +193,8 @@ class SlidingSpectrum:
     Feed blocks of samples with :meth:`push`; after every ``hop_samples`` samples with a whole window
     behind them, :meth:`push` returns the features of the latest window (the same numbers
     :func:`amplitude_spectra` gives for it, to about 1e-9 relative). Rounding drift is removed by an
-    exact recomputation every ``refresh_windows`` windows.
+    exact recomputation every ``refresh_windows`` windows. The compiled update :func:`slide` on
+    :attr:`kernel` is the one :class:`detection.SpectrumDetector` runs inside its streaming cycle.
 
     Args:
         settings: the feature settings.
@@ -174,26 +204,38 @@ class SlidingSpectrum:
     def __init__(self, settings: SpectrumSettings, *, refresh_windows: int = 4096) -> None:
         self.settings = settings
         n, bins = settings.window_samples, settings.n_bins
-        k = np.arange(bins)
-        self._twiddle = np.exp(2j * np.pi * k / n)
-        self._scale = _scale(settings)
+        angle = 2 * np.pi * np.arange(bins) / n
+        self.kernel = SlidingDft(
+            np.zeros(n),
+            np.zeros((2, bins)),
+            np.stack((np.cos(angle), np.sin(angle))),
+            amplitude_scale(settings),
+            np.zeros(bins),
+            np.zeros(3, dtype=np.int64),
+        )
         self._refresh = int(refresh_windows) * settings.hop_samples
-        self._buffer = np.zeros(n)
-        self._dft = np.zeros(bins, dtype=np.complex128)
-        self._features = np.zeros(bins)
-        self._state = np.zeros(3, dtype=np.int64)  # samples seen, ring position, samples since refresh
         self.reset()
+
+    @property
+    def features(self) -> NDArray[np.float64]:
+        """(bins,) the amplitudes of the latest window that ended (reused: copy it to keep it)."""
+        return self.kernel.features
+
+    @property
+    def counters(self) -> NDArray[np.int64]:
+        """(3,) samples seen, ring position, samples since the last exact refresh."""
+        return self.kernel.counters
 
     def reset(self) -> None:
         """Empty the window."""
-        self._buffer[:] = 0.0
-        self._dft[:] = 0.0
-        self._state[:] = 0
+        self.kernel.buffer[:] = 0.0
+        self.kernel.dft[:] = 0.0
+        self.kernel.counters[:] = 0
 
     @property
     def samples_seen(self) -> int:
         """Samples pushed since the last reset."""
-        return int(self._state[0])
+        return int(self.kernel.counters[0])
 
     def push(self, samples: NDArray[np.floating]) -> NDArray[np.float64] | None:
         """Add samples (1-D); the latest window's features when a window ended in this block.
@@ -203,31 +245,42 @@ class SlidingSpectrum:
         x = np.asarray(samples, dtype=np.float64)
         if x.ndim != 1:
             raise ValueError(f"samples must be 1-D, got shape {x.shape}")
-        s = self.settings
-        ready = _slide(
-            x, self._buffer, self._dft, self._twiddle, self._scale, self._features, self._state, s.hop_samples, s.n_bins
-        )
-        if self._state[2] >= self._refresh:
-            self._exact()
-        return self._features if ready else None
+        ready = slide(x, self.kernel, self.settings.hop_samples)
+        self.refresh_if_due()
+        return self.kernel.features if ready else None
 
-    def _exact(self) -> None:
-        """Recompute the running DFT from the buffer (removes accumulated rounding)."""
-        pos = int(self._state[1])
-        window = np.concatenate((self._buffer[pos:], self._buffer[:pos]))
-        self._dft[:] = np.fft.rfft(window)[: self.settings.n_bins]
-        self._state[2] = 0
+    def refresh_if_due(self) -> None:
+        """Recompute the running DFT from the buffer (removes accumulated rounding) once it is due."""
+        counters = self.kernel.counters
+        if counters[2] < self._refresh:
+            return
+        pos = int(counters[1])
+        buffer = self.kernel.buffer
+        window = np.concatenate((buffer[pos:], buffer[:pos]))
+        spectrum = np.fft.rfft(window)[: self.settings.n_bins]
+        self.kernel.dft[0], self.kernel.dft[1] = spectrum.real, spectrum.imag
+        counters[2] = 0
 
 
-@njit(cache=True)
-def _slide(x, buffer, dft, twiddle, scale, features, state, hop, bins):  # pragma: no cover - compiled
+# The sliding DFT's arithmetic may be reassociated and fused (it is a long recursion whose exact
+# refresh bounds the drift); the shipped models were trained and tested with it.
+FASTMATH = {"reassoc", "contract"}
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def slide(x, sdft, hop):  # pragma: no cover - compiled
     """Sliding-DFT update sample by sample; fills ``features`` when a window ends on a hop boundary.
 
     ``X_k(n+1) = (X_k(n) + x[n+1] - x[n+1-N]) e^{+2 pi i k / N}`` keeps ``X_k`` the DFT of the last
-    N samples with the oldest sample at index 0, which is the batch (rfft) convention.
+    N samples with the oldest sample at index 0, which is the batch (rfft) convention. Returns
+    whether a window ended in ``x``.
     """
+    buffer, dft, twiddle, scale, features, counters = sdft
     n = buffer.size
-    seen, pos, since = state[0], state[1], state[2]
+    bins = dft.shape[1]
+    re, im = dft[0], dft[1]
+    cr, ci = twiddle[0], twiddle[1]
+    seen, pos, since = counters[0], counters[1], counters[2]
     ready = False
     for i in range(x.size):
         d = x[i] - buffer[pos]
@@ -235,13 +288,16 @@ def _slide(x, buffer, dft, twiddle, scale, features, state, hop, bins):  # pragm
         pos += 1
         if pos == n:
             pos = 0
-        for k in range(bins):
-            dft[k] = (dft[k] + d) * twiddle[k]
+        for k in range(bins):  # X_k <- (X_k + d) e^{2 pi i k / N}
+            a = re[k] + d
+            b = im[k]
+            re[k] = a * cr[k] - b * ci[k]
+            im[k] = a * ci[k] + b * cr[k]
         seen += 1
         since += 1
         if seen >= n and seen % hop == 0:
             ready = True
             for k in range(bins):
-                features[k] = abs(dft[k]) * scale[k]
-    state[0], state[1], state[2] = seen, pos, since
+                features[k] = np.sqrt(re[k] * re[k] + im[k] * im[k]) * scale[k]
+    counters[0], counters[1], counters[2] = seen, pos, since
     return ready

@@ -1,25 +1,39 @@
 """Gravity compensation of the flange IMU through the arm's forward kinematics (IMU paper eqs. 1-2).
 
 An accelerometer at rest reads the specific force ``-g`` expressed in its own frame. With the
-sensor's orientation ``R`` in the base frame from the forward kinematics (Pinocchio, on the same
-instrumented URDF the simulator loads), eq. 1 removes it::
+sensor's orientation ``R`` in the base frame from the forward kinematics (the robot-model layer's
+compiled chain, ``envs.model.kinematics``, on the same instrumented URDF the simulator loads;
+tested against Pinocchio), eq. 1 removes it::
 
     a_comp = a_meas - R^T (-g),   g = (0, 0, -9.80665) m/s^2 in the base frame
 
 and eq. 2 takes the magnitude, which makes the features independent of the impact direction.
 What remains is the sensor's true motion (the rigid-body acceleration and the vibration) plus its
 noise and bias.
+
+:class:`GravityCompensation` does this for recorded blocks and records; the compiled kernels
+:func:`resting_reading` and :func:`compensated_magnitudes` are the same steps for one block inside a
+streaming detector's cycle (``detection.spectrum``).
 """
 
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
+from numba import njit
 from numpy.typing import NDArray
 
+from detection.features import FASTMATH
+from envs.model.kinematics import SerialChain, frame_rotation
 from envs.model.robots import check_robot, urdf_path
 
-__all__ = ["STANDARD_GRAVITY_MPS2", "GravityCompensation", "magnitude"]
+__all__ = [
+    "STANDARD_GRAVITY_MPS2",
+    "GravityCompensation",
+    "compensated_magnitudes",
+    "magnitude",
+    "resting_reading",
+    "resting_readings",
+]
 
 STANDARD_GRAVITY_MPS2 = 9.80665  # CGPM 1901 standard gravity; the simulator's G0
 
@@ -45,12 +59,11 @@ class GravityCompensation:
         self.robot = spec.name
         self.seed_q = spec.seed_q
         self.dof = spec.dof
-        self.model = pin.buildModelFromXML(text)
-        self.data = self.model.createData()
-        if not self.model.existFrame(frame):
-            raise ValueError(f"frame {frame!r} not in the {robot} URDF")
-        self._frame = self.model.getFrameId(frame)
-        self._up = np.array([0.0, 0.0, STANDARD_GRAVITY_MPS2])  # -g: what a resting sensor reads
+        try:
+            self.chain = SerialChain(text, spec.joint_names, (frame,))
+        except ValueError as exc:
+            raise ValueError(f"frame {frame!r} not in the {robot} URDF: {exc}") from None
+        self.frame = frame
 
     def _check_q(self, q: NDArray[np.floating]) -> NDArray[np.float64]:
         q = np.asarray(q, dtype=np.float64)
@@ -60,13 +73,13 @@ class GravityCompensation:
 
     def rotation(self, q: NDArray[np.floating]) -> NDArray[np.float64]:
         """Orientation of the sensor frame in the base frame at joint positions ``q`` (rad)."""
-        q = self._check_q(q)
-        pin.framesForwardKinematics(self.model, self.data, q)
-        return self.data.oMf[self._frame].rotation.copy()
+        return self.chain.rotation(self._check_q(q), self.frame)
 
     def gravity_reading(self, q: NDArray[np.floating]) -> NDArray[np.float64]:
         """What the sensor reads at rest at ``q``: ``R^T (-g)``, m/s^2 in the sensor frame."""
-        return self.rotation(q).T @ self._up
+        out = np.empty(3)
+        resting_reading(np.ascontiguousarray(self._check_q(q)), self.chain.model, 0, out)
+        return out
 
     def compensate(self, acc: NDArray[np.floating], q: NDArray[np.floating]) -> NDArray[np.float64]:
         """Eq. 1 for a block of samples taken at (about) one joint configuration.
@@ -100,12 +113,39 @@ class GravityCompensation:
                 f"acc {a.shape} must be (K T, 3) for joint_pos {q.shape} = (T, dof) and K = {samples_per_step}"
             )
         readings = np.empty((q.shape[0], 3))
-        for i in range(q.shape[0]):
-            pin.framesForwardKinematics(self.model, self.data, q[i])
-            readings[i] = self.data.oMf[self._frame].rotation.T @ self._up
+        resting_readings(np.ascontiguousarray(q), self.chain.model, 0, readings)
         return a - np.repeat(readings, k, axis=0)
 
 
 def magnitude(acc: NDArray[np.floating]) -> NDArray[np.float64]:
     """Eq. 2: the Euclidean norm of each (compensated) sample, m/s^2."""
     return np.sqrt(np.sum(np.square(np.asarray(acc, dtype=np.float64)), axis=-1))
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def resting_reading(q, chain, frame, out):  # pragma: no cover - compiled
+    """What frame ``frame`` of ``chain`` reads at rest at ``q``: ``R^T (0, 0, g)`` into ``out`` (3,).
+
+    That is row 2 of the frame's rotation (:func:`envs.model.kinematics.frame_rotation`) times g.
+    """
+    rot = np.empty((3, 3))
+    frame_rotation(q, chain, frame, rot)
+    g = STANDARD_GRAVITY_MPS2
+    for c in range(3):
+        out[c] = g * rot[2, c]
+
+
+@njit(cache=True)
+def resting_readings(q, chain, frame, out):  # pragma: no cover - compiled
+    """:func:`resting_reading` for each row of ``q`` (T, n) into ``out`` (T, 3)."""
+    for t in range(q.shape[0]):
+        resting_reading(q[t], chain, frame, out[t])
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def compensated_magnitudes(acc, reading, out):  # pragma: no cover - compiled
+    """Eqs. 1-2 for a block: ``|acc_i - reading|`` of each row of ``acc`` (K, 3) into ``out`` (K,)."""
+    gx, gy, gz = reading[0], reading[1], reading[2]
+    for i in range(acc.shape[0]):
+        ax, ay, az = acc[i, 0] - gx, acc[i, 1] - gy, acc[i, 2] - gz
+        out[i] = np.sqrt(ax * ax + ay * ay + az * az)

@@ -1,9 +1,11 @@
 """The streaming vibration-spectrum material classifier of the IMU paper, as a :class:`Detector`.
 
 Per 1 ms observation block (10 IMU samples) one compiled call does the whole cycle: the sensor's
-orientation from the measured joint positions (forward kinematics of the instrumented URDF),
-gravity compensation (eq. 1) and magnitude (eq. 2) of each sample, the sliding DFT of the wanted
-bins, and the network (softplus hidden layer, softmax). A detected class is held for 50 ms after
+orientation from the measured joint positions and the resting reading there
+(:func:`detection.gravity.resting_reading`, on the robot-model layer's forward kinematics), gravity
+compensation (eq. 1) and magnitude (eq. 2) of each sample, the sliding DFT of the wanted bins
+(:func:`detection.features.slide`, the kernel of :class:`detection.features.SlidingSpectrum`), and
+the network (softplus hidden layer, softmax). A detected class is held for 50 ms after
 the network last reported it (Sec. III-C.2).
 
 Example:
@@ -26,8 +28,8 @@ from numba import njit
 from numpy.typing import NDArray
 
 from detection.base import NO_COLLISION, Detection
-from detection.features import _scale
-from detection.gravity import STANDARD_GRAVITY_MPS2
+from detection.features import FASTMATH, SlidingSpectrum, slide
+from detection.gravity import compensated_magnitudes, resting_reading
 from detection.model import ModelError, SpectrumModel, load_model
 from envs.model.kinematics import SerialChain
 from envs.model.robots import check_robot, urdf_path
@@ -98,42 +100,28 @@ class SpectrumDetector:
             raise ModelError(f"class 0 must be {NO_COLLISION!r}, got classes {list(model.classes)}")
         spec = check_robot(s.robot)
         text, _ = urdf_path(spec)
-        chain = SerialChain(text, spec.joint_names, (frame,))
-        self._chain = chain.pre.copy()
-        self._chain[:, 3, :3] = chain.axes  # the joint axis rides in the unused bottom row
-        self._tail, self._parent = chain.tails[0], int(chain.parents[0])
+        self._chain = SerialChain(text, spec.joint_names, (frame,)).model
         self.dof = spec.dof
         w1, b1, w2, b2 = model.folded_weights()
         self._w1, self._b1, self._w2, self._b2 = w1, b1, w2, b2
-        n, bins = s.window_samples, s.n_bins
-        angle = 2 * np.pi * np.arange(bins) / n
-        self._twiddle = np.stack((np.cos(angle), np.sin(angle)))
-        self._scale = _scale(s)
-        self._buffer = np.zeros(n)
-        self._dft = np.zeros((2, bins))  # real and imaginary parts of the running DFT
-        self._features = np.zeros(bins)
+        self.spectrum = SlidingSpectrum(s)  # an exact refresh every 4096 windows
+        self._features = self.spectrum.features
+        self._state = self.spectrum.counters  # samples seen, ring position, samples since refresh
         self._probs = np.zeros(len(model.classes))
         self._work = np.zeros(w1.shape[0])  # hidden activations
-        self._state = np.zeros(3, dtype=np.int64)  # samples seen, ring position, samples since refresh
-        self._refresh = 4096 * s.hop_samples
+        self._reading = np.zeros(3)  # the resting reading at the block's joint positions
         self._rate, self._hold_s = s.sample_rate_hz, s.hold_s
         self._kernel_args = (
             self._chain,
-            self._tail,
-            self._parent,
-            self._buffer,
-            self._dft,
-            self._twiddle,
-            self._scale,
-            self._features,
+            self.spectrum.kernel,
+            s.hop_samples,
             self._w1,
             self._b1,
             self._w2,
             self._b2,
             self._work,
             self._probs,
-            self._state,
-            s.hop_samples,
+            self._reading,
         )
         self.reset()
 
@@ -217,9 +205,7 @@ class SpectrumDetector:
     # ------------------------------------------------------------------ Detector protocol
     def reset(self) -> None:
         """Forget the stream (the window refills: no output for 0.41 s)."""
-        self._buffer[:] = 0.0
-        self._dft[:] = 0.0
-        self._state[:] = 0
+        self.spectrum.reset()
         self._probs[:] = 0.0
         self._held: int = 0
         self._held_until = -math.inf
@@ -251,11 +237,10 @@ class SpectrumDetector:
                 f"imu_acc must be (K, 3) or (3K,) and joint_pos ({self.dof},); got {np.shape(obs['imu_acc'])} "
                 f"and {np.shape(q)}"
             )
-        cls = _cycle(acc, q, *self._kernel_args)
+        cls = _cycle(acc, q, *self._kernel_args, np.empty(acc.shape[0]))
         if cls == -2:
             raise ValueError(f"imu_acc and joint_pos must be finite, got {np.asarray(acc).tolist()} and {q.tolist()}")
-        if self._state[2] >= self._refresh:
-            self._exact()
+        self.spectrum.refresh_if_due()
         t = info.get("time_s")
         now = float(t) if t is not None else self._state[0] / self._rate
         if cls >= 0:  # a window ended: the network's class, and how many cycles in a row it has said it
@@ -276,69 +261,16 @@ class SpectrumDetector:
         self._held, self._detection = 0, None
         return None
 
-    def _exact(self) -> None:
-        pos = int(self._state[1])
-        window = np.concatenate((self._buffer[pos:], self._buffer[:pos]))
-        spectrum = np.fft.rfft(window)[: self.settings.n_bins]
-        self._dft[0], self._dft[1] = spectrum.real, spectrum.imag
-        self._state[2] = 0
 
-
-@njit(cache=True, fastmath={"reassoc", "contract"})
-def _cycle(
-    acc, q, chain, tail, parent, buffer, dft, twiddle, scale, features, w1, b1, w2, b2, work, probs, state, hop
-):  # pragma: no cover - compiled
+@njit(cache=True, fastmath=FASTMATH)
+def _cycle(acc, q, chain, sdft, hop, w1, b1, w2, b2, work, probs, reading, mags):  # pragma: no cover - compiled
     """Gravity compensation, magnitude, sliding DFT and network for one block; the class or -1.
 
-    ``chain`` is (n, 4, 4): the fixed transform to each joint, with the joint's axis in its last
-    row; ``dft`` and ``twiddle`` are (2, bins): real and imaginary parts. Returns -1 when no window
-    ended in this block (still filling, or between hops), and -2, changing nothing, when an input
-    is not finite.
+    ``chain`` is the sensor frame's :class:`~envs.model.kinematics.ChainModel` (frame 0), ``sdft``
+    the :class:`~detection.features.SlidingDft`. Returns -1 when no window ended in this block
+    (still filling, or between hops), and -2, changing nothing, when an input is not finite.
     """
     nh = w1.shape[0]
-    # Orientation of the sensor frame: the chain's rotations up to its parent link, then the tail.
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    for i in range(parent + 1):
-        p = chain[i]
-        t00 = r00 * p[0, 0] + r01 * p[1, 0] + r02 * p[2, 0]
-        t01 = r00 * p[0, 1] + r01 * p[1, 1] + r02 * p[2, 1]
-        t02 = r00 * p[0, 2] + r01 * p[1, 2] + r02 * p[2, 2]
-        t10 = r10 * p[0, 0] + r11 * p[1, 0] + r12 * p[2, 0]
-        t11 = r10 * p[0, 1] + r11 * p[1, 1] + r12 * p[2, 1]
-        t12 = r10 * p[0, 2] + r11 * p[1, 2] + r12 * p[2, 2]
-        t20 = r20 * p[0, 0] + r21 * p[1, 0] + r22 * p[2, 0]
-        t21 = r20 * p[0, 1] + r21 * p[1, 1] + r22 * p[2, 1]
-        t22 = r20 * p[0, 2] + r21 * p[1, 2] + r22 * p[2, 2]
-        x, y, z = p[3, 0], p[3, 1], p[3, 2]
-        c, s = np.cos(q[i]), np.sin(q[i])
-        v = 1.0 - c
-        m00, m01, m02 = c + x * x * v, x * y * v - z * s, x * z * v + y * s
-        m10, m11, m12 = y * x * v + z * s, c + y * y * v, y * z * v - x * s
-        m20, m21, m22 = z * x * v - y * s, z * y * v + x * s, c + z * z * v
-        r00, r01, r02 = (
-            t00 * m00 + t01 * m10 + t02 * m20,
-            t00 * m01 + t01 * m11 + t02 * m21,
-            t00 * m02 + t01 * m12 + t02 * m22,
-        )
-        r10, r11, r12 = (
-            t10 * m00 + t11 * m10 + t12 * m20,
-            t10 * m01 + t11 * m11 + t12 * m21,
-            t10 * m02 + t11 * m12 + t12 * m22,
-        )
-        r20, r21, r22 = (
-            t20 * m00 + t21 * m10 + t22 * m20,
-            t20 * m01 + t21 * m11 + t22 * m21,
-            t20 * m02 + t21 * m12 + t22 * m22,
-        )
-    # The resting reading R_s^T (0, 0, g), R_s = R tail: row 2 of R_s times g.
-    g = STANDARD_GRAVITY_MPS2
-    gx = g * (r20 * tail[0, 0] + r21 * tail[1, 0] + r22 * tail[2, 0])
-    gy = g * (r20 * tail[0, 1] + r21 * tail[1, 1] + r22 * tail[2, 1])
-    gz = g * (r20 * tail[0, 2] + r21 * tail[1, 2] + r22 * tail[2, 2])
-    n = buffer.size
-    bins = dft.shape[1]
-    re, im = dft[0], dft[1]
-    cr, ci = twiddle[0], twiddle[1]
     for i in range(acc.shape[0]):
         for a in range(3):
             if not np.isfinite(acc[i, a]):
@@ -346,30 +278,12 @@ def _cycle(
     for i in range(q.size):
         if not np.isfinite(q[i]):
             return -2
-    seen, pos, since = state[0], state[1], state[2]
-    ready = False
-    for i in range(acc.shape[0]):
-        ax, ay, az = acc[i, 0] - gx, acc[i, 1] - gy, acc[i, 2] - gz
-        xm = np.sqrt(ax * ax + ay * ay + az * az)
-        d = xm - buffer[pos]
-        buffer[pos] = xm
-        pos += 1
-        if pos == n:
-            pos = 0
-        for k in range(bins):  # X_k <- (X_k + d) e^{2 pi i k / N}
-            a = re[k] + d
-            b = im[k]
-            re[k] = a * cr[k] - b * ci[k]
-            im[k] = a * ci[k] + b * cr[k]
-        seen += 1
-        since += 1
-        if seen >= n and seen % hop == 0:
-            ready = True
-    state[0], state[1], state[2] = seen, pos, since
-    if not ready:
+    resting_reading(q, chain, 0, reading)
+    compensated_magnitudes(acc, reading, mags)
+    if not slide(mags, sdft, hop):
         return -1
-    for k in range(bins):
-        features[k] = np.sqrt(re[k] * re[k] + im[k] * im[k]) * scale[k]
+    features = sdft.features
+    bins = features.size
     for j in range(nh):
         h = b1[j]
         for k in range(bins):

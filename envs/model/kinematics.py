@@ -190,29 +190,32 @@ def forward_kinematics(q, chain, out):  # pragma: no cover - compiled
     pre, axes, tails, parents = chain
     pos, rot, jac = out
     n = q.size
-    r = np.eye(3)
-    p = np.zeros(3)
-    tmp = np.empty((3, 3))
+    r = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)  # base-from-link rotation, row-major
+    p0, p1, p2 = 0.0, 0.0, 0.0
     link_rot = np.empty((n, 3, 3))
     link_pos = np.empty((n, 3))
     joint_pos = np.empty((n, 3))
     joint_axis = np.empty((n, 3))
     for i in range(n):
-        _apply(r, p, pre[i], tmp)  # fixed transform to the joint frame
+        t = pre[i]  # fixed transform to the joint frame
+        p0 += r[0] * t[0, 3] + r[1] * t[1, 3] + r[2] * t[2, 3]
+        p1 += r[3] * t[0, 3] + r[4] * t[1, 3] + r[5] * t[2, 3]
+        p2 += r[6] * t[0, 3] + r[7] * t[1, 3] + r[8] * t[2, 3]
+        r = _times_fixed(r, t)
         x, y, z = axes[i, 0], axes[i, 1], axes[i, 2]
-        for a in range(3):
-            joint_pos[i, a] = p[a]
-            joint_axis[i, a] = r[a, 0] * x + r[a, 1] * y + r[a, 2] * z
-        _rodrigues(x, y, z, q[i], tmp)
-        _mul3(r, tmp, link_rot[i])
-        r[:, :] = link_rot[i]
-        link_pos[i] = p
+        joint_pos[i, 0], joint_pos[i, 1], joint_pos[i, 2] = p0, p1, p2
+        joint_axis[i, 0] = r[0] * x + r[1] * y + r[2] * z
+        joint_axis[i, 1] = r[3] * x + r[4] * y + r[5] * z
+        joint_axis[i, 2] = r[6] * x + r[7] * y + r[8] * z
+        r = _times_joint(r, x, y, z, q[i])
+        _store(r, link_rot[i])
+        link_pos[i, 0], link_pos[i, 1], link_pos[i, 2] = p0, p1, p2
     for k in range(tails.shape[0]):
         j = parents[k]
-        rl, pl = link_rot[j], link_pos[j]
+        rl, pl, tail = link_rot[j], link_pos[j], tails[k]
         for a in range(3):
-            pos[k, a] = pl[a] + rl[a, 0] * tails[k, 0, 3] + rl[a, 1] * tails[k, 1, 3] + rl[a, 2] * tails[k, 2, 3]
-        _mul3(rl, tails[k], rot[k])
+            pos[k, a] = pl[a] + rl[a, 0] * tail[0, 3] + rl[a, 1] * tail[1, 3] + rl[a, 2] * tail[2, 3]
+        _store(_times_fixed(_load(rl), tail), rot[k])
         for i in range(n):
             if i > j:
                 for a in range(6):
@@ -228,19 +231,20 @@ def forward_kinematics(q, chain, out):  # pragma: no cover - compiled
             jac[k, 5, i] = az
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def frame_rotation(q, chain, k, out):  # pragma: no cover - compiled
     """Rotation (3, 3) of frame ``k`` at ``q`` into ``out``: the rotations of :func:`forward_kinematics`
-    up to the frame's link, then its tail, with the same products in the same order."""
+    up to the frame's link, then its tail, by the same steps.
+
+    Called from compiled code it is inlined, and so takes the caller's floating-point flags (the
+    spectrum detector, compiled with ``fastmath``, keeps the fused arithmetic its models were trained
+    with; the steps work on scalars, which fixes the order in which the compiler sees the operands).
+    """
     pre, axes, tails, parents = chain
-    r = np.eye(3)
-    tmp = np.empty((3, 3))
-    m = np.empty((3, 3))
+    r = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
     for i in range(parents[k] + 1):
-        _mul3(r, pre[i], tmp)
-        _rodrigues(axes[i, 0], axes[i, 1], axes[i, 2], q[i], m)
-        _mul3(tmp, m, r)
-    _mul3(r, tails[k], out)
+        r = _times_joint(_times_fixed(r, pre[i]), axes[i, 0], axes[i, 1], axes[i, 2], q[i])
+    _store(_times_fixed(r, tails[k]), out)
 
 
 @njit(cache=True)
@@ -250,31 +254,54 @@ def frame_rotations(q, chain, k, out):  # pragma: no cover - compiled
         frame_rotation(q[t], chain, k, out[t])
 
 
-@njit(cache=True)
-def _rodrigues(x, y, z, angle, m):  # pragma: no cover - compiled
-    """Rotation by ``angle`` about the unit axis ``(x, y, z)`` into ``m`` (3, 3)."""
+@njit(cache=True, inline="always")
+def _times_fixed(r, p):  # pragma: no cover - compiled
+    """``r @ p[:3, :3]`` for a row-major 9-tuple ``r`` and a (4, 4) transform ``p``; a 9-tuple."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    return (
+        r00 * p[0, 0] + r01 * p[1, 0] + r02 * p[2, 0],
+        r00 * p[0, 1] + r01 * p[1, 1] + r02 * p[2, 1],
+        r00 * p[0, 2] + r01 * p[1, 2] + r02 * p[2, 2],
+        r10 * p[0, 0] + r11 * p[1, 0] + r12 * p[2, 0],
+        r10 * p[0, 1] + r11 * p[1, 1] + r12 * p[2, 1],
+        r10 * p[0, 2] + r11 * p[1, 2] + r12 * p[2, 2],
+        r20 * p[0, 0] + r21 * p[1, 0] + r22 * p[2, 0],
+        r20 * p[0, 1] + r21 * p[1, 1] + r22 * p[2, 1],
+        r20 * p[0, 2] + r21 * p[1, 2] + r22 * p[2, 2],
+    )
+
+
+@njit(cache=True, inline="always")
+def _times_joint(t, x, y, z, angle):  # pragma: no cover - compiled
+    """``t @ Rot(axis, angle)`` (Rodrigues) for a row-major 9-tuple ``t`` and a unit axis; a 9-tuple."""
+    t00, t01, t02, t10, t11, t12, t20, t21, t22 = t
     c, s = np.cos(angle), np.sin(angle)
     v = 1.0 - c
-    m[0, 0], m[0, 1], m[0, 2] = c + x * x * v, x * y * v - z * s, x * z * v + y * s
-    m[1, 0], m[1, 1], m[1, 2] = y * x * v + z * s, c + y * y * v, y * z * v - x * s
-    m[2, 0], m[2, 1], m[2, 2] = z * x * v - y * s, z * y * v + x * s, c + z * z * v
+    m00, m01, m02 = c + x * x * v, x * y * v - z * s, x * z * v + y * s
+    m10, m11, m12 = y * x * v + z * s, c + y * y * v, y * z * v - x * s
+    m20, m21, m22 = z * x * v - y * s, z * y * v + x * s, c + z * z * v
+    return (
+        t00 * m00 + t01 * m10 + t02 * m20,
+        t00 * m01 + t01 * m11 + t02 * m21,
+        t00 * m02 + t01 * m12 + t02 * m22,
+        t10 * m00 + t11 * m10 + t12 * m20,
+        t10 * m01 + t11 * m11 + t12 * m21,
+        t10 * m02 + t11 * m12 + t12 * m22,
+        t20 * m00 + t21 * m10 + t22 * m20,
+        t20 * m01 + t21 * m11 + t22 * m21,
+        t20 * m02 + t21 * m12 + t22 * m22,
+    )
 
 
-@njit(cache=True)
-def _mul3(a, b, out):  # pragma: no cover - compiled
-    """``out <- a[:3, :3] @ b[:3, :3]``, each entry summed in index order (``out`` is neither input)."""
-    for i in range(3):
-        a0, a1, a2 = a[i, 0], a[i, 1], a[i, 2]
-        for j in range(3):
-            out[i, j] = a0 * b[0, j] + a1 * b[1, j] + a2 * b[2, j]
+@njit(cache=True, inline="always")
+def _load(m):  # pragma: no cover - compiled
+    """A (3, 3) array as a row-major 9-tuple."""
+    return (m[0, 0], m[0, 1], m[0, 2], m[1, 0], m[1, 1], m[1, 2], m[2, 0], m[2, 1], m[2, 2])
 
 
-@njit(cache=True)
-def _apply(r, p, t, tmp):  # pragma: no cover - compiled
-    """``(r, p) <- (r, p) * t`` for a 4 x 4 homogeneous ``t``, in place."""
-    for a in range(3):
-        p[a] += r[a, 0] * t[0, 3] + r[a, 1] * t[1, 3] + r[a, 2] * t[2, 3]
-    for a in range(3):
-        for b in range(3):
-            tmp[a, b] = r[a, 0] * t[0, b] + r[a, 1] * t[1, b] + r[a, 2] * t[2, b]
-    r[:, :] = tmp
+@njit(cache=True, inline="always")
+def _store(r, out):  # pragma: no cover - compiled
+    """A row-major 9-tuple into the (3, 3) array ``out``."""
+    out[0, 0], out[0, 1], out[0, 2] = r[0], r[1], r[2]
+    out[1, 0], out[1, 1], out[1, 2] = r[3], r[4], r[5]
+    out[2, 0], out[2, 1], out[2, 2] = r[6], r[7], r[8]

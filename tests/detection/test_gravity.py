@@ -17,7 +17,7 @@ GC = GravityCompensation("panda")
 def test_resting_reading_has_the_magnitude_of_g_in_any_pose():
     rng = np.random.default_rng(0)
     for _ in range(20):
-        q = rng.uniform(GC.model.lowerPositionLimit, GC.model.upperPositionLimit)
+        q = rng.uniform(-2.8, 2.8, GC.dof)  # any pose: the reading is a rotation of g
         g = GC.gravity_reading(q)
         assert np.linalg.norm(g) == pytest.approx(STANDARD_GRAVITY_MPS2, rel=1e-12)
         np.testing.assert_allclose(GC.compensate(g[None, :], q), 0.0, atol=1e-12)

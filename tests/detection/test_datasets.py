@@ -18,14 +18,8 @@ import pytest
 import detection.datasets as datasets
 import envs.datasets
 import envs.datasets.reader
-from detection.datasets import (
-    DatasetError,
-    ExperimentRecord,
-    ImpactDataset,
-    create_dataset_file,
-    sliding_windows,
-    write_experiment,
-)
+from detection.datasets import DatasetError, ImpactDataset, sliding_windows
+from envs.datasets.format import ExperimentRecord, create_dataset_file, write_experiment
 
 DOF = 7
 K = 10  # IMU rows per joint row

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+from detection.arx import ARDetector, ExternallyDependentAR, OrderSelection, decimate, select_order
 from detection.base import NO_COLLISION, Detection, Detector
 from detection.bpnet import Architecture, BPNetwork, BPNetworkError, LMSettings, train_network
 from detection.datasets import DatasetError, Experiment, ExperimentInfo, ImpactDataset, Windows, sliding_windows
@@ -31,6 +32,7 @@ from detection.wrapper import DetectionWrapper
 __all__ = [
     "CLASSES",
     "NO_COLLISION",
+    "ARDetector",
     "Architecture",
     "BPNetwork",
     "BPNetworkError",
@@ -41,6 +43,7 @@ __all__ = [
     "Detector",
     "Experiment",
     "ExperimentInfo",
+    "ExternallyDependentAR",
     "GravityCompensation",
     "ImpactDataset",
     "JointFriction",
@@ -52,15 +55,18 @@ __all__ = [
     "ModelError",
     "ModelMismatch",
     "MomentumObserver",
+    "OrderSelection",
     "SlidingSpectrum",
     "SpectrumDetector",
     "SpectrumModel",
     "SpectrumSettings",
     "Windows",
     "amplitude_spectra",
+    "decimate",
     "estimate_modes",
     "load_model",
     "save_model",
+    "select_order",
     "sliding_windows",
     "train_network",
     "window_spectra",

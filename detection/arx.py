@@ -1,0 +1,388 @@
+"""The externally-dependent AR model of a joint's torque, its order selection, and its collision detector.
+
+The fuzzy/time-series paper (section 2.2, eqs. 3-5) models the measured joint torque of a single
+joint as an autoregression whose coefficients depend on the joint position::
+
+    tau[t] = -sum_{i=1..na} a_i(q[t]) tau[t-i] + w[t],     a_i(q) = sum_{k=0..pa} a_{i,k} q^k / k!
+
+with ``q`` the joint position normalised to [0, 1] over the training range and ``w`` white. The
+projection parameters ``a_{i,k}`` minimise the one-step-ahead prediction error ``e[t]`` (least
+squares); the orders come from the Bayesian information criterion over ``na = 1..20`` and
+``pa = 1..10`` on torque and position decimated to 100 Hz, trained on contact-free motion only
+(section 3.2; the paper lands on AR(19)5). A contact shows as a large prediction error: the detector
+declares a collision while ``|e| >= threshold``, the threshold being the largest ``|e|`` on the
+contact-free training data (section 4).
+
+- :func:`decimate`: block means, the anti-alias filter and decimation of both training and detection.
+- :class:`ExternallyDependentAR`: one fitted model (``fit``, ``errors``, ``coefficients``).
+- :func:`select_order`: the BIC over a grid of orders, one QR per ``pa`` (:class:`OrderSelection`).
+- :class:`ARDetector`: the streaming detector (a :class:`detection.base.Detector`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from detection.base import COLLISION, Detection
+from detection.streams import joint_samples
+from envs.validate import check_int, check_number, check_positive
+
+__all__ = ["ARDetector", "ExternallyDependentAR", "OrderSelection", "decimate", "select_order"]
+
+MODEL_RATE_HZ = 100.0  # the paper's down-sampling of torque and angle for the AR model (section 3.2)
+NA_RANGE = (1, 20)  # the AR orders the paper's BIC searches (section 3.2)
+PA_RANGE = (1, 10)  # the power-series orders it searches
+
+
+def decimate(x: ArrayLike, factor: int) -> NDArray[np.float64]:
+    """Means of consecutive blocks of ``factor`` samples along axis 0 (an incomplete last block is dropped).
+
+    >>> decimate([1.0, 3.0, 5.0, 7.0, 9.0], 2).tolist()
+    [2.0, 6.0]
+    """
+    factor = check_int("factor", factor, lo=1)
+    x = np.asarray(x, dtype=np.float64)
+    n = x.shape[0] // factor
+    return x[: n * factor].reshape(n, factor, *x.shape[1:]).mean(axis=1)
+
+
+def _check_series(q: ArrayLike, tau: ArrayLike, min_len: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    q, tau = np.asarray(q, dtype=np.float64), np.asarray(tau, dtype=np.float64)
+    if q.ndim != 1 or q.shape != tau.shape:
+        raise ValueError(f"q and tau must be 1-D series of equal length, got shapes {q.shape} and {tau.shape}")
+    if q.size < min_len:
+        raise ValueError(f"the series need at least {min_len} samples, got {q.size}")
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tau))):
+        raise ValueError("q and tau must be finite")
+    return q, tau
+
+
+def _powers(qn: NDArray[np.float64], pa: int) -> NDArray[np.float64]:
+    """``q^k / k!`` for k = 0..pa, shape (N, pa + 1)."""
+    k = np.arange(pa + 1)
+    return qn[:, None] ** k / np.array([math.factorial(int(j)) for j in k])
+
+
+def _regressors(qn: NDArray[np.float64], tau: NDArray[np.float64], na: int, pa: int, start: int) -> NDArray[np.float64]:
+    """The regressors of ``tau[t]`` for t = start..N-1: ``-tau[t-i] q[t]^k / k!``, columns lag-major (i, then k)."""
+    n = tau.size
+    lags = np.stack([tau[start - i : n - i] for i in range(1, na + 1)], axis=1)  # (T, na)
+    return -(lags[:, :, None] * _powers(qn[start:], pa)[:, None, :]).reshape(n - start, na * (pa + 1))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExternallyDependentAR:
+    """A fitted externally-dependent AR(na)pa model of a torque series (the paper's eqs. 3-4).
+
+    Attributes:
+        na: AR order (lags of the torque).
+        pa: order of the power series in the normalised position (``pa + 1`` terms per lag).
+        projection: the projection parameters ``a_{i,k}``, shape (na, pa + 1).
+        q_range_rad: the position range that maps to [0, 1], rad (positions outside are clipped).
+        sigma_nm: standard deviation of the training prediction error, Nm (the paper's ``sigma_w``).
+        max_error_nm: largest ``|e|`` on the training data, Nm (the paper's threshold).
+    """
+
+    na: int
+    pa: int
+    projection: NDArray[np.float64]
+    q_range_rad: tuple[float, float]
+    sigma_nm: float
+    max_error_nm: float
+
+    def __post_init__(self) -> None:
+        check_int("na", self.na, lo=1)
+        check_int("pa", self.pa, lo=0)
+        p = np.asarray(self.projection, dtype=np.float64)
+        if p.shape != (self.na, self.pa + 1) or not np.all(np.isfinite(p)):
+            raise ValueError(f"projection must be {self.na} x {self.pa + 1} finite numbers, got shape {p.shape}")
+        lo, hi = (float(v) for v in self.q_range_rad)
+        if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
+            raise ValueError(f"q_range_rad must be two finite positions, low < high, got {self.q_range_rad!r}")
+        object.__setattr__(self, "projection", p)
+        object.__setattr__(self, "q_range_rad", (lo, hi))
+
+    @classmethod
+    def fit(
+        cls, q_rad: ArrayLike, tau_nm: ArrayLike, *, na: int, pa: int, q_range_rad: tuple[float, float] | None = None
+    ) -> ExternallyDependentAR:
+        """Least-squares projection parameters of AR(na)pa on a position and torque series (at the model's rate).
+
+        Args:
+            q_rad: joint position series, rad.
+            tau_nm: joint torque series, Nm.
+            na: AR order, >= 1.
+            pa: power-series order, >= 0.
+            q_range_rad: the normalisation range; None: the series' min and max.
+
+        Raises:
+            ValueError: bad orders, series of unequal length, too short or not finite, a constant
+                position without ``q_range_rad``.
+        """
+        na, pa = check_int("na", na, lo=1), check_int("pa", pa, lo=0)
+        q, tau = _check_series(q_rad, tau_nm, na + na * (pa + 1) + 1)
+        rng = (float(q.min()), float(q.max())) if q_range_rad is None else q_range_rad
+        if not rng[1] > rng[0]:
+            raise ValueError(f"the position range must not be empty, got {rng!r} (pass q_range_rad)")
+        qn = np.clip((q - rng[0]) / (rng[1] - rng[0]), 0.0, 1.0)
+        phi = _regressors(qn, tau, na, pa, na)
+        theta, *_ = np.linalg.lstsq(phi, tau[na:], rcond=None)
+        e = tau[na:] - phi @ theta
+        return cls(
+            na=na,
+            pa=pa,
+            projection=theta.reshape(na, pa + 1),
+            q_range_rad=rng,
+            sigma_nm=float(np.std(e)),
+            max_error_nm=float(np.max(np.abs(e))),
+        )
+
+    def normalise(self, q_rad: ArrayLike) -> NDArray[np.float64]:
+        """Positions mapped to [0, 1] over ``q_range_rad`` (clipped)."""
+        lo, hi = self.q_range_rad
+        return np.clip((np.asarray(q_rad, dtype=np.float64) - lo) / (hi - lo), 0.0, 1.0)
+
+    def coefficients(self, q_rad: ArrayLike) -> NDArray[np.float64]:
+        """The AR coefficients ``a_i(q)`` at positions ``q_rad``, shape (N, na)."""
+        qn = np.atleast_1d(self.normalise(q_rad))
+        return _powers(qn, self.pa) @ self.projection.T
+
+    def errors(self, q_rad: ArrayLike, tau_nm: ArrayLike) -> NDArray[np.float64]:
+        """One-step-ahead prediction errors ``e[t]`` for t = na..N-1 (eq. 5), Nm."""
+        q, tau = _check_series(q_rad, tau_nm, self.na + 1)
+        return tau[self.na :] - _regressors(self.normalise(q), tau, self.na, self.pa, self.na) @ self.projection.ravel()
+
+
+@dataclass(frozen=True, kw_only=True)
+class OrderSelection:
+    """The BIC of every searched order pair, and the best.
+
+    Attributes:
+        na_values: the AR orders searched.
+        pa_values: the power-series orders searched.
+        bic: the BIC, shape (len(na_values), len(pa_values)): ``N ln(RSS / N) + n_params ln N`` on
+            the same N equations (those after the largest ``na``).
+        na: the AR order of the smallest BIC.
+        pa: its power-series order.
+    """
+
+    na_values: tuple[int, ...]
+    pa_values: tuple[int, ...]
+    bic: NDArray[np.float64]
+    na: int
+    pa: int
+
+
+def select_order(
+    q_rad: ArrayLike,
+    tau_nm: ArrayLike,
+    *,
+    na_range: tuple[int, int] = NA_RANGE,
+    pa_range: tuple[int, int] = PA_RANGE,
+    q_range_rad: tuple[float, float] | None = None,
+) -> OrderSelection:
+    """The orders of smallest BIC (Fassois & Sakellariou 2009, as the paper's section 3.2).
+
+    One Householder QR of the largest model's regressors and the torque reduces every sub-model to
+    a small problem on its triangular factor; there, for each ``pa``, a QR of the columns of that
+    ``pa`` (lag-major) gives the residual sum of squares of every ``na`` as a tail of the last column.
+
+    Args:
+        q_rad: joint position series at the model's rate, rad.
+        tau_nm: joint torque series at the model's rate, Nm.
+        na_range: the smallest and largest AR order, inclusive.
+        pa_range: the smallest and largest power-series order, inclusive.
+        q_range_rad: the normalisation range; None: the series' min and max.
+
+    Raises:
+        ValueError: bad ranges, or series too short for the largest model.
+    """
+    na_lo, na_hi = (check_int("na_range", v, lo=1) for v in na_range)
+    pa_lo, pa_hi = (check_int("pa_range", v, lo=0) for v in pa_range)
+    if na_lo > na_hi or pa_lo > pa_hi:
+        raise ValueError(f"na_range and pa_range must be (low, high) with low <= high, got {na_range} and {pa_range}")
+    q, tau = _check_series(q_rad, tau_nm, na_hi + 2 * na_hi * (pa_hi + 1))
+    rng = (float(q.min()), float(q.max())) if q_range_rad is None else q_range_rad
+    if not rng[1] > rng[0]:
+        raise ValueError(f"the position range must not be empty, got {rng!r} (pass q_range_rad)")
+    qn = np.clip((q - rng[0]) / (rng[1] - rng[0]), 0.0, 1.0)
+    y = tau[na_hi:]
+    n = y.size
+    # One QR of the largest model's regressors and the torque, [Phi y] = Q R: every sub-model's least
+    # squares on the N equations is the same problem on R's rows (Q is orthogonal), a small one.
+    r_full = np.linalg.qr(np.column_stack([_regressors(qn, tau, na_hi, pa_hi, na_hi), y]), mode="r")
+    power = np.arange(na_hi * (pa_hi + 1)) % (pa_hi + 1)
+    na_values, pa_values = tuple(range(na_lo, na_hi + 1)), tuple(range(pa_lo, pa_hi + 1))
+    bic = np.empty((len(na_values), len(pa_values)))
+    for j, pa in enumerate(pa_values):
+        cols = np.flatnonzero(power <= pa)  # lag-major: the first na * (pa + 1) of them are model na
+        r = np.linalg.qr(r_full[:, np.append(cols, r_full.shape[1] - 1)], mode="r")
+        tail = np.cumsum(r[::-1, -1] ** 2)[::-1]  # tail[p] = RSS of the first p regressors
+        p = np.asarray(na_values) * (pa + 1)
+        rss = np.maximum(tail[p], np.finfo(float).tiny)
+        bic[:, j] = n * np.log(rss / n) + p * np.log(n)
+    i, j = np.unravel_index(int(np.argmin(bic)), bic.shape)
+    return OrderSelection(na_values=na_values, pa_values=pa_values, bic=bic, na=na_values[i], pa=pa_values[j])
+
+
+class ARDetector:
+    """Collision detection on the prediction error of an externally-dependent AR torque model (a Detector).
+
+    Args:
+        model: the fitted :class:`ExternallyDependentAR` (at ``model_rate_hz``).
+        threshold_nm: the detection threshold on ``|e|``, Nm (the paper: ``model.max_error_nm``).
+        joint: the modelled joint's index in the joint streams.
+        sample_rate_hz: the rate of the observation's joint streams, Hz.
+        model_rate_hz: the model's rate, Hz; ``sample_rate_hz / model_rate_hz`` must be an integer
+            (the decimation factor: block means of that many samples).
+
+    Observation keys: ``joint_pos`` (rad) and ``joint_torque`` (link-side, Nm), each ``(dof,)`` (one
+    sample at ``info["time_s"]``) or ``(K, dof)`` (K samples at ``sample_rate_hz``, newest last); info:
+    ``time_s``.
+
+    Each completed block of samples gives one model sample; the first ``na`` of an episode fill the
+    history. ``update`` returns ``Detection(label="collision")`` while the latest model sample's
+    ``|e|`` reaches the threshold (confidence 0.5 at the threshold, 1 at twice it), else None.
+    ``error_nm`` holds the latest ``e``, ``errors_nm`` the errors of the model samples the latest
+    update completed (none, one or more), ``error_times_s`` their times, ``level`` the latest ``|e| / threshold``, and
+    ``first_exceed_s`` the time of the model sample (its block's last raw sample) at which the current
+    run at or above the threshold began (None below it).
+
+    Raises:
+        ValueError: a bad threshold, joint or rate.
+    """
+
+    def __init__(
+        self,
+        model: ExternallyDependentAR,
+        *,
+        threshold_nm: float,
+        joint: int = 0,
+        sample_rate_hz: float = 500.0,
+        model_rate_hz: float = MODEL_RATE_HZ,
+    ) -> None:
+        if not isinstance(model, ExternallyDependentAR):
+            raise ValueError(f"model must be an ExternallyDependentAR, got {type(model).__name__}")
+        self.model = model
+        self.threshold_nm = check_positive("threshold_nm", threshold_nm, unit="Nm")
+        self.joint = check_int("joint", joint, lo=0)
+        self.sample_rate_hz = check_positive("sample_rate_hz", sample_rate_hz, unit="Hz")
+        self.model_rate_hz = check_number("model_rate_hz", model_rate_hz, lo=0.0, hi=self.sample_rate_hz, lo_open=True)
+        ratio = self.sample_rate_hz / self.model_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"sample_rate_hz / model_rate_hz must be an integer, got {self.sample_rate_hz} / {self.model_rate_hz}"
+            )
+        self.factor = round(ratio)
+        self._theta = model.projection.T  # (pa + 1, na)
+        self.selection: OrderSelection | None = None
+        self.reset()
+
+    @classmethod
+    def train(
+        cls,
+        q_rad: ArrayLike,
+        tau_nm: ArrayLike,
+        *,
+        joint: int = 0,
+        sample_rate_hz: float = 500.0,
+        model_rate_hz: float = MODEL_RATE_HZ,
+        na: int | None = None,
+        pa: int | None = None,
+        na_range: tuple[int, int] = NA_RANGE,
+        pa_range: tuple[int, int] = PA_RANGE,
+    ) -> ARDetector:
+        """The paper's training on contact-free motion: decimate, BIC orders, least squares, threshold = max |e|.
+
+        Args:
+            q_rad: the joint's contact-free position series at ``sample_rate_hz``, rad.
+            tau_nm: its torque series, Nm.
+            joint: the joint's index in the observations the detector will see.
+            sample_rate_hz: the series' (and the observations') rate, Hz.
+            model_rate_hz: the model's rate, Hz.
+            na: a fixed AR order (with ``pa``); None: chosen by BIC over ``na_range`` x ``pa_range``.
+            pa: a fixed power-series order; None: chosen by BIC.
+            na_range: the AR orders searched.
+            pa_range: the power-series orders searched.
+
+        The BIC table, when searched, is kept as ``selection``.
+        """
+        if (na is None) != (pa is None):
+            raise ValueError(f"na and pa are given together or not at all, got na={na!r}, pa={pa!r}")
+        fs = check_positive("sample_rate_hz", sample_rate_hz, unit="Hz")
+        ratio = fs / check_number("model_rate_hz", model_rate_hz, lo=0.0, hi=fs, lo_open=True)
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(f"sample_rate_hz / model_rate_hz must be an integer, got {fs} / {model_rate_hz}")
+        q, tau = (decimate(x, round(ratio)) for x in _check_series(q_rad, tau_nm, 2))
+        selection = None
+        if na is None:
+            selection = select_order(q, tau, na_range=na_range, pa_range=pa_range)
+            na, pa = selection.na, selection.pa
+        model = ExternallyDependentAR.fit(q, tau, na=na, pa=pa)
+        detector = cls(
+            model, threshold_nm=model.max_error_nm, joint=joint, sample_rate_hz=fs, model_rate_hz=model_rate_hz
+        )
+        detector.selection = selection
+        return detector
+
+    def reset(self) -> None:
+        """Forget the episode: the history and the partial block."""
+        self._tau_hist = np.empty(0)
+        self._pending = np.empty((0, 2))  # raw (q, tau) samples of the incomplete block
+        self._pending_t = np.empty(0)
+        self.error_nm = 0.0
+        self.errors_nm = np.empty(0)
+        self.error_times_s = np.empty(0)
+        self.level = 0.0
+        self.first_exceed_s: float | None = None
+
+    def update(self, obs: Mapping[str, Any], info: Mapping[str, Any]) -> Detection | None:
+        """Take this step's samples; a Detection while the latest prediction error reaches the threshold."""
+        s, times = joint_samples(
+            obs, info, ("joint_pos", "joint_torque"), joint=self.joint, sample_rate_hz=self.sample_rate_hz
+        )
+        raw = np.concatenate([self._pending, np.column_stack([s["joint_pos"], s["joint_torque"]])])
+        raw_t = np.concatenate([self._pending_t, times])
+        m = raw.shape[0] // self.factor
+        self.errors_nm, self.error_times_s = np.empty(0), np.empty(0)
+        self._pending, self._pending_t = raw[m * self.factor :], raw_t[m * self.factor :]
+        if m:
+            block = decimate(raw[: m * self.factor], self.factor)
+            block_t = raw_t[self.factor - 1 : m * self.factor : self.factor]
+            self._advance(block[:, 0], block[:, 1], block_t)
+        if self.level < 1.0:
+            return None
+        return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * self.level))
+
+    def _advance(self, q: NDArray[np.float64], tau: NDArray[np.float64], t: NDArray[np.float64]) -> None:
+        """Prediction errors of the new model samples (vectorised over them), and the state after them."""
+        na = self.model.na
+        full = np.concatenate([self._tau_hist, tau])
+        self._tau_hist = full[-na:]
+        start = max(na, full.size - tau.size)  # the first new sample with a full history
+        if start >= full.size:
+            return
+        lags = np.lib.stride_tricks.sliding_window_view(full, na)[start - na : full.size - na, ::-1]  # tau[t-1..t-na]
+        a = _powers(self.model.normalise(q[tau.size - (full.size - start) :]), self.model.pa) @ self._theta
+        e = full[start:] + np.sum(a * lags, axis=1)
+        levels = np.abs(e) / self.threshold_nm
+        t = t[t.size - e.size :]
+        self.first_exceed_s = _run_start(levels, t, self.first_exceed_s)
+        self.error_nm, self.level = float(e[-1]), float(levels[-1])
+        self.errors_nm, self.error_times_s = e, t
+
+
+def _run_start(levels: NDArray[np.float64], times: NDArray[np.float64], previous: float | None) -> float | None:
+    """When the run of ``levels >= 1`` that ends the new samples began (``previous``: the run before them)."""
+    if levels[-1] < 1.0:
+        return None
+    below = np.flatnonzero(levels < 1.0)
+    if below.size:
+        return float(times[below[-1] + 1])
+    return float(times[0]) if previous is None else previous

@@ -1,0 +1,64 @@
+"""One joint's samples out of a step's observation: the input side of the single-joint detectors.
+
+A step's observation carries each joint stream either as one sample, an array of shape ``(dof,)``
+at ``info["time_s"]``, or as a block of K samples at a known rate, shape ``(K, dof)``, the newest
+last and ending at ``info["time_s"]``. :func:`joint_samples` returns the chosen joint's samples of
+some keys as ``(K,)`` float64 arrays, with their times.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["joint_samples"]
+
+
+def joint_samples(
+    obs: Mapping[str, Any],
+    info: Mapping[str, Any],
+    keys: Sequence[str],
+    *,
+    joint: int,
+    sample_rate_hz: float,
+) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64]]:
+    """The samples of joint ``joint`` in ``obs[key]`` for each key, and their times.
+
+    Args:
+        obs: the step's observation; each ``obs[key]`` of shape ``(dof,)`` or ``(K, dof)``.
+        info: the step's info, with ``time_s`` (the time of the newest sample), s.
+        keys: the observation keys to read.
+        joint: the joint's index in the streams.
+        sample_rate_hz: the streams' sample rate (spacing of a block's samples), Hz.
+
+    Returns:
+        ``{key: (K,) array}`` and the samples' times ``(K,)``, s.
+
+    Raises:
+        ValueError: a key is missing, the arrays have another shape, lengths differ, or values are
+            not finite.
+
+    >>> s, t = joint_samples({"q": np.zeros((2, 3))}, {"time_s": 1.0}, ["q"], joint=1, sample_rate_hz=500.0)
+    >>> s["q"].shape, t.tolist()
+    ((2,), [0.998, 1.0])
+    """
+    out = {}
+    for key in keys:
+        if key not in obs:
+            raise ValueError(f"the observation has no {key!r}; it has {sorted(obs)}")
+        x = np.asarray(obs[key], dtype=np.float64)
+        if x.ndim not in (1, 2) or x.shape[-1] <= joint or (x.ndim == 2 and x.shape[0] == 0):
+            raise ValueError(f"{key} must have shape (dof,) or (K, dof) with dof > {joint}, got {x.shape}")
+        col = x[..., joint].reshape(-1)
+        if not np.all(np.isfinite(col)):
+            raise ValueError(f"{key} must be finite, got {col.tolist()}")
+        out[key] = col
+    lengths = {k: v.size for k, v in out.items()}
+    if len(set(lengths.values())) > 1:
+        raise ValueError(f"the streams must have equal lengths, got {lengths}")
+    k = next(iter(lengths.values()))
+    t = float(info["time_s"])
+    return out, t - (k - 1 - np.arange(k)) / sample_rate_hz

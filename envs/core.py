@@ -45,8 +45,10 @@ What a task sets in ``__init__`` (the base reads them once, when the env is made
   count sizes the joint observations. A new arm (the xArm6) is a new entry of
   ``envs.model.robots.ROBOTS``; a task may also return another robot of the same joint count per
   episode (``EpisodeSetup.robot``: ImpactProtocol's ``robot`` option), and the base rebuilds the world.
-* ``control_dt_s``: the control period, a whole number of 1 ms world steps (default 1 ms). The
-  IMU block has ``imu_spec.sample_rate_hz * control_dt_s`` samples.
+* ``control_dt_s``: the control period, a whole number of 1 ms world steps (default 1 ms): the
+  rate of the action, of the joint streams (``joint_pos``, ``joint_vel``, ``joint_torque``: one
+  reading a step; 2 ms for the single-joint bed's 500 Hz) and of ``ee_pos``/``ee_vel``. The IMU
+  block has ``imu_spec.sample_rate_hz * control_dt_s`` samples.
 * ``imu_spec`` (:class:`ImuSpec`) and ``joint_sensor_spec`` (:class:`JointSensorSpec`): the sensor
   models and rates (defaults: the paper's 10 kHz IMU, the arm's joint sensors).
 * ``sensor_keys``: which of :data:`envs.contract.SENSOR_KEYS` the env observes (default all).
@@ -58,8 +60,12 @@ What a task sets in ``__init__`` (the base reads them once, when the env is made
 What the base hands a task, and what it answers (R: required; the rest have defaults):
 
 * ``observation_spaces() -> dict[str, Space]``: the task's own observation keys (``goal_pos``),
-  added to the sensor keys' spaces; a task-specific stream (the modal arm's link accelerometers at
-  3.2 kHz) is a key here, with its values from ``observe``. Default: none.
+  added to the sensor keys' spaces (a clash with a sensor key is refused); a task-specific stream
+  is a key here with its values from ``observe``. The modal arm's link accelerometers at 3.2 kHz,
+  say, are ``K = 3200 * control_dt_s`` rows a step (an integer: pick ``control_dt_s`` for it, 5 ms
+  gives 16): a stream the world senses arrives as a field of the step's ``WorldStep`` (the world's
+  sensing computes it); one the task reads from PyBullet itself it reads in ``update_scene(sim)``
+  and hands out in ``observe``. Default: none.
 * ``build_static(sim)``: bodies that live as long as the world (a table), through the sim facade
   :class:`envs.world.sim.Simulation`; called each time the base makes a world. Default: nothing.
 * R ``reset(options, *, seed, rng) -> EpisodeSetup``: validate ``options`` (the base has checked
@@ -110,9 +116,25 @@ from envs.world.impact_world import WORLD_DT_S, ImpactWorld, SurfaceFootprint, W
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
 
-__all__ = ["EpisodeSetup", "GroundTruth", "ImpactGymEnv", "Target", "Task"]
+__all__ = ["EpisodeSetup", "GroundTruth", "ImpactGymEnv", "Target", "Task", "check_control_dt"]
 
 _RENDER_MODES = ("human", "rgb_array")
+
+
+def check_control_dt(control_dt_s: Any) -> int:
+    """World steps per control step of a control period; a ValueError names the allowed values.
+
+    >>> check_control_dt(0.002)
+    2
+    """
+    try:
+        dt = float(control_dt_s)
+    except (TypeError, ValueError):
+        dt = math.nan
+    steps = round(dt / WORLD_DT_S) if math.isfinite(dt) else 0
+    if not (1 <= steps <= 100 and abs(steps * WORLD_DT_S - dt) < 1e-9):
+        raise ValueError(f"control_dt_s must be a whole number of milliseconds in [0.001, 0.1] s, got {control_dt_s!r}")
+    return steps
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -272,7 +294,7 @@ class ImpactGymEnv(gym.Env):
         self.task = task
         self.flatten_imu = bool(flatten_imu)
         self.render_mode = render_mode
-        self.control_dt_s = round(task.control_dt_s / WORLD_DT_S) * WORLD_DT_S
+        self.control_dt_s = check_control_dt(task.control_dt_s) * WORLD_DT_S
         self.truth = GroundTruth()
         self._world: ImpactWorld | None = None
         self._episode: EpisodeSetup | None = None

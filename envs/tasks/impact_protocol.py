@@ -11,13 +11,12 @@ of the material, the sensors' biases and the structural spread from the env's RN
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from envs.core import EpisodeSetup, GroundTruth, ImpactGymEnv, Target, Task
+from envs.core import EpisodeSetup, GroundTruth, ImpactGymEnv, Target, Task, check_control_dt
 from envs.model.robots import check_robot
 from envs.physics.materials import MATERIALS, Specimen, sample_specimen
 from envs.tasks.scenario import ImpactScenario, ProtocolPlan
@@ -80,7 +79,7 @@ class ImpactProtocolTask(Task):
             location_offset_m=_offset(location_offset_m),
         )
         self.robot = check_robot(robot)
-        self.control_dt_s = _check_control_dt(control_dt_s) * WORLD_DT_S
+        self.control_dt_s = check_control_dt(control_dt_s) * WORLD_DT_S
         if episode_s is not None:
             episode_s = check_number("episode_s", episode_s, lo=0, hi=60, lo_open=True, unit="s")
         self.episode_s = episode_s
@@ -213,18 +212,6 @@ class ImpactProtocolEnv(ImpactGymEnv):
     def specimen_spread(self) -> bool:
         """Whether a specimen is drawn per episode."""
         return self.task.specimen_spread
-
-
-def _check_control_dt(control_dt_s: Any) -> int:
-    """World steps per control step; a ValueError names the allowed values."""
-    try:
-        dt = float(control_dt_s)
-    except (TypeError, ValueError):
-        dt = math.nan
-    steps = round(dt / WORLD_DT_S) if math.isfinite(dt) else 0
-    if not (1 <= steps <= 100 and abs(steps * WORLD_DT_S - dt) < 1e-9):
-        raise ValueError(f"control_dt_s must be a whole number of milliseconds in [0.001, 0.1] s, got {control_dt_s!r}")
-    return steps
 
 
 def _offset(value: Any) -> tuple[float, ...]:

@@ -1,6 +1,6 @@
 """impactgym detection: detectors, their features and models, the detection wrapper and the dataset reader.
 
-- :class:`Detection` and :class:`Detector`: the contract every detector follows (DESIGN.md).
+- :class:`Detection` and :class:`Detector`: the contract every detector follows (docs/design.md section 5).
 - :class:`SpectrumDetector`: the IMU paper's real-time material classifier (gravity-compensated
   acceleration magnitude, amplitude spectrum of a 4096-sample window every 1 ms, MLP);
   ``SpectrumDetector.pretrained()`` loads the model shipped in ``detection/weights``.

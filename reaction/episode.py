@@ -62,7 +62,7 @@ ENV_ID = "ImpactGym/PackItem-v0"
 EPISODE_S: dict[str, float] = {"packaging": 6.5, "closed_box": 10.0, "human": 2.5, "free": 3.0}
 # The contact gate (detection.ContactGate): the momentum observer's threshold and how long after its
 # last contact the classifier may still speak. Franka's own reflex thresholds are 10-20 Nm
-# (PHYSICS.md 5); the link-side torque ringing after a wood hit stays above 8 Nm for 0.3 s. The
+# (docs/physics.md section 5); the link-side torque ringing after a wood hit stays above 8 Nm for 0.3 s. The
 # classifier decides 50-60 ms after an onset (benchmark), the observer within 2 ms.
 GATE_THRESHOLD_NM = 10.0
 GATE_WINDOW_S = 0.1
@@ -140,7 +140,7 @@ class GroundTruthDetector:
     From 5 ms after the first true contact it reports the true material (``info["material"]``,
     confidence 1) while a contact lasts and 50 ms after, like the spectrum detector's hold. Running
     the reaction stack with it separates what the reaction and the task can do from what the
-    classifier gets wrong (DESIGN.md: real detectors never read ground truth).
+    classifier gets wrong (docs/design.md section 5: real detectors never read ground truth).
     """
 
     def __init__(self, *, delay_s: float = 0.005, hold_s: float = 0.05) -> None:

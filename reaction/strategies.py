@@ -13,7 +13,7 @@ the tool in [-1, 1]) or None once the strategy is finished and control goes back
   about the hinge until the lid is open, retreat and hand back.
 * :class:`Continue`: hands back at once.
 
-The env's action contract (DESIGN.md): ``[vx, vy, vz, wx, wy, wz]`` of the sphere centre in the base
+The env's action contract (docs/design.md section 5): ``[vx, vy, vz, wx, wy, wz]`` of the sphere centre in the base
 frame, 0.5 m/s and 1 rad/s per unit, clipped to [-1, 1]. Strategies command linear velocity only (the
 angular part is zero) and read ``obs["ee_pos"]``, ``obs["ee_vel"]`` (m, m/s, base frame) and
 ``info["time_s"]``. Waypoints are followed by a proportional controller on position saturated at a

@@ -19,7 +19,7 @@
   ``--delay-episodes`` streaming episodes (C2, 90 deg, 0.2 m/s).
 * ``materials``: for each material at 0.25 m/s, 90 deg, C2 (nominal specimen): the first impact's
   contact duration and peak force, and the dominant frequency of the IMU response, next to the
-  PHYSICS.md section 6 values (t_c and F_peak at m_eff = 2 kg; the robot's own reflected mass and
+  docs/physics.md section 6 values (t_c and F_peak at m_eff = 2 kg; the robot's own reflected mass and
   the tool mount make the simulated figures differ, which is the point of listing both).
 """
 
@@ -48,7 +48,7 @@ from envs.measurement import measure_impact
 
 __all__ = ["main"]
 
-# PHYSICS.md section 6, "RECOMMENDED DEFAULT TABLE": t_c (ms) and F_peak at 0.25 m/s (N), m_eff = 2 kg.
+# docs/physics.md section 6, the default table: t_c (ms) and F_peak at 0.25 m/s (N), m_eff = 2 kg.
 PHYSICS_TABLE = {
     "foam": (210.0, 13.0),
     "cardboard": (53.0, 46.0),

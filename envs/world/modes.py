@@ -9,7 +9,7 @@ contact point's Jacobian; what a sensor feels is ``J_s Phi eta''`` (linear) and 
 (angular). The link-side torque sensors feel ``K Phi (eta - eta_static)``: the ringing of the
 transmission, without the static part the rigid controller already carries.
 
-Flange/tool local modes (several hundred Hz to kHz, PHYSICS.md 3) are modal oscillators of fixed
+Flange/tool local modes (several hundred Hz to kHz, docs/physics.md section 3) are modal oscillators of fixed
 frequency driven by the normal contact force, felt along fixed directions of the sensor frame.
 
 Both are integrated exactly (zero-order hold on the 25 us force bins) by a compiled recursion.

@@ -28,6 +28,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from envs.validate import check_int, check_number, check_positive
+
 __all__ = [
     "FASTMATH",
     "SlidingDft",
@@ -62,17 +64,12 @@ class SpectrumSettings:
     robot: str = "panda"
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.sample_rate_hz, int | float) and self.sample_rate_hz > 0):
-            raise ValueError(f"sample_rate_hz must be > 0, got {self.sample_rate_hz!r}")
-        if not (isinstance(self.window_samples, int) and self.window_samples >= 16):
-            raise ValueError(f"window_samples must be an integer >= 16, got {self.window_samples!r}")
-        if not (isinstance(self.hop_samples, int) and 1 <= self.hop_samples <= self.window_samples):
-            raise ValueError(f"hop_samples must be an integer in [1, window_samples], got {self.hop_samples!r}")
+        check_positive("sample_rate_hz", self.sample_rate_hz, unit="Hz")
+        check_int("window_samples", self.window_samples, lo=16)
+        check_int("hop_samples", self.hop_samples, lo=1, hi=self.window_samples)
         nyquist = self.sample_rate_hz / 2
-        if not (isinstance(self.max_freq_hz, int | float) and 0 < self.max_freq_hz <= nyquist):
-            raise ValueError(f"max_freq_hz must be in (0, {nyquist:g}] Hz, got {self.max_freq_hz!r}")
-        if not (isinstance(self.hold_s, int | float) and 0 <= self.hold_s <= 1.0):
-            raise ValueError(f"hold_s must be in [0, 1] s, got {self.hold_s!r}")
+        check_number("max_freq_hz", self.max_freq_hz, lo=0, hi=nyquist, lo_open=True, unit="Hz")
+        check_number("hold_s", self.hold_s, lo=0, hi=1, unit="s")
         if not isinstance(self.robot, str):
             raise ValueError(f"robot must be a robot name, got {self.robot!r}")
 

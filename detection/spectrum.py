@@ -33,6 +33,7 @@ from detection.gravity import compensated_magnitudes, resting_reading
 from detection.model import ModelError, SpectrumModel, load_model
 from envs.model.kinematics import SerialChain
 from envs.model.robots import check_robot, urdf_path
+from envs.validate import check_choice, check_int
 
 __all__ = ["CONFIDENCES", "ONSET_MODEL", "PRETRAINED_MODEL", "PRETRAINED_MODELS", "SpectrumDetector"]
 
@@ -77,21 +78,14 @@ class SpectrumDetector:
         confidence: str = "network",
         class_confirm_cycles: Mapping[str, int] | None = None,
     ) -> None:
-        if not (isinstance(confirm_cycles, int) and confirm_cycles >= 1):
-            raise ValueError(f"confirm_cycles must be an integer >= 1, got {confirm_cycles!r}")
+        confirm_cycles = check_int("confirm_cycles", confirm_cycles, lo=1)
         per_class = [confirm_cycles] * len(model.classes)
         for label, n in (class_confirm_cycles or {}).items():
-            if label not in model.classes[1:]:
-                raise ValueError(
-                    f"class_confirm_cycles: unknown class {label!r}; allowed: {', '.join(model.classes[1:])}"
-                )
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise ValueError(f"class_confirm_cycles[{label!r}] must be an integer >= 1, got {n!r}")
-            per_class[model.classes.index(label)] = n
+            check_choice("class", label, model.classes[1:])
+            per_class[model.classes.index(label)] = check_int(f"class_confirm_cycles[{label!r}]", n, lo=1)
         self._confirm = tuple(per_class)
         self.class_confirm_cycles = dict(class_confirm_cycles or {})
-        if confidence not in CONFIDENCES:
-            raise ValueError(f"unknown confidence {confidence!r}; allowed: {', '.join(CONFIDENCES)}")
+        check_choice("confidence", confidence, CONFIDENCES)
         self.confirm_cycles = confirm_cycles
         self.confidence = confidence
         self.model = model

@@ -20,6 +20,8 @@ from functools import lru_cache
 from scipy.optimize import brentq
 from scipy.special import gamma
 
+from envs.validate import check_number, check_positive
+
 __all__ = [
     "HuntCrossley",
     "damping_constant",
@@ -105,8 +107,7 @@ def damping_constant(restitution: float) -> float:
     >>> round(damping_constant(0.5), 4)
     1.4328
     """
-    if not 0.0 < restitution <= 1.0:
-        raise ValueError(f"restitution must be in (0, 1], got {restitution!r}")
+    check_number("restitution", restitution, lo=0, hi=1, lo_open=True)
     if restitution == 1.0:
         return 0.0
     e = restitution
@@ -133,12 +134,9 @@ class HuntCrossley:
     restitution: float
 
     def __post_init__(self) -> None:
-        if not self.stiffness > 0.0:
-            raise ValueError(f"stiffness must be positive, got {self.stiffness!r}")
-        if not 0.5 <= self.exponent <= 3.0:
-            raise ValueError(f"exponent must be in [0.5, 3], got {self.exponent!r}")
-        if not 0.0 < self.restitution <= 1.0:
-            raise ValueError(f"restitution must be in (0, 1], got {self.restitution!r}")
+        check_positive("stiffness", self.stiffness, unit="N/m^n")
+        check_number("exponent", self.exponent, lo=0.5, hi=3)
+        check_number("restitution", self.restitution, lo=0, hi=1, lo_open=True)
 
     @property
     def damping_c(self) -> float:

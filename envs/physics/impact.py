@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from envs.physics.contact import HuntCrossley, power_law_contact_time
 from envs.physics.materials import Specimen
+from envs.validate import check_positive
 
 __all__ = [
     "ImpactResult",
@@ -68,10 +69,9 @@ class ToolMount:
     mount_damping_ratio: float = 0.04  # [R]
 
     def __post_init__(self) -> None:
-        if not self.tool_mass_kg > 0.0:
-            raise ValueError(f"tool_mass_kg must be positive, got {self.tool_mass_kg!r}")
-        if self.mount_freq_hz is not None and not self.mount_freq_hz > 0.0:
-            raise ValueError(f"mount_freq_hz must be positive or None, got {self.mount_freq_hz!r}")
+        check_positive("tool_mass_kg", self.tool_mass_kg, unit="kg")
+        if self.mount_freq_hz is not None:
+            check_positive("mount_freq_hz", self.mount_freq_hz, unit="Hz; or None: a rigid tool")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -220,8 +220,7 @@ class ImpactSubsystem:
         bin_dt_s: float = 25e-6,
         substeps_per_contact: int = 150,
     ) -> None:
-        if not bin_dt_s > 0.0:
-            raise ValueError(f"bin_dt_s must be positive, got {bin_dt_s!r}")
+        check_positive("bin_dt_s", bin_dt_s, unit="s")
         self.contact = contact
         self.target = target
         self.mount = mount
@@ -427,8 +426,7 @@ def simulate_impact(
     With ``mount=None`` the impactor is one rigid mass ``mass_kg``; otherwise ``mass_kg`` is the
     reflected mass and ``mount`` its tool.
     """
-    if not speed_mps > 0.0:
-        raise ValueError(f"speed_mps must be positive, got {speed_mps!r}")
+    check_positive("speed_mps", speed_mps, unit="m/s")
     mount = mount or ToolMount(tool_mass_kg=mass_kg, mount_freq_hz=None)
     sub = ImpactSubsystem(contact=contact, target=target, mount=mount, bin_dt_s=bin_dt_s)
     sub.reset(s_arm_m=-1e-7, v_arm_mps=speed_mps)

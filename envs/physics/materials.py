@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.physics.contact import HuntCrossley
+from envs.validate import check_choice, check_positive
 
 __all__ = [
     "BODY_REGIONS",
@@ -47,8 +48,7 @@ class BodyRegion:
 
     def __post_init__(self) -> None:
         for name in ("stiffness_n_per_m", "mass_kg", "face_mass_kg", "support_freq_hz"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+            check_positive(name, getattr(self, name))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -76,8 +76,7 @@ class Panel:
     damping_ratio_range: tuple[float, float]
 
     def __post_init__(self) -> None:
-        if not self.stiffness_n_per_m > 0.0:
-            raise ValueError(f"stiffness_n_per_m must be positive, got {self.stiffness_n_per_m!r}")
+        check_positive("stiffness_n_per_m", self.stiffness_n_per_m, unit="N/m")
         lo, hi = self.stiffness_factor_range
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"stiffness_factor_range must bracket 1, got {self.stiffness_factor_range!r}")
@@ -265,10 +264,7 @@ BODY_REGIONS: tuple[str, ...] = tuple(name for name, m in MATERIALS.items() if m
 
 def check_material(name: str, *, allow_none: bool = True) -> str:
     """Return ``name`` if it names a material (or "none"), else raise a ValueError naming the choices."""
-    allowed = (("none",) if allow_none else ()) + MATERIAL_NAMES
-    if not isinstance(name, str) or name not in allowed:
-        raise ValueError(f"unknown material {name!r}; allowed: {', '.join(allowed)}")
-    return name
+    return check_choice("material", name, (("none",) if allow_none else ()) + MATERIAL_NAMES)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -19,6 +19,8 @@ from numba import njit
 from numpy.typing import NDArray
 from scipy.signal import butter
 
+from envs.validate import check_int, check_non_negative, check_number, check_positive
+
 __all__ = [
     "G0",
     "ImuSpec",
@@ -61,16 +63,13 @@ class ImuSpec:
     noise_scale: float = 1.0
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.sample_rate_hz <= 40_000.0:
-            raise ValueError(f"sample_rate_hz must be in (0, 40000], got {self.sample_rate_hz!r}")
-        if not 0.0 < self.aaf_cutoff_hz < 20_000.0:
-            raise ValueError(f"aaf_cutoff_hz must be in (0, 20000), got {self.aaf_cutoff_hz!r}")
+        # The fine grid is 40 kHz: a sensor samples at most at its rate, and filters below its Nyquist.
+        check_number("sample_rate_hz", self.sample_rate_hz, lo=0, hi=40_000, lo_open=True, unit="Hz")
+        check_number("aaf_cutoff_hz", self.aaf_cutoff_hz, lo=0, hi=20_000, lo_open=True, hi_open=True, unit="Hz")
         for name in ("accel_range_g", "gyro_range_dps", "noise_scale"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+            check_positive(name, getattr(self, name))
         for name in ("accel_bits", "gyro_bits"):
-            if not 2 <= getattr(self, name) <= 32:
-                raise ValueError(f"{name} must be in [2, 32], got {getattr(self, name)!r}")
+            check_int(name, getattr(self, name), lo=2, hi=32)
 
     @property
     def accel_lsb_mps2(self) -> float:
@@ -262,10 +261,9 @@ class JointSensorSpec:
 
     def __post_init__(self) -> None:
         for name in ("torque_noise_nm", "torque_bias_nm", "velocity_noise_radps"):
-            if getattr(self, name) < 0.0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
-        if not self.position_resolution_rad > 0.0:
-            raise ValueError(f"position_resolution_rad must be positive, got {self.position_resolution_rad!r}")
+            check_non_negative(name, getattr(self, name))
+        for name in ("position_resolution_rad", "velocity_range_radps", "torque_range_nm"):
+            check_positive(name, getattr(self, name))
 
 
 class JointSensorKernel(NamedTuple):
@@ -298,11 +296,11 @@ class JointSensors:
         self._noise_left = 0
         self.kernel = JointSensorKernel(
             self.bias,
-            spec.position_resolution_rad,
-            spec.velocity_noise_radps,
-            spec.torque_noise_nm,
-            spec.velocity_range_radps,
-            spec.torque_range_nm,
+            float(spec.position_resolution_rad),
+            float(spec.velocity_noise_radps),
+            float(spec.torque_noise_nm),
+            float(spec.velocity_range_radps),
+            float(spec.torque_range_nm),
         )
 
     def reset(self, rng: np.random.Generator) -> None:

@@ -5,8 +5,8 @@ panda-gym's split (``RobotTaskEnv``): :class:`ImpactGymEnv` owns the world
 contact), the step, the contact ground truth (:class:`GroundTruth`), ``render`` and ``close``; a
 :class:`Task` owns its scene, its episode draws, reward, success and info; the robot spec
 (:class:`envs.model.robots.RobotSpec`) owns the URDF, the tool with its IMU mount, and the control
-gains. ``step`` is: action -> twist (:func:`envs.contract.twist_of`) -> world step -> the task's
-scene update -> ground truth -> observation -> the task's success, reward and info.
+gains. ``step`` is: action -> twist (the task's ``command``: :func:`envs.contract.twist_of`) -> world
+step -> the task's scene update -> ground truth -> observation -> the task's success, reward and info.
 
 Writing a new environment
 =========================
@@ -77,6 +77,10 @@ What the base hands a task, and what it answers (R: required; the rest have defa
 * R ``build_scene(sim) -> Target``: build this episode's bodies through ``sim`` and answer the
   instrumented target (specimen, plan, footprint, the bodies that show it), which the base hands
   to the world.
+* ``action_space() -> Box`` and ``command(action)``: the action and what the world is commanded
+  with. Default: the contract's tool twist in ``[-1, 1]`` (:func:`envs.contract.twist_of`); the
+  world's ``step`` takes a tool twist (m/s, rad/s), so an action of another kind (joint torques of
+  a test bed) maps to a twist here, or needs a world input of its own.
 * ``update_scene(sim) -> bool | None``: after each world step; whether the instrumented surface
   is there (a lid swung open), None: leave it. Default: None.
 * ``observe(reading) -> dict``: the task's observation keys from the step's
@@ -224,6 +228,18 @@ class Task(ABC):
         """The task's own observation keys and their spaces (none by default)."""
         return {}
 
+    def action_space(self) -> spaces.Box:
+        """The action space: the contract's tool twist ``Box(-1, 1, (6,))`` by default."""
+        return action_space()
+
+    def command(self, action: NDArray[np.floating]) -> NDArray[np.float64]:
+        """The world's command for an action: the contract's twist (m/s, rad/s) by default.
+
+        Raises:
+            ValueError: a bad action (wrong shape, not finite).
+        """
+        return twist_of(action)
+
     def build_static(self, sim: Simulation) -> None:
         """Build the bodies that live as long as the world (none by default)."""
         return None
@@ -314,7 +330,7 @@ class ImpactGymEnv(gym.Env):
         if clash:
             raise ValueError(f"task observation keys {clash} clash with the sensor keys {SENSOR_KEYS}")
         self.observation_space = spaces.Dict({**{k: sensors[k] for k in task.sensor_keys}, **own})
-        self.action_space = action_space()
+        self.action_space = task.action_space()
 
     # ------------------------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -367,7 +383,7 @@ class ImpactGymEnv(gym.Env):
         world, task = self._world, self.task
         if world is None or self._episode is None:
             raise RuntimeError("call reset() before step()")
-        reading = world.step(twist_of(action), self._rng)
+        reading = world.step(task.command(action), self._rng)
         enabled = task.update_scene(world.sim)
         if enabled is not None and enabled != world.target_enabled:
             world.set_target_enabled(enabled)

@@ -9,6 +9,7 @@ from types import SimpleNamespace
 import gymnasium as gym
 import numpy as np
 import pytest
+from gymnasium import spaces
 from gymnasium.utils.env_checker import check_env
 
 import envs
@@ -16,7 +17,7 @@ from envs.core import EpisodeSetup, GroundTruth, ImpactGymEnv, Target, Task
 from envs.model.robots import check_robot
 from envs.observations import box
 from envs.tasks.scenario import ProtocolPlan
-from envs.validate import KwargError, check_number
+from envs.validate import KwargError, check_number, check_vector
 
 
 class HoverTask(Task):
@@ -43,6 +44,13 @@ class HoverTask(Task):
 
     def observation_spaces(self) -> dict:
         return {"height_error": box(-2.0, 2.0, (1,))}
+
+    def action_space(self) -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)  # a vertical speed only
+
+    def command(self, action) -> np.ndarray:
+        v = float(np.clip(check_vector("action", action, 1)[0], -1.0, 1.0))
+        return np.array([0.0, 0.0, 0.05 * v, 0.0, 0.0, 0.0])
 
     def build_static(self, sim) -> None:
         self.static_builds += 1
@@ -79,6 +87,7 @@ def test_a_new_task_sets_the_robot_rate_and_observation_keys() -> None:
     with HoverEnv() as env:
         assert env.robot_name == "iiwa" and env.control_dt_s == pytest.approx(0.002)
         assert set(env.observation_space.spaces) == {"joint_pos", "joint_vel", "joint_torque", "ee_pos", "height_error"}
+        assert env.action_space.shape == (1,)
         obs, info = env.reset(seed=3, options={"height_m": 0.08})
         assert env.observation_space.contains(obs) and abs(obs["height_error"][0]) < 1e-3
         assert info["height_m"] == 0.08 and info["material"] == "none" and math.isinf(info["onset_time_s"])
@@ -86,7 +95,7 @@ def test_a_new_task_sets_the_robot_rate_and_observation_keys() -> None:
         steps = 0
         truncated = False
         while not truncated:
-            obs, reward, terminated, truncated, info = env.step(np.zeros(6, np.float32))
+            obs, reward, terminated, truncated, info = env.step(np.zeros(1, np.float32))
             assert isinstance(reward, float) and reward <= 0.0 and terminated is False
             steps += 1
         assert steps == 5 and info["time_s"] == pytest.approx(0.01)  # 10 ms of 2 ms steps
@@ -115,7 +124,7 @@ def test_the_base_refuses_bad_options_kwargs_and_steps() -> None:
         ImpactGymEnv(object())
     with HoverEnv() as env:
         with pytest.raises(RuntimeError, match="reset"):
-            env.step(np.zeros(6, np.float32))
+            env.step(np.zeros(1, np.float32))
         with pytest.raises(ValueError, match=r"unknown reset options \['height'\]; allowed: seed, height_m"):
             env.reset(options={"height": 0.1})
         with pytest.raises(ValueError, match="rate cannot change per episode"):
@@ -126,9 +135,11 @@ def test_the_base_refuses_bad_options_kwargs_and_steps() -> None:
         with pytest.raises(ValueError, match=r"height_m must be a number in \[0.05, 0.2\] m, got 0.5"):
             env.reset(options={"height_m": 0.5})
         with pytest.raises(RuntimeError, match="reset"):  # a failed reset leaves no episode to step
-            env.step(np.zeros(6, np.float32))
+            env.step(np.zeros(1, np.float32))
         env.reset(seed=0)
-        env.step(np.zeros(6, np.float32))
+        env.step(np.zeros(1, np.float32))
+        with pytest.raises(ValueError, match=r"action must be 1 finite numbers, got"):  # the task's command
+            env.step(np.zeros(6, np.float32))
 
 
 def test_a_new_task_passes_the_checker_without_warnings() -> None:

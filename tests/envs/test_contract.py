@@ -14,6 +14,7 @@ from envs.contract import (
     MAX_ANGULAR_SPEED_RADPS,
     MAX_LINEAR_SPEED_MPS,
     NO_COLLISION,
+    SENSOR_KEYS,
     Detection,
     action_of_velocity,
     check_speed,
@@ -101,3 +102,11 @@ def test_detection_refuses_bad_fields(kwargs: dict, match: str) -> None:
 def test_detection_accepts_numpy_numbers() -> None:
     d = Detection(time_s=np.float32(0.5), label="foam", confidence=np.float64(0.9), onset_s=np.int64(0))
     assert d.label == "foam" and d.onset_s == 0
+
+
+def test_the_observation_builder_uses_the_contract_keys_in_order() -> None:
+    from envs.observations import sensor_spaces
+    from envs.world.sensors import ImuSpec, JointSensorSpec
+
+    spaces = sensor_spaces(ImuSpec(), JointSensorSpec(), dof=7, control_dt_s=0.001, flatten_imu=False)
+    assert tuple(spaces) == SENSOR_KEYS and spaces["imu_acc"].shape == (10, 3)

@@ -22,6 +22,7 @@ __version__ = "0.1.0"
 _ENVS: dict[str, str] = {
     "ImpactGym/ImpactProtocol-v0": "envs.tasks.impact_protocol:ImpactProtocolEnv",
     "ImpactGym/PackItem-v0": "envs.tasks.pack_item:PackItemEnv",
+    "ImpactGym/ModalTest-v0": "envs.tasks.modal_test:ModalTestEnv",
 }
 ENV_IDS: tuple[str, ...] = tuple(_ENVS)
 

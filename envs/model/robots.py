@@ -123,6 +123,21 @@ ROBOTS: dict[str, RobotSpec] = {
         locations_m={"C2": (0.55, 0.0, 0.28), "C3": (0.55, 0.0, 0.48)},
         tool_yaw_rad=3.141592653589793,  # keeps joint 7 mid-range with the tool pointing down
     ),
+    # The modal paper's 6-DOF arm (ModalTest-v0): the UFactory xArm6 of pybullet_data stands in for the STR6-05.
+    "xarm6": RobotSpec(
+        name="xarm6",
+        urdf="xarm/xarm6_robot.urdf",
+        joint_names=tuple(f"joint{i}" for i in range(1, 7)),
+        flange_link="link6",
+        drop_links=(),
+        seed_q=(0.0, -0.3, -1.0, 0.0, 1.3, 0.0),  # tool down in front of the base [D]
+        effort_limits_nm=(50.0, 50.0, 32.0, 32.0, 32.0, 20.0),  # the URDF's effort limits
+        stiffness_nm_per_rad=(600.0, 600.0, 400.0, 250.0, 150.0, 50.0),  # the iiwa's ladder, scaled to the efforts [D]
+        # Harmonic Drive CSF-20/-17/-14 K2-K3 torsional stiffness (catalogue, 1.1-2.5e4, 0.8-1.3e4, 0.5 e4 Nm/rad) [R]
+        joint_elasticity_nm_per_rad=(2.0e4, 2.0e4, 1.2e4, 5.0e3, 5.0e3, 5.0e3),
+        gear_ratio=100.0,  # harmonic drive class [R]
+        locations_m={"C2": (0.40, 0.0, 0.20), "C3": (0.40, 0.0, 0.40)},  # the C2/C3 cube at the xArm6's reach [D]
+    ),
 }
 
 ROBOT_NAMES: tuple[str, ...] = tuple(ROBOTS)

@@ -38,7 +38,7 @@ G0 = 9.80665  # standard gravity, m/s^2
 
 @dataclass(frozen=True, kw_only=True)
 class ImuSpec:
-    """A MEMS IMU, by default the TDK ICM-42688-P of the IMU paper (PHYSICS.md 4).
+    """A MEMS IMU, by default the TDK ICM-42688-P of the IMU paper (docs/physics.md section 4).
 
     Attributes:
         sample_rate_hz: output rate (10 kHz in the paper's DAQ).
@@ -244,8 +244,8 @@ class JointSensorSpec:
     """Link-side joint torque sensors and encoders at the world rate.
 
     Attributes:
-        torque_noise_nm: white noise of each torque sensor (PHYSICS.md 3 suggests 0.02-0.05) [R].
-        torque_bias_nm: per-episode bias drawn uniformly in +-this (PHYSICS.md 3: 0.1-0.3) [R].
+        torque_noise_nm: white noise of each torque sensor (docs/physics.md section 3 suggests 0.02-0.05) [R].
+        torque_bias_nm: per-episode bias drawn uniformly in +-this (docs/physics.md section 3: 0.1-0.3) [R].
         position_resolution_rad: encoder quantisation (19-bit absolute encoder class) [R].
         velocity_noise_radps: white noise of the velocity estimate [R].
         velocity_range_radps: the velocity estimate saturates here [R].

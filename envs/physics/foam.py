@@ -18,7 +18,7 @@ the thickness, ``eps(r) = (delta - z(r)) / h``, and ``F(delta) = int sigma(eps(r
 contact. With the cumulative integrals ``S(x) = int_0^x sigma`` and ``T(x) = int_0^x eps sigma`` this
 is exact in closed form for each profile (``eps_p = delta/h``, the pole strain):
 
-* ``"paraboloid"`` (``z = r^2 / 2R``, docs/physics.md 7.1): ``F = 2 pi R h S(eps_p)``; ``sigma = E eps``
+* ``"paraboloid"`` (``z = r^2 / 2R``, docs/physics.md section 7.1): ``F = 2 pi R h S(eps_p)``; ``sigma = E eps``
   gives today's ``F = (pi R E / h) delta^2``.
 * ``"sphere"`` (the real sphere, ``z = R - sqrt(R^2 - r^2)``, contact radius at most ``R``):
   ``F = 2 pi h [(R - delta)(S(eps_p) - S(eps_0)) + h (T(eps_p) - T(eps_0))]``,
@@ -29,7 +29,7 @@ is exact in closed form for each profile (``eps_p = delta/h``, the pole strain):
 and read back by cubic Hermite interpolation with their exact derivatives (``sigma`` and
 ``eps sigma``), so the compiled kernel evaluates ``F`` and its tangent in a few dozen flops.
 
-**Hysteresis** (docs/physics.md 7.1 [R]: flexible PU foams lose 30-60 % of the loading work per
+**Hysteresis** (docs/physics.md section 7.1 [R]: flexible PU foams lose 30-60 % of the loading work per
 compression cycle, unloading below loading). Rate-independent, per contact: loading follows ``F``;
 after the largest deflection ``delta_max`` of the contact, unloading and reloading follow
 ``F(delta) (delta / delta_max)^k``, below the loading curve, steeper at the turning point, and zero at
@@ -48,7 +48,7 @@ equilibrium ``w = 3 delta/4`` and the tool feels ``F(delta)``), and with the mas
 ``m = 16/(3 pi^2) rho* h A`` (``A`` the loaded footprint) a linear layer has *both* thickness modes
 exactly: ``c/4h`` with the top free and ``c/2h`` under a clamping tool, at every indentation (stiffness
 and mass both scale with the footprint). Kelvin-Voigt dampers across both parts set the free mode's
-loss factor to ``loss_factor`` (docs/physics.md 7.1: 0.1-0.5 [R]); the clamped mode, at twice the
+loss factor to ``loss_factor`` (docs/physics.md section 7.1: 0.1-0.5 [R]); the clamped mode, at twice the
 frequency, gets twice that damping ratio. This was chosen over a modal model of the continuous layer
 because it keeps the nonlinear static law exact, needs two states, and reproduces both boundary
 conditions' frequencies; its limit is one mode per boundary condition (no overtones) and a
@@ -124,7 +124,7 @@ class FoamSpec:
     """A foam block under the tool.
 
     Attributes:
-        thickness_m: layer thickness ``h`` (docs/physics.md 6: the 50 mm block; issue 15: 30-60 mm).
+        thickness_m: layer thickness ``h`` (docs/physics.md section 6: the 50 mm block; issue 15: 30-60 mm).
         modulus_pa: Young's modulus ``E*`` of the foam (linear-elastic regime).
         density_kg_per_m3: foam density ``rho*``.
         plateau_to_modulus: plateau stress over modulus, ``A / E``.
@@ -139,16 +139,16 @@ class FoamSpec:
             Avalle law is singular at 1; the table must stay finite).
     """
 
-    thickness_m: float = 0.05  # docs/physics.md 6: PU foam block 50 mm
-    modulus_pa: float = 50e3  # docs/physics.md 6: E ~ 50 kPa (2.1: 20-200 kPa)
-    density_kg_per_m3: float = 30.0  # docs/physics.md 7.1: rho* = 20-50 kg/m^3
+    thickness_m: float = 0.05  # docs/physics.md section 6: PU foam block 50 mm
+    modulus_pa: float = 50e3  # docs/physics.md section 6: E ~ 50 kPa (2.1: 20-200 kPa)
+    density_kg_per_m3: float = 30.0  # docs/physics.md section 7.1: rho* = 20-50 kg/m^3
     plateau_to_modulus: float = 0.05  # Gibson & Ashby 1997 eqs. 5.6, 5.11: sigma_el*/E* ~ 0.05 [R]
-    densification_strain: float = 0.7  # docs/physics.md 7.1: flexible PU densifies from 0.6-0.8 [R]
+    densification_strain: float = 0.7  # docs/physics.md section 7.1: flexible PU densifies from 0.6-0.8 [R]
     densification_exponent: float = 2.0  # Avalle et al. 2001 n, order of their PU fits [R]
     plateau_m: float = 0.0  # Avalle et al. 2001 m; a flat plateau [R]
-    hysteresis_loss: float = 0.45  # docs/physics.md 7.1: 30-60 % of the loading work per cycle [R]
-    loss_factor: float = 0.3  # docs/physics.md 7.1: thickness mode loss factor 0.1-0.5 [R]
-    tool_radius_m: float = 0.025  # docs/physics.md 2: 50 mm steel sphere
+    hysteresis_loss: float = 0.45  # docs/physics.md section 7.1: 30-60 % of the loading work per cycle [R]
+    loss_factor: float = 0.3  # docs/physics.md section 7.1: thickness mode loss factor 0.1-0.5 [R]
+    tool_radius_m: float = 0.025  # docs/physics.md section 2: 50 mm steel sphere
     profile: str = "sphere"
     solid_strain: float = 0.95
 
@@ -221,14 +221,14 @@ class FoamSpec:
 
 FOAM_NOMINAL = FoamSpec()
 
-# Spreads of a drawn specimen (docs/physics.md 7.1 and issue 15); the modulus is drawn log-uniformly.
+# Spreads of a drawn specimen (docs/physics.md section 7.1 and issue 15); the modulus is drawn log-uniformly.
 FOAM_RANGES: dict[str, tuple[float, float]] = {
     "thickness_m": (0.03, 0.06),  # issue 15: 30-60 mm specimens
-    "modulus_pa": (20e3, 200e3),  # docs/physics.md 2.1 / 7.1
-    "density_kg_per_m3": (20.0, 50.0),  # docs/physics.md 7.1
-    "densification_strain": (0.6, 0.8),  # docs/physics.md 7.1
-    "hysteresis_loss": (0.3, 0.6),  # docs/physics.md 7.1
-    "loss_factor": (0.1, 0.5),  # docs/physics.md 7.1
+    "modulus_pa": (20e3, 200e3),  # docs/physics.md sections 2.1 and 7.1
+    "density_kg_per_m3": (20.0, 50.0),  # docs/physics.md section 7.1
+    "densification_strain": (0.6, 0.8),  # docs/physics.md section 7.1
+    "hysteresis_loss": (0.3, 0.6),  # docs/physics.md section 7.1
+    "loss_factor": (0.1, 0.5),  # docs/physics.md section 7.1
 }
 
 
@@ -329,7 +329,7 @@ class FoamLayer:
 
     Args:
         spec: the foam.
-        linear_elastic: replace the Avalle law by ``sigma = E eps`` (docs/physics.md 6, today's foam law:
+        linear_elastic: replace the Avalle law by ``sigma = E eps`` (docs/physics.md section 6, today's foam law:
             ``F = (pi R E / h) delta^2`` for the paraboloid), keeping the hysteresis and the layer mass.
 
     The compiled kernels take :attr:`params` and :attr:`tables` (plain arrays); :attr:`state` is the

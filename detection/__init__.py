@@ -21,6 +21,7 @@ from detection.base import NO_COLLISION, Detection, Detector
 from detection.bpnet import Architecture, BPNetwork, BPNetworkError, LMSettings, train_network
 from detection.datasets import DatasetError, Experiment, ExperimentInfo, ImpactDataset, Windows, sliding_windows
 from detection.features import SlidingSpectrum, SpectrumSettings, amplitude_spectra
+from detection.fuzzy import FUZZY_OBS_KEYS, FuzzyDetector, TakagiSugeno, grid_premises
 from detection.gravity import GravityCompensation
 from detection.modal import ModalEstimate, ModalSettings, estimate_modes, window_spectra
 from detection.modal_detector import ModalDetector, ModalModels
@@ -31,6 +32,7 @@ from detection.wrapper import DetectionWrapper
 
 __all__ = [
     "CLASSES",
+    "FUZZY_OBS_KEYS",
     "NO_COLLISION",
     "ARDetector",
     "Architecture",
@@ -44,6 +46,7 @@ __all__ = [
     "Experiment",
     "ExperimentInfo",
     "ExternallyDependentAR",
+    "FuzzyDetector",
     "GravityCompensation",
     "ImpactDataset",
     "JointFriction",
@@ -60,10 +63,12 @@ __all__ = [
     "SpectrumDetector",
     "SpectrumModel",
     "SpectrumSettings",
+    "TakagiSugeno",
     "Windows",
     "amplitude_spectra",
     "decimate",
     "estimate_modes",
+    "grid_premises",
     "load_model",
     "save_model",
     "select_order",

@@ -87,3 +87,27 @@ def test_bad_settings_and_signals_are_refused():
 def test_a_record_shorter_than_a_window_has_no_features():
     f, ends = amplitude_spectra(np.zeros(100), S)
     assert f.shape == (0, S.n_bins) and ends.size == 0
+
+
+def test_the_spectrum_detector_runs_this_sliding_dft_bit_for_bit():
+    """One sliding DFT: fed the detector's own compensated magnitudes, SlidingSpectrum gives its features exactly."""
+    from detection import SpectrumDetector
+    from detection.gravity import compensated_magnitudes, resting_reading
+
+    det = SpectrumDetector.pretrained()
+    stream = SlidingSpectrum(det.settings)
+    rng = np.random.default_rng(5)
+    q = np.array([0.1, -0.4, 0.2, -2.1, 0.1, 1.9, 0.7])
+    reading, mags = np.empty(3), np.empty(10)
+    compared = 0
+    for step in range(4200):
+        acc = (np.array([0.2, -0.5, 9.8]) + rng.normal(scale=0.5, size=(10, 3))).astype(np.float32)
+        q = q + rng.normal(scale=1e-3, size=7)
+        det.update({"imu_acc": acc, "joint_pos": q}, {"time_s": step * 1e-3})
+        resting_reading(q, det._chain, 0, reading)
+        compensated_magnitudes(acc, reading, mags)
+        out = stream.push(mags)
+        if out is not None:
+            assert np.array_equal(out, det.spectrum.features)
+            compared += 1
+    assert compared == 4200 - 409

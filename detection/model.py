@@ -162,6 +162,7 @@ def train_classifier(
     training: TrainingSettings | None = None,
     classes: tuple[str, ...] = CLASSES,
     log: Any = None,
+    n_features: int | None = None,
 ) -> SpectrumModel:
     """Train the classifier with early stopping on the validation loss.
 
@@ -172,14 +173,17 @@ def train_classifier(
         training: the protocol (default: the paper's).
         classes: class names.
         log: callable taking a progress string, or None.
+        n_features: inputs per row when they are not the spectrum's bins alone (the fused
+            classifier's, :mod:`detection.fused`); None: ``settings.n_bins``.
 
     Returns:
         The model with the best validation loss; ``metadata["training"]`` holds the curve's summary.
     """
     tr = training or TrainingSettings()
+    nf = settings.n_bins if n_features is None else check_int("n_features", n_features, lo=1)
     for name, x, y in (("train", x_train, y_train), ("val", x_val, y_val)):
-        if x.ndim != 2 or x.shape[1] != settings.n_bins or y.shape != (x.shape[0],) or x.shape[0] == 0:
-            raise ValueError(f"{name} split: features {x.shape} must be (N>0, {settings.n_bins}) with labels (N,)")
+        if x.ndim != 2 or x.shape[1] != nf or y.shape != (x.shape[0],) or x.shape[0] == 0:
+            raise ValueError(f"{name} split: features {x.shape} must be (N>0, {nf}) with labels (N,)")
         if y.min() < 0 or y.max() >= len(classes):
             raise ValueError(f"{name} labels must be class indices in [0, {len(classes)}), got [{y.min()}, {y.max()}]")
     torch.manual_seed(tr.seed)
@@ -188,7 +192,7 @@ def train_classifier(
     yt = torch.from_numpy(np.asarray(y_train, dtype=np.int64))
     xv = torch.from_numpy(np.asarray(x_val, dtype=np.float32))
     yv = torch.from_numpy(np.asarray(y_val, dtype=np.int64))
-    net = SpectrumNet(settings.n_bins, len(classes), tr.hidden)
+    net = SpectrumNet(nf, len(classes), tr.hidden)
     net.mean.copy_(xt.mean(dim=0))
     net.scale.copy_(xt.std(dim=0).clamp_min(1e-6))
     # Classes may be balanced by weighting the loss (the splits hold far more "no collision" windows

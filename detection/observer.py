@@ -257,6 +257,8 @@ class MomentumObserver:
         """The step's joint samples as one (K, 3, dof) array, and their times (K,)."""
         arrays = []
         for name in ("joint_pos", "joint_vel", "joint_torque"):
+            if name not in obs:
+                raise ValueError(f"observation lacks {name!r}; it needs joint_pos, joint_vel and joint_torque")
             x = np.asarray(obs[name], dtype=np.float64)
             block = x.ndim == 2 and self.sample_rate_hz is not None
             if not (x.shape == (self.dof,) or (block and x.shape[1] == self.dof and x.shape[0] > 0)):
@@ -267,6 +269,8 @@ class MomentumObserver:
             arrays.append(np.atleast_2d(x))
         if len({a.shape[0] for a in arrays}) != 1:
             raise ValueError(f"the joint streams must have equal lengths, got {[a.shape[0] for a in arrays]}")
+        if "time_s" not in info:
+            raise ValueError(f"the observer needs info['time_s'] (s), got info keys {sorted(info)}")
         t = float(info["time_s"])
         k = arrays[0].shape[0]
         times = t - (k - 1 - np.arange(k)) / self.sample_rate_hz if k > 1 else np.array([t])

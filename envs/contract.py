@@ -101,12 +101,19 @@ def twist_of(action: ArrayLike) -> NDArray[np.float64]:
     """The clipped, scaled twist (m/s, rad/s) of an action.
 
     Raises:
-        ValueError: the action does not have shape (6,) or is not finite.
+        ValueError: the action is not real numbers (strings, complex, objects), does not have
+            shape (6,), or is not finite.
 
     >>> twist_of([2.0, 0.0, -0.5, 0.0, 0.0, 1.0]).tolist()
     [0.5, 0.0, -0.25, 0.0, 0.0, 1.0]
     """
-    a = np.asarray(action, dtype=np.float64)
+    try:
+        a = np.asarray(action)
+    except (TypeError, ValueError) as exc:  # a ragged sequence
+        raise ValueError(f"action must be 6 real numbers, got {action!r} ({exc})") from None
+    if a.dtype.kind not in "biuf":
+        raise ValueError(f"action must be 6 real numbers, got {a.dtype} values: {action!r}")
+    a = a.astype(np.float64, copy=False)
     if a.shape != (6,):
         raise ValueError(f"action must have shape (6,), got {a.shape}")
     twist = _twist(a, TWIST_SCALE)

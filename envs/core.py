@@ -115,7 +115,7 @@ from envs.model.robots import RobotSpec
 from envs.observations import sensor_observation, sensor_spaces
 from envs.physics.materials import Specimen
 from envs.tasks.scenario import ProtocolPlan
-from envs.validate import check_choice, check_kwargs, check_seed
+from envs.validate import check_bool, check_choice, check_kwargs, check_seed
 from envs.world.impact_world import WORLD_DT_S, ImpactWorld, SurfaceFootprint, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
@@ -308,7 +308,7 @@ class ImpactGymEnv(gym.Env):
         for key in task.sensor_keys:
             check_choice("sensor key", key, SENSOR_KEYS)
         self.task = task
-        self.flatten_imu = bool(flatten_imu)
+        self.flatten_imu = check_bool("flatten_imu", flatten_imu)
         self.render_mode = render_mode
         self.control_dt_s = check_control_dt(task.control_dt_s) * WORLD_DT_S
         self.truth = GroundTruth()

@@ -8,6 +8,7 @@ so a caller can store it::
 
 * :func:`check_number`: a finite real number (never a ``bool``) within bounds;
   :func:`check_positive`, :func:`check_non_negative`, :func:`check_fraction` name the common ranges.
+* :func:`check_bool`: a ``bool`` (or a numpy bool), never a string or a number that reads as one.
 * :func:`check_int`: an integer (``int`` or a numpy integer, never a ``bool``) within bounds;
   :func:`check_seed` a non-negative one.
 * :func:`check_choice`: one of a tuple of names (the closest one is suggested).
@@ -30,6 +31,7 @@ from numpy.typing import NDArray
 
 __all__ = [
     "KwargError",
+    "check_bool",
     "check_choice",
     "check_fraction",
     "check_int",
@@ -153,6 +155,17 @@ def check_int(name: str, value: Any, *, lo: int | None = None, hi: int | None = 
             what = "an integer"
         raise ValueError(f"{name} must be {what}, got {value!r}")
     return int(value)
+
+
+def check_bool(name: str, value: Any) -> bool:
+    """``value`` as a bool: ``True`` or ``False`` (a numpy bool too); ``"false"`` or ``0`` is refused.
+
+    >>> check_bool("flatten_imu", np.True_)
+    True
+    """
+    if not isinstance(value, bool | np.bool_):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def check_seed(value: Any, *, name: str = "seed") -> int:

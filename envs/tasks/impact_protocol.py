@@ -20,7 +20,7 @@ from envs.core import EpisodeSetup, GroundTruth, ImpactGymEnv, Target, Task, che
 from envs.model.robots import check_robot
 from envs.physics.materials import MATERIALS, Specimen, sample_specimen
 from envs.tasks.scenario import ImpactScenario, ProtocolPlan
-from envs.validate import check_number
+from envs.validate import check_bool, check_number
 from envs.world.impact_world import WORLD_DT_S, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
@@ -83,7 +83,7 @@ class ImpactProtocolTask(Task):
         if episode_s is not None:
             episode_s = check_number("episode_s", episode_s, lo=0, hi=60, lo_open=True, unit="s")
         self.episode_s = episode_s
-        self.specimen_spread = bool(specimen_spread)
+        self.specimen_spread = check_bool("specimen_spread", specimen_spread)
         self.imu_spec = ImuSpec()
         self.joint_sensor_spec = JointSensorSpec()
         self.episode_scenario = self.scenario

@@ -137,6 +137,7 @@ ROBOTS: dict[str, RobotSpec] = {
         joint_elasticity_nm_per_rad=(2.0e4, 2.0e4, 1.2e4, 5.0e3, 5.0e3, 5.0e3),
         gear_ratio=100.0,  # harmonic drive class [R]
         locations_m={"C2": (0.40, 0.0, 0.20), "C3": (0.40, 0.0, 0.40)},  # the C2/C3 cube at the xArm6's reach [D]
+        inertia_from_meshes=True,  # the URDF's link2/link3 tensors break the triangle inequality (PyBullet zeroes them)
     ),
 }
 

@@ -1,0 +1,117 @@
+"""The modal paper's protocol on ``ImpactGym/ModalTest-v0``: Tables 5-7, and the Sec. 2.2 figure.
+
+Simulates ``--samples`` windows (half collisions over the 8 contact points, half collision-free
+motion) at the paper's five working poses, splits them 85/15, trains the BP networks of Tables 5-7
+by Levenberg-Marquardt and scores the test split; then scores the same networks on a second set of
+``--samples`` windows at five unseen poses with other seeds. Writes the Sec. 2.2 figure
+(``section22_phenomena.png``) to ``--out``.
+
+Usage::
+
+    python scripts/evaluate_modal.py --json --samples 800 --seed 0 --out results/modal
+
+The JSON object: ``detection``, ``isolation``, ``direction`` (the paper's split: per architecture,
+per actual class ``samples``, ``predicted`` and ``accuracy``), ``unseen`` (the same three on the
+unseen set), ``tables`` (the text form), ``phenomena`` (Sec. 2.2's checks and measures),
+``wall_time_s`` (simulation, training, total).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from detection.modal_evaluation import collect_samples, format_tables, mean_accuracy, phenomena, run_protocol
+
+
+def _figure(ph: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ex = ph["experiments"]
+    labels = ["acc_j2", "acc_ee.x", "acc_ee.y", "acc_ee.z"]
+    fig, axes = plt.subplots(len(ex), 1, figsize=(8, 2.2 * len(ex)), sharex=True)
+    for ax, (name, e) in zip(axes, ex.items(), strict=True):
+        f = np.asarray(e["freqs_hz"])
+        for lab, spec in zip(labels, e["spectra"], strict=True):
+            ax.semilogy(f, np.maximum(spec, 1e-6), label=lab, lw=1)
+        hf = ", ".join(f"{v:.2f}" for v in e["high_fraction"])
+        ax.set_title(f"{name}: {e['peak_force_n']:.0f} N, >300 Hz share {hf}, -10 dB band {e['bandwidth_hz']:.0f} Hz",
+                     fontsize=8)  # fmt: skip
+        ax.set_ylabel("m/s^2")
+    axes[0].legend(fontsize=7, ncol=4)
+    axes[-1].set_xlabel("frequency, Hz (the window after the touch)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _strip(result: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in result.items() if k in ("detection", "isolation", "direction")}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the protocol; print the JSON object (``--json``) or the tables."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--samples", type=int, default=800, help="windows per set (half collisions); default 800")
+    p.add_argument("--seed", type=int, default=0, help="seed of the paper set's episodes and of the split")
+    p.add_argument("--out", type=Path, default=None, help="folder for the Sec. 2.2 figure")
+    args = p.parse_args(argv)
+    if args.samples < 8:
+        p.error(f"--samples must be at least 8, got {args.samples}")
+    t0 = time.perf_counter()
+    paper = collect_samples(args.samples, seed=args.seed, poses="paper")
+    unseen = collect_samples(args.samples, seed=args.seed + 1000, poses="unseen")
+    result = run_protocol(paper, seed=args.seed, extra_sets={"unseen": unseen})
+    ph = phenomena(seed=args.seed)
+    total = time.perf_counter() - t0
+    tables = format_tables(result, f"paper split ({result['split']['test']} test of {args.samples})")
+    tables += "\n" + format_tables(result["unseen"], f"unseen poses and seeds ({args.samples}, networks of the split)")
+    tasks = ("detection", "isolation", "direction")
+    overall = {
+        name: {task: {a: mean_accuracy(t) for a, t in sets[task].items()} for task in tasks}
+        for name, sets in (("paper_split", result), ("unseen", result["unseen"]))
+    }
+    plot_only = ("freqs_hz", "spectra")
+    measures = {k: {kk: vv for kk, vv in v.items() if kk not in plot_only} for k, v in ph["experiments"].items()}
+    out: dict[str, Any] = {
+        "command": "python scripts/evaluate_modal.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "samples": args.samples,
+        "seed": args.seed,
+        "split": result["split"],
+        **_strip(result),
+        "unseen": _strip(result["unseen"]),
+        "overall_accuracy": overall,
+        "tables": tables,
+        "phenomena": {"checks": ph["checks"], **measures},
+        "wall_time_s": {
+            "simulation": paper.sim_wall_s + unseen.sim_wall_s,
+            "training": result["train_wall_s"],
+            "total": total,
+        },
+    }  # fmt: skip
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        fig = args.out / "section22_phenomena.png"
+        _figure(ph, fig)
+        out["figure"] = str(fig)
+    if args.json:
+        print(json.dumps(out, indent=1, default=float))
+    else:
+        print(tables)
+        print(f"Sec. 2.2 checks: {ph['checks']}")
+        print(f"wall time: {out['wall_time_s']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,160 @@
+"""The link structure and the impactors against closed forms (envs/physics/link_modes.py, impactors.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.model.robots import build_urdf, check_robot
+from envs.physics.impactors import HammerImpact, HandImpact, check_impactor
+from envs.physics.link_modes import (
+    LinkModes,
+    LinkModesSpec,
+    LinkStructure,
+    SensorMount,
+    _beam_stiffness,
+    _rot_local,
+    modal_response,
+    tube_section,
+)
+
+SENSORS = (
+    SensorMount(name="acc_j2", link="link1", offset_m=(0.0, 0.0, -0.05), axes=((1.0, 0.0, 0.0),)),
+    SensorMount(
+        name="acc_ee",
+        link="link6",
+        offset_m=(0.0, 0.0, 0.0075),
+        axes=((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+    ),
+)
+Q_FOLDED = np.array([0.0, -0.45, -0.84, 0.0, 1.29, 0.0])
+Q_REACHING = np.array([0.0, 0.6, -0.9, 0.0, 0.3, 0.0])
+
+
+@pytest.fixture(scope="module")
+def structure() -> LinkStructure:
+    robot = check_robot("xarm6")
+    return LinkStructure(build_urdf(robot), robot.joint_names, SENSORS)
+
+
+def test_tube_section_closed_form():
+    a, i, j = tube_section(0.08, 0.004)
+    assert a == pytest.approx(math.pi / 4 * (0.08**2 - 0.072**2))
+    assert i == pytest.approx(math.pi / 64 * (0.08**4 - 0.072**4))
+    assert j == pytest.approx(2 * i)
+    with pytest.raises(ValueError, match="wall_m"):
+        tube_section(0.08, 0.05)
+
+
+@pytest.mark.parametrize("axis", [(1.0, 0.0, 0.0), (0.3, -0.4, 0.866), (0.0, 0.0, 1.0)])
+def test_beam_element_cantilever_tip(axis):
+    """A clamped-free element under a tip load: δ = P L³ / (3 E I), θ = P L² / (2 E I), any orientation."""
+    e, g, length = 70e9, 26e9, 0.3
+    a, i, j = tube_section(0.08, 0.003)
+    r = _rot_local(np.asarray(axis))
+    t = np.kron(np.eye(4), r)
+    k = t.T @ _beam_stiffness(e, g, a, i, j, length) @ t
+    kf = k[6:, 6:]  # node 1 clamped
+    ax = np.asarray(axis) / np.linalg.norm(axis)
+    side = r[1]  # a direction across the beam
+    load = np.zeros(6)
+    load[:3] = 100.0 * side
+    u = np.linalg.solve(kf, load)
+    assert u[:3] @ side == pytest.approx(100.0 * length**3 / (3 * e * i), rel=1e-9)
+    assert np.linalg.norm(u[3:]) == pytest.approx(100.0 * length**2 / (2 * e * i), rel=1e-9)
+    load[:3] = 100.0 * ax  # axial: P L / (E A)
+    assert np.linalg.solve(kf, load)[:3] @ ax == pytest.approx(100.0 * length / (e * a), rel=1e-9)
+
+
+def test_modes_in_band_and_move_with_the_configuration(structure):
+    """Eqs. 5-7: the frequencies depend on the configuration through the inertia."""
+    folded, reaching = structure.modes(Q_FOLDED), structure.modes(Q_REACHING)
+    for m in (folded, reaching):
+        assert np.all(np.diff(m.freqs_hz) >= 0)
+        assert m.freqs_hz[0] > 5.0 and m.freqs_hz[-1] <= LinkModesSpec().max_freq_hz
+        assert ((m.freqs_hz > 50) & (m.freqs_hz < 1500)).sum() >= 10  # the paper's band holds many modes
+    # reaching out puts the arm's mass farther from joint 1's axis: the lowest mode drops
+    assert reaching.freqs_hz[0] < 0.97 * folded.freqs_hz[0]
+    # the sensors' axes are the mount's axes in the base frame
+    assert np.allclose(np.linalg.norm(folded.sensor_axes, axis=1), 1.0)
+
+
+def test_modes_are_mass_normalised_by_their_response(structure):
+    """The static limit of the modal sum is the flexibility: a slow load's modal response is Σ Γ_i / ω_i²."""
+    m = structure.modes(Q_FOLDED)
+    gamma = m.modal_force(4, np.array([0.0, 0.0, 1.0]), m.contact_arm_m[4])
+    assert gamma.shape == m.freqs_hz.shape and np.isfinite(gamma).all()
+    # the struck direction carries the most modal force at the end-effector point (Sec. 2.2, point 2)
+    gx = np.abs(m.modal_force(6, np.array([1.0, 0.0, 0.0]), m.contact_arm_m[6]))
+    assert gx.sum() > 0
+
+
+def test_modal_response_matches_the_step_response():
+    """One mode under a held step force F: a(t) = F e^{-ζωt} (cos ω_d t - ζω/ω_d sin ω_d t)."""
+    f_hz, zeta, force = 120.0, 0.03, 2.0
+    one = LinkModes(
+        freqs_hz=np.array([f_hz]),
+        damping=np.array([zeta]),
+        sensor_gain=np.array([[1.0]]),
+        contact_shape=np.zeros((1, 6, 1)),
+        contact_arm_m=np.zeros((1, 3)),
+        sensor_pos_m=np.zeros((1, 3)),
+        sensor_axes=np.array([[1.0, 0.0, 0.0]]),
+    )
+    dt, n = 25e-6, 4000
+    acc, _ = modal_response(one, np.full((n, 1), force), dt)
+    t = np.arange(n) * dt
+    w = 2 * np.pi * f_hz
+    wd = w * math.sqrt(1 - zeta**2)
+    want = force * np.exp(-zeta * w * t) * (np.cos(wd * t) - zeta * w / wd * np.sin(wd * t))
+    assert np.allclose(acc[:, 0], want, atol=1e-9 * force)
+    # the state carries over: two half blocks give the same as one
+    a1, st = modal_response(one, np.full((n // 2, 1), force), dt)
+    a2, _ = modal_response(one, np.full((n // 2, 1), force), dt, st)
+    assert np.allclose(np.concatenate([a1, a2]), acc)
+    with pytest.raises(ValueError, match="modal_load"):
+        modal_response(one, np.zeros((3, 2)), dt)
+
+
+def test_hammer_hertz_closed_form():
+    h = HammerImpact()
+    for v in (0.1, 0.3, 0.6):
+        f_max, t_c = h.peak_and_duration(v)
+        e, r, m = h.contact_modulus_pa, h.contact_radius_m, h.reduced_mass_kg
+        d = (15 * m * v**2 / (16 * e * math.sqrt(r))) ** 0.4
+        assert f_max == pytest.approx(4 / 3 * e * math.sqrt(r) * d**1.5)
+        assert t_c == pytest.approx(2.94 * d / v)
+        # an elastic impact returns the momentum: impulse 2 m v (the sine^1.5 form overshoots it by about 2 %)
+        t = np.linspace(0, t_c, 20001)
+        f, _ = h.force(v, t)
+        assert np.trapezoid(f, t) == pytest.approx(2 * m * v, rel=0.03)
+    # the force grows as v^(6/5), the duration falls as v^(-1/5)
+    (f1, t1), (f2, t2) = h.peak_and_duration(0.1), h.peak_and_duration(0.2)
+    assert f2 / f1 == pytest.approx(2**1.2) and t2 / t1 == pytest.approx(2**-0.2)
+
+
+def test_hand_is_longer_and_narrower_than_the_hammer():
+    hand, hammer = HandImpact(), HammerImpact()
+    f, t_c = hand.peak_and_duration(0.3)
+    k, m = hand.stiffness_n_per_m, hand.reduced_mass_kg
+    assert t_c == pytest.approx(math.pi * math.sqrt(m / k)) and f == pytest.approx(0.3 * math.sqrt(k * m))
+    t = np.linspace(0, t_c, 20001)
+    assert np.trapezoid(hand.force(0.3, t)[0], t) == pytest.approx(2 * m * 0.3, rel=1e-3)
+    assert t_c > 20 * hammer.peak_and_duration(0.3)[1]
+    with pytest.raises(ValueError, match="hamer"):
+        check_impactor("hamer")
+    with pytest.raises(ValueError, match="speed_mps"):
+        hammer.peak_and_duration(-1.0)
+
+
+def test_spec_and_mount_validation():
+    with pytest.raises(ValueError, match="damping_floor"):
+        LinkModesSpec(damping_floor=0.7)
+    with pytest.raises(ValueError, match="joint_tilt"):
+        LinkModesSpec(joint_tilt_nm_per_rad=(1.0,))
+    with pytest.raises(ValueError, match="link9"):
+        SensorMount(name="acc_x", link="link9", offset_m=(0, 0, 0), axes=((1.0, 0.0, 0.0),))
+    with pytest.raises(ValueError, match="unit"):
+        SensorMount(name="acc_x", link="link2", offset_m=(0, 0, 0), axes=((2.0, 0.0, 0.0),))

@@ -1,0 +1,220 @@
+"""One decision rule: evidence summed per contact, and one threshold table for what is reported.
+
+A classifier gives class probabilities every cycle (1 ms); a contact event
+(:class:`detection.events.ContactEvents`) says when a contact starts and ends. Within one contact
+the rule adds up, for every material ``c``, the log-probability of ``c`` given that something
+touches (the observer says so)::
+
+    E_c = sum over the contact's cycles of  log( p_c / (1 - p_no_collision) )
+
+from ``lookback_s`` before the contact's start (the IMU sees a hit a few ms before the residual
+crosses its threshold) on. A material is reported once its lead over every other material,
+``E_c - max_{c' != c} E_c'`` (a log-likelihood ratio, nats), reaches its row of the threshold
+table (:attr:`DecisionSettings.margins_nats`); a contact that no material has won
+``unknown_after_s`` after its start is reported as ``"collision"`` (unknown) by the same rule: the
+unknown row's threshold is a time. A later material that takes the lead by its own margin replaces
+the report (one new :class:`Detection`); the report is held ``hold_s`` after the contact's end is seen.
+
+Everything here is arithmetic on arrays the caller owns; the rule knows no classifier and no
+simulator.
+
+Example:
+    >>> rule = EvidenceRule(DecisionSettings(), classes=("no_collision", "foam", "metal"))
+    >>> rule.start(0.0, 0.0)
+    >>> [rule.update(t / 1000, np.log([0.01, 0.04, 0.95])) for t in range(1, 3)][-1].label
+    'metal'
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+from numpy.typing import NDArray
+
+from envs.contract import COLLISION, NO_COLLISION, Detection
+from envs.validate import check_number
+
+__all__ = ["DEFAULT_MARGIN_NATS", "DecisionSettings", "EvidenceRule"]
+
+# Lead (nats) a material needs over the next one: 4.6 nats is a likelihood ratio of 100.
+DEFAULT_MARGIN_NATS = 4.6
+
+
+@dataclass(frozen=True, kw_only=True)
+class DecisionSettings:
+    """The threshold table of :class:`EvidenceRule` (one row per class) and its times.
+
+    Attributes:
+        margins_nats: per material, the lead over every other material its summed log-probability
+            needs before it is reported, nats (> 0), as ``{label: margin}``; a material not named
+            uses ``default_margin_nats``.
+        default_margin_nats: the margin of every material not in ``margins_nats``, nats (> 0).
+        unknown_after_s: the unknown row: a contact no material has won this long after its start
+            is reported as ``"collision"``, s (> 0).
+        lookback_s: how far before a contact's start the classifier's cycles count for it, s.
+        hold_s: how long the report is held after the contact's end is seen, s.
+        min_probability: floor of each probability before its log (a single cycle can cost a class
+            at most ``-log(min_probability)`` nats).
+    """
+
+    margins_nats: Mapping[str, float] = field(default_factory=dict)
+    default_margin_nats: float = DEFAULT_MARGIN_NATS
+    unknown_after_s: float = 0.2
+    lookback_s: float = 0.005
+    hold_s: float = 0.05
+    min_probability: float = 1e-4
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.margins_nats, Mapping):
+            raise ValueError(f"margins_nats must be a mapping of label to nats, got {self.margins_nats!r}")
+        table = {}
+        for label, m in self.margins_nats.items():
+            if not isinstance(label, str) or label in (NO_COLLISION, COLLISION):
+                raise ValueError(f"margins_nats keys must be material labels, got {label!r}")
+            table[label] = check_number(f"margins_nats[{label!r}]", m, lo=0.0, hi=1e3, lo_open=True, unit="nats")
+        object.__setattr__(self, "margins_nats", MappingProxyType(dict(sorted(table.items()))))
+        check_number("default_margin_nats", self.default_margin_nats, lo=0.0, hi=1e3, lo_open=True, unit="nats")
+        check_number("unknown_after_s", self.unknown_after_s, lo=0.0, hi=60.0, lo_open=True, unit="s")
+        check_number("lookback_s", self.lookback_s, lo=0.0, hi=1.0, unit="s")
+        check_number("hold_s", self.hold_s, lo=0.0, hi=10.0, unit="s")
+        check_number("min_probability", self.min_probability, lo=0.0, hi=0.5, lo_open=True)
+
+    def __hash__(self) -> int:
+        return hash((tuple(self.margins_nats.items()), self.default_margin_nats, self.unknown_after_s))
+
+    def margin(self, label: str) -> float:
+        """The threshold row of ``label``, nats."""
+        return float(self.margins_nats.get(label, self.default_margin_nats))
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-simple form (saved with a model's metadata)."""
+        return {
+            "margins_nats": dict(self.margins_nats),
+            "default_margin_nats": self.default_margin_nats,
+            "unknown_after_s": self.unknown_after_s,
+            "lookback_s": self.lookback_s,
+            "hold_s": self.hold_s,
+            "min_probability": self.min_probability,
+        }
+
+
+class EvidenceRule:
+    """Per-contact evidence and the decision (see the module docstring).
+
+    Args:
+        settings: the threshold table.
+        classes: the classifier's class names, ``"no_collision"`` first.
+
+    The caller drives it: :meth:`observe` for every classifier cycle (kept for the look-back),
+    :meth:`start` when a contact begins, :meth:`update` every step while it lasts (with the cycle's
+    log-probabilities, or None when the classifier had no new cycle), :meth:`end` when it ends and
+    :meth:`report` every step for the held output.
+
+    Raises:
+        ValueError: ``classes`` without ``"no_collision"`` first, or a table row for no class.
+    """
+
+    def __init__(self, settings: DecisionSettings, *, classes: tuple[str, ...]) -> None:
+        if not isinstance(settings, DecisionSettings):
+            raise ValueError(f"settings must be a DecisionSettings, got {settings!r}")
+        classes = tuple(classes)
+        if len(classes) < 2 or classes[0] != NO_COLLISION:
+            raise ValueError(f"classes must be {NO_COLLISION!r} then the materials, got {list(classes)}")
+        unknown = sorted(set(settings.margins_nats) - set(classes[1:]))
+        if unknown:
+            raise ValueError(
+                f"margins_nats names {unknown}, not classes of the model; allowed: {', '.join(classes[1:])}"
+            )
+        self.settings = settings
+        self.classes = classes
+        self.materials = classes[1:]
+        self._margins = np.array([settings.margin(c) for c in self.materials])
+        self._floor = math.log(settings.min_probability)
+        n_back = max(1, round(settings.lookback_s * 1000.0) + 1)  # cycles kept (one per 1 ms step)
+        self._back = np.zeros((n_back, len(self.materials)))
+        self._back_t = np.full(n_back, -np.inf)
+        self.evidence = np.zeros(len(self.materials))
+        self.reset()
+
+    def reset(self) -> None:
+        """No contact, no report, no look-back."""
+        self._back[:] = 0.0
+        self._back_t[:] = -np.inf
+        self._back_pos = 0
+        self.evidence[:] = 0.0
+        self.in_contact = False
+        self.start_s = -math.inf
+        self.end_s: float | None = None
+        self._ended_seen_s = -math.inf
+        self.cycles = 0
+        self._detection: Detection | None = None
+        self._winner = -1
+
+    def given_collision(self, log_probs: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``log(p_c / (1 - p_0))`` of each material from the classes' log-probabilities."""
+        lp = np.maximum(np.asarray(log_probs, dtype=np.float64), self._floor)
+        p0 = min(math.exp(float(lp[0])), 1.0 - 1e-12)
+        return np.maximum(lp[1:] - math.log1p(-p0), self._floor)
+
+    def observe(self, time_s: float, log_probs: NDArray[np.float64]) -> None:
+        """A classifier cycle outside a contact (kept ``lookback_s`` for the next start)."""
+        self._back[self._back_pos] = self.given_collision(log_probs)
+        self._back_t[self._back_pos] = time_s
+        self._back_pos = (self._back_pos + 1) % self._back_t.size
+
+    def start(self, time_s: float, start_s: float) -> None:
+        """A contact began at ``start_s`` (seen at ``time_s``): evidence restarts from the look-back."""
+        self.in_contact, self.start_s, self.end_s = True, float(start_s), None
+        recent = self._back_t >= start_s - self.settings.lookback_s - 1e-9
+        self.evidence[:] = self._back[recent].sum(axis=0)
+        self.cycles = int(recent.sum())
+        self._detection, self._winner = None, -1
+        self._back_t[:] = -np.inf
+
+    def end(self, time_s: float, end_s: float) -> None:
+        """The contact ended at ``end_s`` (seen at ``time_s``: its report is held ``hold_s`` after that)."""
+        self.in_contact, self.end_s, self._ended_seen_s = False, float(end_s), float(time_s)
+
+    def update(self, time_s: float, log_probs: NDArray[np.float64] | None) -> Detection | None:
+        """Add a cycle (None: none this step) and decide; the report (see :meth:`report`)."""
+        if log_probs is not None and not self.in_contact:
+            self.observe(time_s, log_probs)
+        if self.in_contact:
+            if log_probs is not None:
+                self.evidence += self.given_collision(log_probs)
+                self.cycles += 1
+            self._decide(time_s)
+        return self.report(time_s)
+
+    def _decide(self, time_s: float) -> None:
+        e = self.evidence
+        best = int(np.argmax(e))
+        if e.size > 1:
+            lead = e[best] - np.max(np.delete(e, best))
+        else:
+            lead = math.inf
+        if best != self._winner and lead >= self._margins[best]:
+            self._winner = best
+            confidence = 1.0 / (1.0 + math.exp(-min(lead, 700.0)))  # the pairwise posterior of the lead
+            self._detection = Detection(
+                time_s=time_s, label=self.materials[best], confidence=confidence, onset_s=self.start_s
+            )
+        elif (
+            self._winner < 0
+            and self._detection is None
+            and time_s - self.start_s >= self.settings.unknown_after_s - 1e-9
+        ):
+            self._detection = Detection(time_s=time_s, label=COLLISION, confidence=1.0, onset_s=self.start_s)
+
+    def report(self, time_s: float) -> Detection | None:
+        """The current report: while the contact lasts and ``hold_s`` after its end; else None."""
+        if self._detection is None:
+            return None
+        if not self.in_contact and time_s - self._ended_seen_s > self.settings.hold_s + 1e-9:
+            self._detection = None
+            return None
+        return self._detection

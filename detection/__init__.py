@@ -28,6 +28,7 @@ from detection.modal_detector import ModalDetector, ModalModels
 from detection.model import CLASSES, ModelError, SpectrumModel, load_model, save_model
 from detection.observer import ContactGate, JointFriction, ModelMismatch, MomentumObserver
 from detection.spectrum import SpectrumDetector
+from detection.torque_window import TorqueWindowClassifier, window_features
 from detection.wrapper import DetectionWrapper
 
 __all__ = [
@@ -64,6 +65,7 @@ __all__ = [
     "SpectrumModel",
     "SpectrumSettings",
     "TakagiSugeno",
+    "TorqueWindowClassifier",
     "Windows",
     "amplitude_spectra",
     "decimate",
@@ -74,5 +76,6 @@ __all__ = [
     "select_order",
     "sliding_windows",
     "train_network",
+    "window_features",
     "window_spectra",
 ]

@@ -439,3 +439,43 @@ def test_the_observer_refuses_another_robots_env_by_name_and_the_wrapper_checks_
         *_, info = env.step(np.zeros(1, np.float32))
     with pytest.raises(ValueError, match="simulates the 'iiwa'"):
         env.reset(options={"robot": "iiwa"})
+
+
+class _ReplayEnv(gym.Env):
+    """A stub env with no physics: it replays prepared joint streams of the Panda, one sample a step."""
+
+    robot_name = "panda"
+
+    def __init__(self, steps) -> None:
+        self.steps = steps
+        box = gym.spaces.Box(-100.0, 100.0, (7,), np.float64)
+        self.observation_space = gym.spaces.Dict({k: box for k in ("joint_pos", "joint_vel", "joint_torque")})
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.k = 0
+        return self.steps[0][1], {"time_s": self.steps[0][0]}
+
+    def step(self, action):
+        self.k += 1
+        t, obs = self.steps[self.k]
+        return obs, 0.0, False, self.k == len(self.steps) - 1, {"time_s": t}
+
+
+def test_the_observer_runs_in_the_detection_wrapper_on_a_stub_episode():
+    from detection import DetectionWrapper
+
+    tau_ext = np.array([0.0, 6.0, 0.0, -4.0, 0.0, 1.5, 0.0])
+    steps = list(_arm_with_external_torque(tau_ext, onset_s=0.1, duration_s=0.15))
+    with DetectionWrapper(_ReplayEnv(steps), MomentumObserver("panda", threshold_nm=2.0)) as env:
+        for _ in range(2):  # the second episode starts afresh (reset clears the integral)
+            _, info = env.reset()
+            first = None
+            while True:
+                *_, truncated, info = env.step(np.zeros(1, np.float32))
+                if info["detection"] is not None and first is None:
+                    first = info["time_s"]
+                if truncated:
+                    break
+            assert first is not None and 0.1 < first <= 0.112  # 8 ms after the onset, as above

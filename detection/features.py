@@ -191,7 +191,8 @@ class SlidingSpectrum:
     behind them, :meth:`push` returns the features of the latest window (the same numbers
     :func:`amplitude_spectra` gives for it, to about 1e-9 relative). Rounding drift is removed by an
     exact recomputation every ``refresh_windows`` windows. The compiled update :func:`slide` on
-    :attr:`kernel` is the one :class:`detection.SpectrumDetector` runs inside its streaming cycle.
+    :attr:`args` (the :class:`SlidingDft` as a plain tuple) is the one
+    :class:`detection.SpectrumDetector` runs inside its streaming cycle.
 
     Args:
         settings: the feature settings.
@@ -210,6 +211,7 @@ class SlidingSpectrum:
             np.zeros(bins),
             np.zeros(3, dtype=np.int64),
         )
+        self.args = tuple(self.kernel)  # what slide takes (a plain tuple: numba types it in C)
         self._refresh = int(refresh_windows) * settings.hop_samples
         self.reset()
 
@@ -242,7 +244,7 @@ class SlidingSpectrum:
         x = np.asarray(samples, dtype=np.float64)
         if x.ndim != 1:
             raise ValueError(f"samples must be 1-D, got shape {x.shape}")
-        ready = slide(x, self.kernel, self.settings.hop_samples)
+        ready = slide(x, self.args, self.settings.hop_samples)
         self.refresh_if_due()
         return self.kernel.features if ready else None
 

@@ -78,7 +78,7 @@ class GravityCompensation:
     def gravity_reading(self, q: NDArray[np.floating]) -> NDArray[np.float64]:
         """What the sensor reads at rest at ``q``: ``R^T (-g)``, m/s^2 in the sensor frame."""
         out = np.empty(3)
-        resting_reading(np.ascontiguousarray(self._check_q(q)), self.chain.model, 0, out)
+        resting_reading(np.ascontiguousarray(self._check_q(q)), self.chain.args, 0, out)
         return out
 
     def compensate(self, acc: NDArray[np.floating], q: NDArray[np.floating]) -> NDArray[np.float64]:
@@ -113,7 +113,7 @@ class GravityCompensation:
                 f"acc {a.shape} must be (K T, 3) for joint_pos {q.shape} = (T, dof) and K = {samples_per_step}"
             )
         readings = np.empty((q.shape[0], 3))
-        resting_readings(np.ascontiguousarray(q), self.chain.model, 0, readings)
+        resting_readings(np.ascontiguousarray(q), self.chain.args, 0, readings)
         return a - np.repeat(readings, k, axis=0)
 
 

@@ -94,7 +94,7 @@ class SpectrumDetector:
             raise ModelError(f"class 0 must be {NO_COLLISION!r}, got classes {list(model.classes)}")
         spec = check_robot(s.robot)
         text, _ = urdf_path(spec)
-        self._chain = SerialChain(text, spec.joint_names, (frame,)).model
+        self._chain = SerialChain(text, spec.joint_names, (frame,)).args
         self.dof = spec.dof
         w1, b1, w2, b2 = model.folded_weights()
         self._w1, self._b1, self._w2, self._b2 = w1, b1, w2, b2
@@ -107,7 +107,7 @@ class SpectrumDetector:
         self._rate, self._hold_s = s.sample_rate_hz, s.hold_s
         self._kernel_args = (
             self._chain,
-            self.spectrum.kernel,
+            self.spectrum.args,
             s.hop_samples,
             self._w1,
             self._b1,
@@ -261,7 +261,7 @@ def _cycle(acc, q, chain, sdft, hop, w1, b1, w2, b2, work, probs, reading, mags)
     """Gravity compensation, magnitude, sliding DFT and network for one block; the class or -1.
 
     ``chain`` is the sensor frame's :class:`~envs.model.kinematics.ChainModel` (frame 0), ``sdft``
-    the :class:`~detection.features.SlidingDft`. Returns -1 when no window ended in this block
+    the :class:`~detection.features.SlidingDft`, both as plain tuples. Returns -1 when no window ended in this block
     (still filling, or between hops), and -2, changing nothing, when an input is not finite.
     """
     nh = w1.shape[0]
@@ -276,7 +276,7 @@ def _cycle(acc, q, chain, sdft, hop, w1, b1, w2, b2, work, probs, reading, mags)
     compensated_magnitudes(acc, reading, mags)
     if not slide(mags, sdft, hop):
         return -1
-    features = sdft.features
+    features = sdft[4]  # SlidingDft.features
     bins = features.size
     for j in range(nh):
         h = b1[j]

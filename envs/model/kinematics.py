@@ -7,6 +7,10 @@ dozen binding calls, and the sensor orientation that gravity compensation needs 
 streaming cycle and the batch features). It reads the same URDF text PyBullet and Pinocchio load.
 
 * :class:`SerialChain` parses the URDF into a :class:`ChainModel` (the constants of the kernels).
+
+The kernels take their state objects as plain tuples in the NamedTuple's field order (each owner
+keeps one as ``args``): numba's dispatcher types a plain tuple of arrays in C and a NamedTuple in
+Python, 4 against 24 us a call for the world step's state on this machine.
 * :func:`forward_kinematics` fills a :class:`Frames` buffer: positions, rotations and Jacobians.
 * :func:`frame_rotation` and :func:`frame_rotations` give one frame's orientation only (no
   Jacobian), for one configuration or a batch of them; the same products in the same order as
@@ -143,6 +147,7 @@ class SerialChain:
         self.frames = tuple(frames)
         self.dof = n
         self.model = ChainModel(self.pre, self.axes, self.tails, self.parents)
+        self.args = tuple(self.model)  # what the kernels take
 
     def frame_index(self, frame: str) -> int:
         """Index of ``frame`` among the chain's frames; a ValueError names the ones it has."""
@@ -158,20 +163,20 @@ class SerialChain:
     def compute(self, q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Positions (m, 3), rotations (m, 3, 3) and world-aligned Jacobians (m, 6, n) of the frames."""
         out = self.frames_buffer()
-        forward_kinematics(np.asarray(q, dtype=np.float64), self.model, out)
+        forward_kinematics(np.asarray(q, dtype=np.float64), self.args, tuple(out))
         return out.pos, out.rot, out.jac
 
     def rotation(self, q: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
         """Base-from-frame rotation (3, 3) of ``frame`` at joint positions ``q`` (rad)."""
         out = np.empty((3, 3))
-        frame_rotation(np.asarray(q, dtype=np.float64), self.model, self.frame_index(frame), out)
+        frame_rotation(np.asarray(q, dtype=np.float64), self.args, self.frame_index(frame), out)
         return out
 
     def rotations(self, q: NDArray[np.float64], frame: str) -> NDArray[np.float64]:
         """Rotations (T, 3, 3) of ``frame`` at each row of ``q`` (T, n), in one compiled call."""
         qs = np.ascontiguousarray(q, dtype=np.float64)
         out = np.empty((qs.shape[0], 3, 3))
-        frame_rotations(qs, self.model, self.frame_index(frame), out)
+        frame_rotations(qs, self.args, self.frame_index(frame), out)
         return out
 
 

@@ -74,6 +74,7 @@ class DriveVibration:
         self.bin_dt_s = bin_dt_s
         self.block_dt_s = block_bins * bin_dt_s
         self.tones = DriveTones(np.zeros(2 * dof), np.zeros(2 * dof), np.zeros(2 * dof), np.zeros((2 * dof, 3)))
+        self.args = tuple(self.tones)  # what drive_tones takes
 
     @property
     def directions(self) -> NDArray[np.float64]:

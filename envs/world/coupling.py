@@ -12,7 +12,8 @@ step the coupling
   the friction along the surface, and
 * after PyBullet's step moves the arm onto the subsystem's resolved normal motion when they differ.
 
-:class:`ContactCoupling` owns that state; :class:`ContactState` is what the compiled sensing reads.
+:class:`ContactCoupling` owns that state; :class:`ContactState` is the layout of what the compiled
+sensing reads (``ContactCoupling.args``, a plain tuple).
 """
 
 from __future__ import annotations
@@ -157,6 +158,7 @@ class ContactCoupling:
         self.state = ContactState(
             np.zeros(BINS_PER_STEP), np.zeros(BINS_PER_STEP), np.array([0.0, 0.0, 1.0]), np.zeros(2, np.bool_)
         )
+        self.args = tuple(self.state)  # what the kernels take
         self._no_friction = np.zeros(3)
         self._friction_dir, self._friction_jt = np.zeros(3), np.zeros(dyn.nv)  # tangential_prediction's outputs
 

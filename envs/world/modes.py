@@ -91,16 +91,13 @@ class ModalBank:
             big[1, 2] = bin_dt_s
             e = expm(big)
             ad[i], bd[i] = e[:2, :2], e[:2, 2]
-        self.kernel = ModalKernel(ad, bd, np.zeros((self.m, 2)), float(bin_dt_s))
-
-    @property
-    def state(self) -> NDArray[np.float64]:
-        """(m, 2) displacement and velocity of each mode (the kernel's array, updated in place)."""
-        return self.kernel.state
+        self.state = np.zeros((self.m, 2))  # displacement and velocity of each mode, updated in place
+        self.kernel = ModalKernel(ad, bd, self.state, float(bin_dt_s))
+        self.args = tuple(self.kernel)  # what the kernels take
 
     def reset(self) -> None:
         """Every mode at rest."""
-        self.kernel.state[:] = 0.0
+        self.state[:] = 0.0
 
     def step(
         self, force: NDArray[np.float64], gain: NDArray[np.float64]
@@ -117,7 +114,7 @@ class ModalBank:
         """
         n = force.size
         acc, vel = np.empty((n, self.m)), np.empty((n, self.m))
-        modal_block(self.kernel, force, gain, acc, vel)
+        modal_block(self.args, force, gain, acc, vel)
         return acc, vel, self.state[:, 0].copy()
 
     def step_into_sensor(
@@ -141,7 +138,7 @@ class ModalBank:
         Returns:
             The largest linear acceleration added, m/s^2 (to decide when the bank is at rest).
         """
-        return modal_sensor_block(self.kernel, force, gain, lin, ang, rot, out)
+        return modal_sensor_block(self.args, force, gain, lin, ang, rot, out)
 
 
 @njit(cache=True)

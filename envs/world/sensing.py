@@ -8,8 +8,9 @@ chains (``envs.world.sensors``) turn that input into samples; the joint sensors 
 
 :class:`Sensing` owns that state: the frames and Jacobians at the arm's state (:class:`Frames`), the
 IMU's rigid input between steps (:class:`RigidInput`), the sensors, the IMU's true input on the bins
-of a control step and the contact force on them. :class:`SensingState` bundles what the compiled
-kernels need; it is built once, and every array in it is updated in place.
+of a control step and the contact force on them. :class:`SensingState` is the layout of what the
+compiled kernels take (``Sensing.args``, plain tuples); it is built once, and every array in it is
+updated in place.
 """
 
 from __future__ import annotations
@@ -130,7 +131,7 @@ class Sensing:
     ) -> None:
         if chain.frames != SENSED_FRAMES:
             raise ValueError(f"the chain's frames must be {SENSED_FRAMES}, got {chain.frames}")
-        self.chain = chain.model
+        self.chain = chain.args
         self.world_steps = world_steps
         self.imu_spec = imu
         self.joint_sensor_spec = joint_sensors
@@ -167,21 +168,26 @@ class Sensing:
         k, dof = 3 * self.samples_per_block, robot.dof
         bounds = np.cumsum([0, k, k, dof, dof, dof, 3, 3])  # acc | gyro | q | dq | tau | ee_pos | ee_vel
         self._packed_slices = tuple(slice(int(a), int(b)) for a, b in itertools.pairwise(bounds))
-        mems = self.imu.kernel or MemsKernel(np.zeros((2, 2)), np.zeros((2, 6)), np.zeros(6), np.ones(6), np.ones(6))
-        self.state = SensingState(
-            self.frames,
-            self.drive.tones,
-            self.rigid,
-            self.imu_true,
-            mems,
-            self.joint_sensors.kernel,
-            float(self.drive.spec.broadband_mps2_per_radps),
-        )
+        self._frames_args = tuple(self.frames)
+        # The IMU chain on fixed picks, or a placeholder of the same type where its rate has none.
+        self._mems_args = self.imu.args or (np.zeros((2, 2)), np.zeros((2, 6)), np.zeros(6), np.ones(6), np.ones(6))
+        self._broadband = float(self.drive.spec.broadband_mps2_per_radps)
+        self.args = tuple(
+            SensingState(
+                self._frames_args,
+                self.drive.args,
+                tuple(self.rigid),
+                self.imu_true,
+                self._mems_args,
+                self.joint_sensors.args,
+                self._broadband,
+            )
+        )  # what the kernels take
         self._extra_noise = np.zeros(6)
 
     def update_kinematics(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> None:
         """Frames and Jacobians at ``q``, and the sphere centre's velocity at ``dq``."""
-        forward_kinematics(q, self.chain, self.frames)
+        forward_kinematics(q, self.chain, self._frames_args)
         self.tool_vel[:] = self.jac_tool[:3] @ dq
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -220,13 +226,13 @@ class Sensing:
         if self.compiled_read:
             packed = read_block(
                 self.imu_true,
-                self.state.mems,
+                self._mems_args,
                 self.imu.draw_noise(rng),
-                self.state.broadband_per_radps,
+                self._broadband,
                 q,
                 dq,
                 tau,
-                self.state.joints,
+                self.joint_sensors.args,
                 self.joint_sensors.draw_noise(rng),
                 self.tool_pos,
                 self.tool_vel,
@@ -334,7 +340,7 @@ def sense_rigid(q, dq, chain, frames, tones, rigid, out):  # pragma: no cover - 
     """
     vel_before, prev, tool_vel, dt = rigid
     forward_kinematics(q, chain, frames)
-    frame_rot, frame_jac = frames.rot, frames.jac
+    _, frame_rot, frame_jac = frames
     tones_acc = np.empty(3)
     drive_tones(tones, dq, dt, tones_acc)
     twist = frame_jac[0] @ dq
@@ -383,7 +389,7 @@ def read_block(
     """
     extra = np.zeros(6)
     extra[:3] = broadband_per_radps * np.abs(dq).sum()
-    n_out = mems.fused.shape[0] - 2
+    n_out = mems[0].shape[0] - 2  # the fused response's rows: the picks, then the next state
     samples = np.empty((n_out, 6))
     mems_block(mems, imu_true, imu_noise, extra, samples)
     readings = np.empty((3, q.size))

@@ -166,6 +166,7 @@ class MemsChannels:
         self._fixed_picks = np.arange(round(period) - 1, n, round(period)) if whole else None
         self._state = np.zeros((2, self.n_channels))
         self.kernel: MemsKernel | None = None  # the compiled block's arguments, on fixed picks only
+        self.args: tuple | None = None  # the same as the plain tuple the kernel takes
         if self._fixed_picks is not None:
             picks = self._fixed_picks
             fused = np.vstack(
@@ -175,6 +176,7 @@ class MemsChannels:
                 ]
             )
             self.kernel = MemsKernel(fused, self._state, self.noise_sigma, self.full_scale, self.lsb)
+            self.args = tuple(self.kernel)
         self.reset()
 
     def reset(self, *, initial: NDArray[np.float64] | None = None) -> None:
@@ -204,10 +206,10 @@ class MemsChannels:
         if signal.shape != (self.block_bins, self.n_channels):
             raise ValueError(f"signal must have shape {(self.block_bins, self.n_channels)}, got {signal.shape}")
         extra = self._no_extra if extra_noise is None else extra_noise
-        if self.kernel is not None:
+        if self.args is not None:
             # One product gives the picked outputs and the next state: [[obs, T], [A^n, ctrl]] @ [x; u].
             samples = np.empty((self._fixed_picks.size, self.n_channels))
-            mems_block(self.kernel, signal, self.draw_noise(rng), extra, samples)
+            mems_block(self.args, signal, self.draw_noise(rng), extra, samples)
             self._last = samples[-1]
             return samples
         u = signal + self.draw_noise(rng) * np.sqrt(self.noise_sigma**2 + extra**2)
@@ -302,6 +304,7 @@ class JointSensors:
             float(spec.velocity_range_radps),
             float(spec.torque_range_nm),
         )
+        self.args = tuple(self.kernel)  # what the kernels take
 
     def reset(self, rng: np.random.Generator) -> None:
         """Draw this episode's torque biases."""
@@ -317,7 +320,7 @@ class JointSensors:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """``(q, dq, tau)`` as the sensors report them."""
         out = np.empty((3, self.dof))
-        joint_readings(q, dq, tau, self.kernel, self.draw_noise(rng), out)
+        joint_readings(q, dq, tau, self.args, self.draw_noise(rng), out)
         return out[0], out[1], out[2]
 
     def draw_noise(self, rng: np.random.Generator) -> NDArray[np.float64]:

@@ -31,6 +31,8 @@ def sense_world_step(
         sensing: the :class:`~envs.world.sensing.SensingState` (frames, rigid input, IMU input).
         structure: the :class:`~envs.world.structure.StructureState`.
         contact: the :class:`~envs.world.coupling.ContactState` of this step.
+
+    Each state object comes as a plain tuple in its NamedTuple's field order (its owner's ``args``).
         k: the world step's index within the control step (its bins in ``sensing.imu_true``).
         read: whether to take the readings (the compiled read, on the control step's last world step).
         imu_noise, joint_noise: the readings' unit noise (ignored unless ``read``).
@@ -39,27 +41,29 @@ def sense_world_step(
         The packed float32 readings (see :func:`~envs.world.sensing.pack_readings`), or an empty
         array without ``read``.
     """
-    n = contact.force.size
-    out = sensing.imu_true[k * n : (k + 1) * n]
-    sense_rigid(q, dq, chain, sensing.frames, sensing.tones, sensing.rigid, out)
-    rot = sensing.frames.rot[0]
-    ran, hit = contact.flags[0], contact.flags[1]
+    frames, tones, rigid, imu_true, mems, joints, broadband_per_radps = sensing
+    force, tool_acc, normal, flags = contact
+    n = force.size
+    out = imu_true[k * n : (k + 1) * n]
+    sense_rigid(q, dq, chain, frames, tones, rigid, out)
+    rot = frames[1][0]  # the IMU's rotation
+    ran, hit = flags[0], flags[1]
     if ran:
         # The tool's own high-rate motion in the contact; PyBullet already has its step mean.
-        add_axis_motion(contact.tool_acc, contact.normal, rot, out)
-    structure_step(structure, contact.force, hit, rot, read and not ran, out)
+        add_axis_motion(tool_acc, normal, rot, out)
+    ring = structure_step(structure, force, hit, rot, read and not ran, out)
     if not read:
         return np.empty(0, np.float32)
     return read_block(
-        sensing.imu_true,
-        sensing.mems,
+        imu_true,
+        mems,
         imu_noise,
-        sensing.broadband_per_radps,
+        broadband_per_radps,
         q,
         dq,
-        tau + structure.ring,
-        sensing.joints,
+        tau + ring,
+        joints,
         joint_noise,
-        sensing.frames.pos[1],
-        sensing.rigid.tool_vel,
+        frames[0][1],  # the sphere centre
+        rigid[2],  # its velocity
     )

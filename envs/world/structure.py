@@ -9,7 +9,8 @@ directions of the sensor frame, drawn per episode. A bank starts with a contact 
 force drives it and what it adds to the sensor is below 1e-4 m/s^2 (about 1/300 of the
 accelerometer's noise). Every structural frequency carries a per-episode spread.
 
-:class:`Structure` owns that state; :class:`StructureState` is what :func:`structure_step` takes.
+:class:`Structure` owns that state; :class:`StructureState` is the layout of what
+:func:`structure_step` takes (``Structure.args``, plain tuples).
 """
 
 from __future__ import annotations
@@ -108,7 +109,7 @@ class Structure:
         self._active = np.zeros(2, dtype=np.bool_)
         self._ring = np.zeros(dof)
         self._idle_joint = (
-            ModalKernel(np.zeros((1, 2, 2)), np.zeros((1, 2)), np.zeros((1, 2)), BIN_DT_S),
+            tuple(ModalKernel(np.zeros((1, 2, 2)), np.zeros((1, 2)), np.zeros((1, 2)), BIN_DT_S)),
             np.zeros(1),
             np.zeros((3, 1)),
             np.zeros((3, 1)),
@@ -119,12 +120,12 @@ class Structure:
         self._local_rate = np.zeros((3, n_local))
         self.local_modes = ModalBank(np.array(spec.local_freqs_hz), spec.local_damping_ratio, bin_dt_s=BIN_DT_S)
         self.local_dirs = np.zeros((n_local, 3))
-        self.state = self._build(np.zeros((3, n_local)))
+        self._set(self._build(np.zeros((3, n_local))))
 
     def _build(self, local_dirs_t: NDArray[np.float64]) -> StructureState:
         return StructureState(
             *self._idle_joint,
-            self.local_modes.kernel,
+            self.local_modes.args,
             self._local_gain,
             local_dirs_t,
             self._local_rate,
@@ -150,7 +151,16 @@ class Structure:
         self.joint_modes = None
         self._active[:] = False
         self._ring[:] = 0.0
-        self.state = self._build(np.ascontiguousarray(self.local_dirs.T))
+        self._set(self._build(np.ascontiguousarray(self.local_dirs.T)))
+
+    def _set(self, state: StructureState) -> None:
+        self.state = state  # the banks with their maps (its banks as plain tuples)
+        self.args = tuple(state)  # what structure_step takes
+
+    @property
+    def active(self) -> NDArray[np.bool_]:
+        """(2,) whether the joint bank and the local bank ring (the kernel's flags)."""
+        return self._active
 
     @property
     def joint_ringing(self) -> bool:
@@ -183,13 +193,15 @@ class Structure:
         bank = self.joint_modes = ModalBank(
             freqs[keep] * self.freq_scale, self.spec.joint_damping_ratio, bin_dt_s=BIN_DT_S
         )
-        self.state = self.state._replace(
-            joint=bank.kernel,
-            joint_gain=phi.T @ (jac_tool.T @ normal),  # modal force per newton of contact
-            joint_lin=jac_imu[:3] @ phi,
-            joint_ang=jac_imu[3:] @ phi,
-            joint_tau=np.ascontiguousarray(self.joint_elasticity[:, None] * phi),
-            joint_omega2=bank.omega2,
+        self._set(
+            self.state._replace(
+                joint=bank.args,
+                joint_gain=phi.T @ (jac_tool.T @ normal),  # modal force per newton of contact
+                joint_lin=jac_imu[:3] @ phi,
+                joint_ang=jac_imu[3:] @ phi,
+                joint_tau=np.ascontiguousarray(self.joint_elasticity[:, None] * phi),
+                joint_omega2=bank.omega2,
+            )
         )
         self._active[0] = True
 
@@ -199,22 +211,24 @@ def structure_step(structure, force, hit, rot, keep_release_ring, out):  # pragm
     """Add the ringing banks' motion to the IMU input ``out`` (n, 6) for one world step.
 
     Args:
-        structure: the :class:`StructureState` (states, flags and ring torque updated in place).
+        structure: the :class:`StructureState`, as a plain tuple (states, flags and ring torque
+            updated in place).
         force: (n,) the normal contact force on the bins, N (zeros without a contact).
         hit: whether a force acted in this step (it keeps the banks going, and starts the local one).
         rot: (3, 3) world-from-sensor rotation of the IMU at the step's end.
         keep_release_ring: whether the step a silent joint bank stops still reads its ringing torque
             (the free-motion read does; a step with the contact subsystem running reads none).
         out: (n, 6) the IMU input on the bins, added to in place.
+
+    Returns:
+        The ring torque array (the state's, updated in place).
     """
-    active, ring = structure.active, structure.ring
+    joint, j_gain, j_lin, j_ang, j_tau, j_omega2, local, l_gain, l_dirs, l_rate, eye, active, ring = structure
     if active[0]:
-        added = modal_sensor_block(
-            structure.joint, force, structure.joint_gain, structure.joint_lin, structure.joint_ang, rot, out
-        )
+        added = modal_sensor_block(joint, force, j_gain, j_lin, j_ang, rot, out)
         # Link-side torque sensors feel the transmission's ringing, not its static share.
-        x = structure.joint.state[:, 0] - structure.joint_gain * force[-1] / structure.joint_omega2
-        ring[:] = structure.joint_tau @ x
+        x = joint[2][:, 0] - j_gain * force[-1] / j_omega2  # joint[2]: the bank's state
+        ring[:] = j_tau @ x
         if not hit and added < RING_FLOOR_MPS2:
             active[0] = False
             if not keep_release_ring:
@@ -223,7 +237,6 @@ def structure_step(structure, force, hit, rot, keep_release_ring, out):  # pragm
         ring[:] = 0.0
     if hit or active[1]:
         # Local modes act along fixed directions of the sensor frame: identity rotation.
-        added = modal_sensor_block(
-            structure.local, force, structure.local_gain, structure.local_dirs, structure.local_rate, structure.eye, out
-        )
+        added = modal_sensor_block(local, force, l_gain, l_dirs, l_rate, eye, out)
         active[1] = hit or added >= RING_FLOOR_MPS2
+    return ring

@@ -36,7 +36,7 @@ def test_forward_kinematics_equals_pinocchio_to_1e_9(name: str) -> None:
     out = chain.frames_buffer()
     worst = 0.0
     for q in _configurations(dyn, 200, seed=1):
-        forward_kinematics(q, chain.model, out)
+        forward_kinematics(q, chain.args, tuple(out))
         for k, frame in enumerate(frames):
             p, r = dyn.placement(q, frame)
             worst = max(
@@ -59,8 +59,8 @@ def test_frame_rotations_are_the_forward_kinematics_rotations_bit_for_bit(name: 
     out = chain.frames_buffer()
     one = np.empty((3, 3))
     for q, r in zip(qs, batch, strict=True):
-        forward_kinematics(q, chain.model, out)
-        frame_rotation(q, chain.model, 1, one)
+        forward_kinematics(q, chain.args, tuple(out))
+        frame_rotation(q, chain.args, 1, one)
         assert np.array_equal(r, out.rot[0]) and np.array_equal(one, out.rot[1])
 
 

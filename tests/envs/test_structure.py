@@ -32,12 +32,12 @@ def _started(keep: bool) -> tuple[Structure, list[np.ndarray], list[bool], int]:
     pulse, none = np.full(BINS_PER_STEP, 50.0), np.zeros(BINS_PER_STEP)
     rings, joint_on, steps = [], [], 0
     out = np.zeros((BINS_PER_STEP, 6))
-    structure_step(st.state, pulse, True, rot[0], keep, out)
+    structure_step(st.args, pulse, True, rot[0], keep, out)
     after = 3  # steps run once both banks are idle
-    while (st.state.active.any() or after) and steps < 5000:
-        after -= not st.state.active.any()
+    while (st.active.any() or after) and steps < 5000:
+        after -= not st.active.any()
         out[:] = 0.0
-        structure_step(st.state, none, False, rot[0], keep, out)
+        structure_step(st.args, none, False, rot[0], keep, out)
         rings.append(st.ring_torque.copy())
         joint_on.append(st.joint_ringing)
         steps += 1
@@ -46,7 +46,7 @@ def _started(keep: bool) -> tuple[Structure, list[np.ndarray], list[bool], int]:
 
 def test_a_pulse_rings_the_banks_down_below_the_floor_within_their_decay_time() -> None:
     st, rings, _, steps = _started(keep=False)
-    assert not st.state.active.any() and not st.joint_ringing
+    assert not st.active.any() and not st.joint_ringing
     assert np.all(rings[-1] == 0.0)
     assert np.any(np.abs(rings[0]) > 1e-3)  # the transmission rings after the pulse
     # The slowest mode decays as exp(-zeta w t): from its first amplitude down to the floor.

@@ -111,11 +111,6 @@ def check_scenes(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(check_choice("scene", name, SCENES) for name in names))
 
 
-# ReactionWrapper's decision_s: 0 acts on the first detection (braking at once and choosing the
-# strategy 0.3 s later gained nothing with an earlier model: correct strategy 0.68 instead of 0.67;
-# 0.1 s with the shipped one, seed 0: correct strategy 0.88 either way, success 0.79 instead of
-# 0.86, as false body-part detections during the pause made five lid openings retract).
-DECISION_S = 0.0
 # The detector reports a material after 20 ms of the same class (SpectrumDetector's confirm_cycles).
 # Measured with evaluate_reaction (100 episodes, shipped model, gated): 5 / 10 / 20 / 40 cycles gave
 # success 0.73 / 0.73 / 0.75 / 0.74, correct strategy 0.80 / 0.82 / 0.85 / 0.85, median stop time
@@ -226,7 +221,7 @@ def make_env(
         render_mode=render_mode,
     )
     try:
-        return ReactionWrapper(DetectionWrapper(base, detector), policy, decision_s=DECISION_S)
+        return ReactionWrapper(DetectionWrapper(base, detector), policy)
     except BaseException:  # a detector or policy that refuses the env: do not leak its PyBullet client
         base.close()
         raise

@@ -16,7 +16,8 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from envs.contract import COLLISION, REACTION_KEY, Detection, limit_acceleration
-from envs.validate import check_int, check_non_negative, check_number, check_positive
+from envs.validate import check_int, check_positive
+from reaction.arbiter import IGNORE, NOTIFY, OFFER, PREEMPT, START, Arbiter, Decision
 from reaction.policy import ReactionPolicy
 from reaction.strategies import Stop, Strategy, _time_s
 
@@ -68,16 +69,8 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
       by LABEL", each new state, "notified by LABEL", "ignored LABEL", "preempted by NAME", "handed
       back"), the last ``max_history``.
 
-    Deciding (``decision_s`` > 0): a material classifier's first class at the start of a contact is
-    often wrong (the IMU paper, Sec. V), so the wrapper may brake at once (a category 1 stop) on the
-    first detection and choose the strategy ``decision_s`` later from the detection reported then
-    (waiting up to ``max_decision_s`` for one; if none comes, the last one seen). ``started_s`` is
-    then the braking's start: the reaction began there. A preemptive detection while a strategy
-    runs pauses that strategy the same way; the decision waits for a detection up to
-    ``max_decision_s``: if none is reported by then, the strategy resumes (a false alarm), else the
-    detection then reported decides (a preemptive one replaces the strategy). While deciding, the report's
-    ``state`` is "deciding" and ``overriding`` is True; the events "deciding on LABEL" and "decided
-    LABEL -> NAME" go into ``history``.
+    Which onset goes to which strategy is :class:`reaction.arbiter.Arbiter`'s decision (pure, tested
+    on its own); the wrapper carries it out.
 
     Args:
         env: the env, wrapped by a detection wrapper.
@@ -90,8 +83,6 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         max_accel_mps2: a moving strategy's linear command stays within ``max_accel_mps2 x
             accel_horizon_s`` of the measured velocity (a Stop brakes on its own profile).
         accel_horizon_s: the look-ahead of that limit, s.
-        decision_s: time from the first detection to the choice of strategy (0: act at once).
-        max_decision_s: the longest wait for a detection to decide on.
 
     Raises:
         TypeError: ``policy`` is not a :class:`ReactionPolicy`.
@@ -109,8 +100,6 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         max_history: int = 64,
         max_accel_mps2: float = 3.0,
         accel_horizon_s: float = 0.02,
-        decision_s: float = 0.0,
-        max_decision_s: float = 0.6,
     ) -> None:
         if policy is None:
             policy = ReactionPolicy()
@@ -120,8 +109,6 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise ValueError(f"info_key must be a non-empty string, got {info_key!r}")
         history_s = check_positive("history_s", history_s, unit="s")
         check_int("max_history", max_history, lo=1)
-        decision_s = check_non_negative("decision_s", decision_s, unit="s")
-        check_number("max_decision_s", max_decision_s, lo=decision_s, unit="s")  # at least decision_s
         for name, value in (("max_accel_mps2", max_accel_mps2), ("accel_horizon_s", accel_horizon_s)):
             check_positive(name, value)
         space = env.action_space
@@ -135,16 +122,13 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             max_history=max_history,
             max_accel_mps2=max_accel_mps2,
             accel_horizon_s=accel_horizon_s,
-            decision_s=decision_s,
-            max_decision_s=max_decision_s,
         )
         gym.Wrapper.__init__(self, env)
         self.policy = policy
+        self.arbiter = Arbiter(policy)
         self.info_key = info_key
         self.history_s = float(history_s)
         self._max_dv_mps = float(max_accel_mps2) * float(accel_horizon_s)
-        self.decision_s = float(decision_s)
-        self.max_decision_s = float(max_decision_s)
         self._events: deque[tuple[float, str, str]] = deque(maxlen=max_history)
         self._clear()
 
@@ -184,16 +168,13 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if detection is not None and not isinstance(detection, Detection):
             raise TypeError(f"info['detection'] must be a detection.base.Detection or None, got {detection!r}")
         label = None if detection is None else detection.label
-        if detection is not None and label != self._held_label and self._pause is None:
-            self._on_onset(detection, obs, info, t)
+        decision = self.arbiter.decide(detection, previous_label=self._held_label, running=self._strategy_key)
+        if detection is not None:
+            self._carry_out(decision, detection, obs, info, t)
         self._held_label = label
 
         applied, overriding = action, False
-        if self._pause is not None:
-            command = self._deliberate(detection, obs, info, t)
-            if command is not None:
-                applied, overriding = command, True
-        if self._pause is None and self._strategy is not None:
+        if self._strategy is not None:
             before = self._strategy.state
             command = self._strategy.act(obs, info)
             self._log_state(t, before)
@@ -209,8 +190,6 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"the env's info has keys {sorted(info2)}"
             )
         info2[self.info_key] = self._report(overriding)
-        if self._pause is not None:
-            info2[self.info_key]["state"] = "deciding"
         if self._strategy is not None and self._strategy.done:
             self._end()
         self._remember(obs2, info2)
@@ -228,8 +207,6 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return limit_acceleration(command, obs["ee_vel"], self._max_dv_mps)
 
     def _clear(self) -> None:
-        self._pause: Stop | None = None
-        self._suspended = False
         self._strategy: Strategy | None = None
         self._strategy_key: str | None = None
         self._started_s: float | None = None
@@ -265,29 +242,27 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         lo = end - self.history_s - 1e-9
         return np.array([v for s, v in self._vel if lo <= s <= end + 1e-9]).reshape(-1, 3)
 
-    def _on_onset(self, detection: Detection, obs: Mapping[str, Any], info: dict[str, Any], t: float) -> None:
-        name = self.policy.strategy_name(detection)
-        if name is None:
-            return
+    def _carry_out(
+        self, decision: Decision, detection: Detection, obs: Mapping[str, Any], info: dict[str, Any], t: float
+    ) -> None:
+        """Do what the arbiter decided for an onset."""
         running = self._strategy
-        if running is None and self.decision_s > 0.0:
-            self._begin_pause(detection, obs, info, t, suspended=False)
-        elif running is None:
-            self._start(name, detection, obs, info, t)
-        elif name == self._strategy_key or self.policy.label_strategy(detection.label) == self._strategy_key:
-            # the running strategy's own class (a low-confidence one too: the contact it handles)
+        if decision.action == OFFER:
+            assert running is not None
+            if running.notify(detection, obs, info):  # an unnamed contact the running strategy expects
+                self._log(t, f"notified by {COLLISION}")
+                return
+            decision = decision.otherwise  # type: ignore[assignment]
+        if decision.action == START:
+            self._start(decision.strategy, detection, obs, info, t)
+        elif decision.action == NOTIFY:
+            assert running is not None
             used = running.notify(detection, obs, info)
             self._log(t, ("notified by " if used else "ignored ") + detection.label)
-        elif detection.label == COLLISION and running.notify(detection, obs, info):
-            # an unnamed contact the running strategy expects (a Retry's approach meeting the obstacle)
-            self._log(t, f"notified by {COLLISION}")
-        elif self.policy.preempts(name) and not self.policy.preempts(self._strategy_key):
-            if self.decision_s > 0.0:  # stop at once, then decide whether to give the task up
-                self._begin_pause(detection, obs, info, t, suspended=True)
-                return
-            self._log(t, f"preempted by {name}")
-            self._start(name, detection, obs, info, t)
-        else:
+        elif decision.action == PREEMPT:
+            self._log(t, f"preempted by {decision.strategy}")
+            self._start(decision.strategy, detection, obs, info, t)
+        elif decision.action == IGNORE:
             self._log(t, f"ignored {detection.label}")
 
     def _start(
@@ -297,70 +272,14 @@ class ReactionWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs: Mapping[str, Any],
         info: dict[str, Any],
         t: float,
-        *,
-        history: NDArray[np.float64] | None = None,
-        started_s: float | None = None,
-        first: Detection | None = None,
     ) -> None:
         strategy = self.policy.strategies[name].fresh()
-        if history is None:
-            history = self._vel_history(detection, t)
-        strategy.start(detection, obs, info, ee_vel_history=history)
+        strategy.start(detection, obs, info, ee_vel_history=self._vel_history(detection, t))
         self._strategy, self._strategy_key = strategy, name
-        t0 = t if started_s is None else started_s
-        self._started_s, self._latency_s = t0, t0 - float((first or detection).time_s)
+        self._started_s, self._latency_s = t, t - float(detection.time_s)
         self._detection_label = detection.label
         self._log(t, f"started by {detection.label}")
         self._log_state(t, None)
-
-    def _begin_pause(
-        self,
-        detection: Detection,
-        obs: Mapping[str, Any],
-        info: dict[str, Any],
-        t: float,
-        *,
-        suspended: bool,
-    ) -> None:
-        """Brake at once (category 1 stop) and collect detections for ``decision_s``.
-
-        ``suspended``: a running strategy is paused (it resumes unless the decision preempts it).
-        """
-        pause = Stop(category=1)
-        history = self._vel_history(detection, t)
-        pause.start(detection, obs, info, ee_vel_history=history)
-        self._pause, self._pause_since, self._pause_first = pause, t, detection
-        self._pause_last, self._pause_history, self._suspended = detection, history, suspended
-        self._events.append((t, None, f"deciding on {detection.label}"))
-        self._history = tuple(self._events)
-
-    def _deliberate(
-        self, detection: Detection | None, obs: Mapping[str, Any], info: dict[str, Any], t: float
-    ) -> NDArray[np.float32] | None:
-        """While deciding: the braking command, or, once decided, start the strategy (None: apply it)."""
-        if detection is not None:
-            self._pause_last = detection
-        elapsed = t - self._pause_since
-        if not ((elapsed >= self.decision_s - 1e-9 and detection is not None) or elapsed >= self.max_decision_s - 1e-9):
-            return self._pause.act(obs, info)
-        suspended, first, since, history = self._suspended, self._pause_first, self._pause_since, self._pause_history
-        # No detection left at the deadline: for a strategy that was running, the alarm was false (a
-        # real contact stays in the 0.41 s window); otherwise act on the last class seen.
-        chosen = detection if detection is not None else (None if suspended else self._pause_last)
-        name = None if chosen is None else self.policy.strategy_name(chosen)
-        self._pause, self._suspended = None, False
-        self._events.append((t, None, f"decided {chosen.label if chosen else 'nothing'} -> {name}"))
-        self._history = tuple(self._events)
-        if suspended:
-            if name is not None and self.policy.preempts(name):
-                self._log(t, f"preempted by {name}")
-                self._start(name, chosen, obs, info, t, history=history, started_s=since, first=first)
-            else:
-                self._log(t, "resumed")  # a false alarm: the suspended strategy goes on
-        elif name is not None:
-            self._start(name, chosen, obs, info, t, history=history, started_s=since, first=first)
-        self._held_label = None if detection is None else detection.label
-        return None
 
     def _log_state(self, t: float, before: str | None) -> None:
         if self._strategy is not None and self._strategy.state != before:

@@ -286,42 +286,6 @@ def test_open_lid_claims_an_unnamed_contact_while_it_pushes_the_handle() -> None
         assert "notified by collision" in [e[2] for e in info["reaction"]["history"]]
 
 
-def test_decision_pause_brakes_at_once_and_acts_on_the_later_class() -> None:
-    # The detector first says "hand" (a misclassified start of contact), then "foam" from 100 ms on.
-    detector = TimedDetector([(0.050, 0.100, "hand", 0.9), (0.100, 0.400, "foam", 0.95)])
-    env = ReactionWrapper(ScriptedDetection(PointEnv(), detector), decision_s=0.2)
-    with env:
-        env.reset(seed=0)
-        reports = _run(env, 400)
-        applied = np.array(env.unwrapped.applied)
-    deciding = [i for i, r in enumerate(reports) if r["state"] == "deciding"]
-    assert deciding[0] == 50 and deciding[-1] == 249  # from the first detection for decision_s
-    assert all(reports[i]["strategy"] is None and reports[i]["overriding"] for i in deciding)
-    # Braking at 5 m/s^2 from 0.1 m/s: the command is zero within 20 ms of the first detection.
-    assert applied[51][2] > applied[49][2] and np.all(applied[72:250, :3] == 0.0)
-    decided = reports[250]
-    assert decided["strategy"] == "retry" and decided["detection_label"] == "foam"
-    assert decided["started_s"] == pytest.approx(0.050) and decided["latency_s"] == pytest.approx(0.0)
-    events = [e for _, _, e in decided["history"]]
-    assert events[:2] == ["deciding on hand", "decided foam -> retry"]
-
-
-def test_decision_pause_resumes_a_strategy_after_a_false_alarm() -> None:
-    # "foam" starts a Retry (after its pause); a 10 ms "hand" during it pauses it; the hand is gone at
-    # the decision, so the Retry resumes instead of being preempted by a Retract.
-    detector = TimedDetector([(0.050, 0.060, "foam", 0.95), (0.200, 0.210, "hand", 0.9)])
-    env = ReactionWrapper(ScriptedDetection(PointEnv(), detector), decision_s=0.05, max_decision_s=0.1)
-    with env:
-        env.reset(seed=0)
-        reports = _run(env, 400)
-    assert reports[150]["strategy"] == "retry"
-    events = [e for _, _, e in reports[-1]["history"]]
-    assert "deciding on hand" in events and "resumed" in events and "preempted by retract" not in events
-    assert reports[-1]["strategy"] in ("retry", None)
-    with pytest.raises(ValueError, match="max_decision_s"):
-        ReactionWrapper(ScriptedDetection(PointEnv(), detector), decision_s=0.5, max_decision_s=0.1)
-
-
 def test_a_late_report_gets_the_motion_from_before_its_contact_began() -> None:
     # Down for 0.3 s, then a slow slide along +x: a contact reported at 0.8 s that began at 0.3 s.
     for onset, normal in ((0.3, (0.0, 0.0, 1.0)), (None, (-1.0, 0.0, 0.0))):

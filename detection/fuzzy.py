@@ -172,7 +172,13 @@ class TakagiSugeno:
     ) -> tuple[NDArray[np.float64], float]:
         _, _, design = self._design(u, premises)
         d = design.reshape(u.shape[0], -1)
-        theta, *_ = scipy.linalg.lstsq(d, t, lapack_driver="gelsy", check_finite=False)
+        # Normal equations (N x 108 -> 108 x 108), solved for the minimum-norm solution: the
+        # consequents of a grid are not unique (two rules' linear terms blend into one quadratic per cell).
+        # Two steps of iterative refinement on the residual recover the accuracy the normal equations lose.
+        gram = d.T @ d
+        theta = np.zeros(d.shape[1])
+        for _ in range(3):
+            theta = theta + scipy.linalg.lstsq(gram, d.T @ (t - d @ theta), cond=1e-13, check_finite=False)[0]
         return theta.reshape(-1, u.shape[1] + 1), float(np.mean((d @ theta - t) ** 2))
 
     def _loss(self, u, t, premises, consequents) -> float:

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from detection.base import COLLISION, Detection
-from detection.streams import joint_samples
+from detection.streams import joint_samples, run_start
 from envs.validate import check_int, check_number, check_positive
 
 __all__ = ["ARDetector", "ExternallyDependentAR", "OrderSelection", "decimate", "select_order"]
@@ -373,16 +373,6 @@ class ARDetector:
         e = full[start:] + np.sum(a * lags, axis=1)
         levels = np.abs(e) / self.threshold_nm
         t = t[t.size - e.size :]
-        self.first_exceed_s = _run_start(levels, t, self.first_exceed_s)
+        self.first_exceed_s = run_start(levels, t, self.first_exceed_s)
         self.error_nm, self.level = float(e[-1]), float(levels[-1])
         self.errors_nm, self.error_times_s = e, t
-
-
-def _run_start(levels: NDArray[np.float64], times: NDArray[np.float64], previous: float | None) -> float | None:
-    """When the run of ``levels >= 1`` that ends the new samples began (``previous``: the run before them)."""
-    if levels[-1] < 1.0:
-        return None
-    below = np.flatnonzero(levels < 1.0)
-    if below.size:
-        return float(times[below[-1] + 1])
-    return float(times[0]) if previous is None else previous

@@ -3,7 +3,8 @@
 A step's observation carries each joint stream either as one sample, an array of shape ``(dof,)``
 at ``info["time_s"]``, or as a block of K samples at a known rate, shape ``(K, dof)``, the newest
 last and ending at ``info["time_s"]``. :func:`joint_samples` returns the chosen joint's samples of
-some keys as ``(K,)`` float64 arrays, with their times.
+some keys as ``(K,)`` float64 arrays, with their times; :func:`run_start` the time at which a run of
+threshold crossings began.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["joint_samples"]
+__all__ = ["joint_samples", "run_start"]
 
 
 def joint_samples(
@@ -62,3 +63,24 @@ def joint_samples(
     k = next(iter(lengths.values()))
     t = float(info["time_s"])
     return out, t - (k - 1 - np.arange(k)) / sample_rate_hz
+
+
+def run_start(levels: NDArray[np.float64], times: NDArray[np.float64], previous: float | None) -> float | None:
+    """When the run of ``levels >= 1`` that ends the new samples began; None when the last is below 1.
+
+    Args:
+        levels: the new samples' ``|signal| / threshold``, oldest first.
+        times: their times, s.
+        previous: the start of the run the samples before them ended in (None: none).
+
+    >>> run_start(np.array([0.5, 1.2, 1.5]), np.array([1.0, 2.0, 3.0]), None)
+    2.0
+    >>> run_start(np.array([1.2, 1.5]), np.array([4.0, 5.0]), 2.0)
+    2.0
+    """
+    if levels[-1] < 1.0:
+        return None
+    below = np.flatnonzero(levels < 1.0)
+    if below.size:
+        return float(times[below[-1] + 1])
+    return float(times[0]) if previous is None else previous

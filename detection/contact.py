@@ -1,0 +1,226 @@
+"""The recommended detector stack: a classifier's evidence on the momentum observer's contact events.
+
+Per control step :class:`ContactDetector`
+
+1. runs the momentum observer (:class:`detection.MomentumObserver`) on the joint streams: its
+   residual ``r`` (Nm per joint);
+2. feeds ``r`` to :class:`detection.events.ContactEvents`, which marks each contact's start and end;
+3. runs the classifier: the fused one (:class:`detection.fused.FusedClassifier`, IMU spectrum plus
+   the residual) or the IMU paper's (:class:`detection.SpectrumDetector`, its probabilities);
+4. lets :class:`detection.decision.EvidenceRule` add up the classifier's log-probabilities since
+   the contact's start and report a material once its lead reaches its row of the threshold table,
+   or "collision" (unknown) if none has after ``unknown_after_s``.
+
+Outside a contact nothing is reported, so a window the classifier misreads while nothing touches
+starts no reaction. :func:`default_detector` builds it with the shipped fused model.
+
+Example:
+    >>> det = default_detector("panda")  # doctest: +SKIP
+    >>> env = DetectionWrapper(gym.make("ImpactGym/ImpactProtocol-v0"), det)  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from detection.decision import DecisionSettings, EvidenceRule
+from detection.events import ENDED, STARTED, ContactEvents, ContactEventSettings
+from detection.fused import FusedClassifier, load_fused_model
+from detection.model import ModelError
+from detection.observer import MomentumObserver
+from envs.contract import Detection
+from envs.model.robots import check_robot
+
+__all__ = [
+    "DEFAULT_MODELS",
+    "ContactDetector",
+    "EvidenceSource",
+    "SpectrumEvidence",
+    "default_detector",
+]
+
+# The shipped fused models by robot (detection/weights, made by scripts/train_fused.py).
+DEFAULT_MODELS: dict[str, str] = {"panda": "fused_panda.pt"}
+
+
+class EvidenceSource(Protocol):
+    """What :class:`ContactDetector` reads: class probabilities once per step."""
+
+    classes: tuple[str, ...]
+    log_probabilities: NDArray[np.float64]
+
+    def reset(self) -> None: ...
+
+    def step(self, obs: Mapping[str, NDArray[np.floating]], residual: NDArray[np.floating]) -> bool: ...
+
+
+class SpectrumEvidence:
+    """The IMU paper's :class:`detection.SpectrumDetector` as an evidence source (its network's
+    probabilities each cycle; its own hold and confirmation are not used).
+
+    Args:
+        detector: the spectrum detector.
+    """
+
+    def __init__(self, detector: Any) -> None:
+        self.detector = detector
+        self.classes = tuple(detector.model.classes)
+        self.log_probabilities = np.zeros(len(self.classes))
+        self._hop = detector.settings.hop_samples
+        self._size = detector.settings.window_samples
+        self.reset()
+
+    def reset(self) -> None:
+        self.detector.reset()
+        self._windows = 0
+
+    def step(self, obs: Mapping[str, NDArray[np.floating]], residual: NDArray[np.floating]) -> bool:
+        self.detector.update(obs, {})
+        seen = int(self.detector.spectrum.samples_seen)
+        windows = 0 if seen < self._size else (seen - self._size) // self._hop + 1
+        new, self._windows = windows > self._windows, windows
+        if new:
+            self.log_probabilities[:] = np.log(np.maximum(self.detector.probabilities, 1e-300))
+        return new
+
+    def check_env(self, env: Any) -> None:
+        self.detector.check_env(env)
+
+
+class ContactDetector:
+    """A classifier's evidence on contact events (a :class:`detection.Detector`; see the module docstring).
+
+    Args:
+        classifier: an evidence source (:class:`detection.fused.FusedClassifier`, or a
+            :class:`SpectrumEvidence`).
+        robot: the robot (the observer's model).
+        events: contact-event thresholds (default :class:`ContactEventSettings`: 2 Nm start, half of
+            it to end, 50 ms gap).
+        decision: the threshold table (default :class:`DecisionSettings`).
+        observer: the momentum observer (default: ``MomentumObserver(robot)``, gain 50 /s). Its own
+            threshold is not used; the events' are.
+
+    ``update`` returns the rule's report: a material or "collision" during a contact (``onset_s``
+    its start) and ``hold_s`` after its end, else None. :attr:`events` and :attr:`rule` expose
+    the contact and its evidence.
+    """
+
+    def __init__(
+        self,
+        classifier: EvidenceSource,
+        *,
+        robot: str = "panda",
+        events: ContactEventSettings | None = None,
+        decision: DecisionSettings | None = None,
+        observer: MomentumObserver | None = None,
+    ) -> None:
+        spec = check_robot(robot)
+        self.robot = spec.name
+        self.classifier = classifier
+        self.observer = observer if observer is not None else MomentumObserver(spec.name)
+        if getattr(self.observer, "robot", spec.name) != spec.name:
+            raise ValueError(f"the observer models the {self.observer.robot}; the detector is for the {spec.name}")
+        self.events = ContactEvents(events, dof=spec.dof)
+        self.decision = decision or DecisionSettings()
+        self.rule = EvidenceRule(self.decision, classes=tuple(classifier.classes))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the episode."""
+        self.observer.reset()
+        self.events.reset()
+        self.classifier.reset()
+        self.rule.reset()
+
+    def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
+        """One control step (observation keys: imu_acc, joint_pos, joint_vel, joint_torque; info: time_s)."""
+        t = float(info["time_s"])
+        self.observer.update(obs, info)
+        residual = self.observer.residual
+        said = self.events.update(t, residual)
+        if said == STARTED:
+            if self.rule.in_contact:  # the previous contact ended inside this step
+                self.rule.end(t, t)
+            self.rule.start(t, self.events.contact.start_s)
+        new = self.classifier.step(obs, residual)
+        self.rule.update(t, self.classifier.log_probabilities if new else None)
+        if said == ENDED:
+            self.rule.end(t, self.events.contact.end_s)
+        return self.rule.report(t)
+
+    def check_env(self, env: Any) -> None:
+        """The observer's and the classifier's checks (robot, IMU rate)."""
+        self.observer.check_env(env)
+        check = getattr(self.classifier, "check_env", None)
+        if callable(check):
+            check(env)
+
+
+class _CheckedFused(FusedClassifier):
+    """A fused classifier that refuses an env of another robot or IMU rate."""
+
+    def check_env(self, env: Any) -> None:
+        base = getattr(env, "unwrapped", env)
+        s = self.settings.spectrum
+        imu = getattr(base, "imu_spec", None)
+        if imu is not None and abs(float(imu.sample_rate_hz) - s.sample_rate_hz) > 1e-6:
+            raise ModelError(
+                f"the model was trained on a {s.sample_rate_hz:g} Hz IMU; "
+                f"this env's IMU runs at {imu.sample_rate_hz:g} Hz"
+            )
+        name = getattr(base, "robot_name", None)
+        if name is not None and name != s.robot:
+            raise ModelError(f"the model was trained on the {s.robot} arm; this env runs the {name}")
+
+
+def fused_classifier(path: str | Path) -> FusedClassifier:
+    """A fused classifier from a model file (it checks the env's robot and IMU rate)."""
+    return _CheckedFused(load_fused_model(path))
+
+
+def default_detector(
+    robot: str = "panda",
+    *,
+    model: str | Path | None = None,
+    decision: DecisionSettings | None = None,
+    events: ContactEventSettings | None = None,
+) -> ContactDetector:
+    """The recommended detector: the shipped fused classifier on contact events.
+
+    Args:
+        robot: the arm (a shipped model exists for: see :data:`DEFAULT_MODELS`).
+        model: a fused model file instead of the shipped one.
+        decision: the threshold table (default: the one saved with the model, else
+            :class:`DecisionSettings`).
+        events: the contact-event thresholds (default: :class:`ContactEventSettings`).
+
+    Raises:
+        ValueError: an unknown robot, or one no model is shipped for.
+        ModelError: the model file is missing or for another robot.
+    """
+    spec = check_robot(robot)
+    if model is None:
+        if spec.name not in DEFAULT_MODELS:
+            raise ValueError(f"no fused model is shipped for the {spec.name}; shipped for: {', '.join(DEFAULT_MODELS)}")
+        ref = resources.files("detection") / "weights" / DEFAULT_MODELS[spec.name]
+        with resources.as_file(ref) as path:
+            if not Path(path).is_file():
+                raise ModelError(
+                    f"the shipped model {DEFAULT_MODELS[spec.name]} is missing; "
+                    "make it with `python -m scripts.train_fused`"
+                )
+            classifier = fused_classifier(path)
+    else:
+        classifier = fused_classifier(model)
+    if classifier.settings.robot != spec.name:
+        raise ModelError(f"the model is for the {classifier.settings.robot}; asked for the {spec.name}")
+    if decision is None:
+        saved = classifier.model.metadata.get("decision")
+        decision = DecisionSettings(**saved) if isinstance(saved, dict) else DecisionSettings()
+    return ContactDetector(classifier, robot=spec.name, events=events, decision=decision)

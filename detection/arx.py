@@ -76,7 +76,7 @@ def _regressors(qn: NDArray[np.float64], tau: NDArray[np.float64], na: int, pa: 
     return -(lags[:, :, None] * _powers(qn[start:], pa)[:, None, :]).reshape(n - start, na * (pa + 1))
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)  # array fields: identity, not elementwise, equality
 class ExternallyDependentAR:
     """A fitted externally-dependent AR(na)pa model of a torque series (the paper's eqs. 3-4).
 
@@ -159,7 +159,7 @@ class ExternallyDependentAR:
         return tau[self.na :] - _regressors(self.normalise(q), tau, self.na, self.pa, self.na) @ self.projection.ravel()
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)  # array fields: identity, not elementwise, equality
 class OrderSelection:
     """The BIC of every searched order pair, and the best.
 

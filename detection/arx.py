@@ -105,6 +105,8 @@ class ExternallyDependentAR:
         lo, hi = (float(v) for v in self.q_range_rad)
         if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
             raise ValueError(f"q_range_rad must be two finite positions, low < high, got {self.q_range_rad!r}")
+        p = p.copy()
+        p.setflags(write=False)
         object.__setattr__(self, "projection", p)
         object.__setattr__(self, "q_range_rad", (lo, hi))
 

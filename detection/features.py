@@ -212,7 +212,7 @@ class SlidingSpectrum:
             np.zeros(3, dtype=np.int64),
         )
         self.args = tuple(self.kernel)  # what slide takes (a plain tuple: numba types it in C)
-        self._refresh = int(refresh_windows) * settings.hop_samples
+        self.refresh_samples = int(refresh_windows) * settings.hop_samples  # samples between exact refreshes
         self.reset()
 
     @property
@@ -251,7 +251,7 @@ class SlidingSpectrum:
     def refresh_if_due(self) -> None:
         """Recompute the running DFT from the buffer (removes accumulated rounding) once it is due."""
         counters = self.kernel.counters
-        if counters[2] < self._refresh:
+        if counters[2] < self.refresh_samples:
             return
         pos = int(counters[1])
         buffer = self.kernel.buffer

@@ -99,11 +99,13 @@ class SpectrumDetector:
         w1, b1, w2, b2 = model.folded_weights()
         self._w1, self._b1, self._w2, self._b2 = w1, b1, w2, b2
         self.spectrum = SlidingSpectrum(s)  # an exact refresh every 4096 windows
+        self._refresh = self.spectrum.refresh_samples
         self._features = self.spectrum.features
         self._state = self.spectrum.counters  # samples seen, ring position, samples since refresh
         self._probs = np.zeros(len(model.classes))
         self._work = np.zeros(w1.shape[0])  # hidden activations
         self._reading = np.zeros(3)  # the resting reading at the block's joint positions
+        self._mags = np.zeros(10)  # the block's compensated magnitudes (resized to the block)
         self._rate, self._hold_s = s.sample_rate_hz, s.hold_s
         self._kernel_args = (
             self._chain,
@@ -231,10 +233,13 @@ class SpectrumDetector:
                 f"imu_acc must be (K, 3) or (3K,) and joint_pos ({self.dof},); got {np.shape(obs['imu_acc'])} "
                 f"and {np.shape(q)}"
             )
-        cls = _cycle(acc, q, *self._kernel_args, np.empty(acc.shape[0]))
+        if self._mags.size != acc.shape[0]:
+            self._mags = np.zeros(acc.shape[0])
+        cls = _cycle(acc, q, *self._kernel_args, self._mags)
         if cls == -2:
             raise ValueError(f"imu_acc and joint_pos must be finite, got {np.asarray(acc).tolist()} and {q.tolist()}")
-        self.spectrum.refresh_if_due()
+        if self._state[2] >= self._refresh:
+            self.spectrum.refresh_if_due()
         t = info.get("time_s")
         now = float(t) if t is not None else self._state[0] / self._rate
         if cls >= 0:  # a window ended: the network's class, and how many cycles in a row it has said it

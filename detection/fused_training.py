@@ -40,11 +40,13 @@ from envs.validate import check_choice, check_int
 
 __all__ = [
     "FUSED_LABELLINGS",
+    "FUSED_TRAINING",
     "build_fused_training_set",
     "class_precision",
     "experiment_fused_features",
     "experiment_residual",
     "train_fused",
+    "train_fused_model",
 ]
 
 FUSED_LABELLINGS: tuple[str, ...] = ("onset", "contact")
@@ -69,7 +71,7 @@ def experiment_residual(exp: Experiment, observer: MomentumObserver) -> NDArray[
 def experiment_fused_features(
     exp: Experiment, settings: FusedSettings, compensation: GravityCompensation, observer: MomentumObserver
 ) -> tuple[NDArray[np.float32], NDArray[np.float64], NDArray[np.int64]]:
-    """``(features, time_s, ends)`` of every whole window: the spectrum, then the residual features.
+    """``(features, time_s, ends)`` of every whole window: the spectrum inputs, then the residual features.
 
     ``ends`` is each window's last IMU row; its joint step is ``ends // samples_per_step``.
     """
@@ -77,7 +79,7 @@ def experiment_fused_features(
     ends = np.round((times - exp.imu_t0_s) * exp.imu_rate_hz).astype(np.int64)
     steps = ends // exp.samples_per_step
     res = residual_features(experiment_residual(exp, observer), steps, settings.residual_lags_ms)
-    return np.concatenate((spec, res), axis=1), times, ends
+    return np.concatenate((settings.spectrum_inputs(spec), res), axis=1), times, ends
 
 
 _STATE: dict[str, Any] = {}
@@ -270,3 +272,69 @@ def train_fused(
     if decision is not None:
         meta["decision"] = dict(decision)
     return model
+
+
+# The fused network's training: the paper's Adam and early stopping, at a 10x higher learning rate
+# and 4x larger batches than its spectrum model (a 1e-4 rate had not converged in 8 epochs on the
+# small grid; at 1e-3 the validation loss bottoms out within 10), and patience counted in evaluations.
+FUSED_TRAINING = TrainingSettings(learning_rate=1e-3, batch_size=1024, eval_every_batches=100, patience=20)
+
+
+def train_fused_model(
+    dataset: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    settings: FusedSettings | None = None,
+    split: tuple[int, int, int] = (14, 3, 3),
+    labelling: str = "onset",
+    training: TrainingSettings | None = None,
+    decision: dict[str, Any] | None = None,
+    cache: str | os.PathLike[str] | None = None,
+    workers: int = 1,
+    log: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Dataset -> labelled fused windows (cached in ``cache`` if given) -> trained model saved at ``out``.
+
+    Returns:
+        A JSON-simple summary: the output path, the windows per split, the test precision per
+        class and its lowest value, the training summary and the seconds each stage took.
+    """
+    import time
+
+    import torch
+
+    from detection.fused import save_fused_model
+
+    torch.set_num_threads(1)  # a 25-unit network: more threads only contend (8x slower on 2 shared cores)
+    t0 = time.perf_counter()
+    settings = settings or FusedSettings()
+    data = None
+    if cache is not None and Path(cache).is_file():
+        data = TrainingSet.load(cache)
+        want = {
+            "dataset": str(Path(dataset).resolve()),
+            "split": list(split),
+            "labelling": labelling,
+            "fused_settings": settings.to_dict(),
+        }
+        if any(data.provenance.get(k) != v for k, v in want.items()):
+            data = None  # another dataset, split, labelling or settings: rebuild
+    if data is None:
+        data = build_fused_training_set(dataset, settings, split=split, labelling=labelling, workers=workers)
+        if cache is not None:
+            data.save(cache)
+    t1 = time.perf_counter()
+    model = train_fused(data, training=training or FUSED_TRAINING, decision=decision, log=log)
+    path = save_fused_model(model, out)
+    t2 = time.perf_counter()
+    precision = model.metadata.get("test_precision", {})
+    materials = {k: v for k, v in precision.items() if v is not None}
+    return {
+        "out": str(path),
+        "windows": {s: int(np.sum(data.split == i)) for i, s in enumerate(SPLITS)},
+        "test_precision": precision,
+        "lowest_test_precision": min(materials.values()) if materials else None,
+        "test_accuracy": model.metadata.get("test_accuracy"),
+        "training": model.metadata.get("training"),
+        "seconds": {"label": round(t1 - t0, 1), "train": round(t2 - t1, 1)},
+    }

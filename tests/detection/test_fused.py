@@ -102,7 +102,7 @@ def test_streaming_inputs_equal_the_recorded_ones():
         if clf.step({"imu_acc": acc[10 * k : 10 * k + 10], "joint_pos": Q}, res[k]):
             got.append(clf.features.copy())
     spec, ends = amplitude_spectra(magnitude(GC.compensate_record(acc, np.tile(Q, (n, 1)), 10)), S.spectrum)
-    want = np.concatenate((spec, residual_features(res, ends // 10, S.residual_lags_ms)), axis=1)
+    want = np.concatenate((S.spectrum_inputs(spec), residual_features(res, ends // 10, S.residual_lags_ms)), axis=1)
     assert len(got) == want.shape[0] == n - 409  # the 410th step completes the first window
     np.testing.assert_allclose(np.array(got), want, rtol=1e-4, atol=1e-5)
 

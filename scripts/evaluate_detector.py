@@ -1,0 +1,88 @@
+"""Score a streaming detector on protocol impacts off the training grid (issue 15's targets).
+
+A command line over :mod:`detection.detector_evaluation`: first_detection_accuracy,
+majority_accuracy, false detections in collision-free runs, the delay per material, the paper's
+Fig. 12 (hand speeds), the model's per-class test precision (from its metadata) and the cost of
+one update (``--benchmark``)::
+
+    python -m scripts.evaluate_detector --json                          # detection.default_detector()
+    python -m scripts.evaluate_detector --model m.pt --recordings rec/ --json
+    python -m scripts.evaluate_detector --detector spectrum --json      # the paper's model on contact events
+
+Recordings of the scenes are kept under ``--recordings`` (default: none kept) and reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+
+__all__ = ["main"]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    p = argparse.ArgumentParser(prog="evaluate_detector", description=__doc__.splitlines()[0])
+    p.add_argument("--model", default=None, help="fused model file (default: the shipped one)")
+    p.add_argument(
+        "--detector",
+        choices=("default", "spectrum"),
+        default="default",
+        help="default: the fused classifier on contact events; spectrum: the paper's shipped model on contact events",
+    )
+    p.add_argument("--recordings", default=None, help="folder to keep and reuse the scene recordings in")
+    p.add_argument("--seeds", default="7001,7002", help="comma-separated reset seeds of the off-grid scenes")
+    p.add_argument("--workers", type=int, default=1, help="recording processes (default 1)")
+    p.add_argument("--benchmark", action="store_true", help="also time one update per step (us)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    args = p.parse_args(argv)
+    try:
+        seeds = tuple(int(s) for s in args.seeds.split(",") if s.strip())
+    except ValueError:
+        p.error(f"--seeds takes comma-separated integers, got {args.seeds!r}")
+
+    from detection.contact import ContactDetector, SpectrumEvidence, default_detector
+    from detection.detector_evaluation import (
+        benchmark_cycle,
+        fig12_scenes,
+        free_scenes,
+        off_grid_scenes,
+        record_scenes,
+        score_recordings,
+    )
+    from detection.spectrum import SpectrumDetector
+
+    def make():
+        if args.detector == "spectrum":
+            return ContactDetector(SpectrumEvidence(SpectrumDetector.pretrained()))
+        return default_detector("panda", model=args.model)
+
+    scenes = off_grid_scenes(seeds) + free_scenes(seeds) + fig12_scenes(seeds[:1])
+    recs = record_scenes(scenes, out=args.recordings, workers=args.workers)
+    det = make()
+    out = score_recordings(det, recs)
+    model = getattr(getattr(det.classifier, "model", None), "metadata", None) or getattr(
+        getattr(getattr(det.classifier, "detector", None), "model", None), "metadata", {}
+    )
+    precision = model.get("test_precision") if isinstance(model, dict) else None
+    out["test_precision"] = precision
+    if precision:
+        out["lowest_test_precision"] = min(v for v in precision.values() if v is not None)
+    out["decision"] = det.decision.to_dict()
+    out["detector"] = args.detector
+    if args.benchmark and recs:
+        out["cycle"] = benchmark_cycle(det, recs[0])
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for key in ("first_detection_accuracy", "majority_accuracy", "false_detections", "fig12_holds"):
+            print(f"{key}: {out.get(key)}", file=sys.stdout)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

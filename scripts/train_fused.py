@@ -1,0 +1,67 @@
+"""Train the fused material classifier (IMU spectrum + momentum-observer residual) on an impact dataset.
+
+A command line over :func:`detection.fused_training.train_fused_model`::
+
+    python -m scripts.generate_dataset --config scripts/configs/spectrum_train.toml --out spectrum_train.h5
+    python -m scripts.train_fused --dataset spectrum_train.h5 --out detection/weights/fused_panda.pt --json
+
+The labelled windows are cached beside the model (``<out>.labels.npz``) and reused while the
+dataset, split, labelling and settings are the same.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _split(text: str) -> tuple[int, int, int]:
+    parts = tuple(int(p) for p in text.split(","))
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"--split takes three counts TRAIN,VAL,TEST, got {text!r}")
+    return parts  # type: ignore[return-value]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")  # before numpy and torch load (a small network: threads only contend)
+    from detection.fused_training import FUSED_LABELLINGS, FUSED_TRAINING, train_fused_model
+
+    p = argparse.ArgumentParser(prog="train_fused", description=__doc__.splitlines()[0])
+    p.add_argument("--dataset", required=True, help="HDF5 file written by impactgym-dataset")
+    p.add_argument("--out", default="fused_panda.pt", help="model file to write (default fused_panda.pt)")
+    p.add_argument("--split", type=_split, default=(14, 3, 3), help="repetitions TRAIN,VAL,TEST (default 14,3,3)")
+    p.add_argument("--labelling", choices=FUSED_LABELLINGS, default="onset", help="window labels (default onset)")
+    p.add_argument("--workers", type=int, default=1, help="labelling processes (default 1)")
+    p.add_argument("--max-seconds", type=float, default=None, help="training wall-clock cap (default none)")
+    p.add_argument("--json", action="store_true", help="print one JSON summary")
+    args = p.parse_args(argv)
+    from dataclasses import replace
+
+    training = FUSED_TRAINING if args.max_seconds is None else replace(FUSED_TRAINING, max_seconds=args.max_seconds)
+    out = Path(args.out)
+    summary = train_fused_model(
+        args.dataset,
+        out,
+        split=args.split,
+        labelling=args.labelling,
+        training=training,
+        cache=out.with_suffix(".labels.npz"),
+        workers=args.workers,
+        log=None if args.json else (lambda s: print(s, file=sys.stderr)),
+    )
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {summary['out']}; lowest test precision {summary['lowest_test_precision']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

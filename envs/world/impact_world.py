@@ -35,6 +35,7 @@ from envs.physics.impact import ImpactSubsystem
 from envs.physics.materials import Material, Specimen
 from envs.tasks.scenario import ProtocolPlan
 from envs.world.coupling import ContactCoupling, SurfaceFootprint
+from envs.world.drive import JointDrive
 from envs.world.sensing import EE_SPEED_RANGE_MPS, SENSED_FRAMES, Sensing, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
@@ -247,8 +248,12 @@ class ImpactWorld:
         return sensing.read(self._q, self._dq, self._tau, rng, in_contact=False, first_contact_s=math.nan)
 
     # ------------------------------------------------------------------ stepping
-    def step(self, twist: NDArray[np.float64], rng: np.random.Generator) -> WorldStep:
+    def step(self, twist: NDArray[np.float64] | JointDrive, rng: np.random.Generator) -> WorldStep:
         """One control step under the commanded tool twist ``[v, w]`` (base frame, m/s and rad/s).
+
+        ``twist`` may instead be a :class:`~envs.world.drive.JointDrive` (a joint-space test bed):
+        its torques replace the Cartesian controller's, the sensors read them, and PyBullet gets its
+        ``link_torque`` (less the link-side friction) after its ``external`` forces are applied.
 
         Each of its world steps: the controller's torques at the current state, the coupling's
         exchange with the impact subsystem (near the surface), PyBullet's step, the coupling's
@@ -262,11 +267,18 @@ class ImpactWorld:
         in_contact = False
         wrote = False
         packed = None
+        drive = twist if isinstance(twist, JointDrive) else None
         for k in range(self.n_world):
             q, dq = self._q, self._dq
-            tau = self.controller.torque(q, dq, twist, sensing.jac_tool)
-            ran = coupling.exchange(q, dq, tau, sensing.tool_pos, sensing.tool_vel, sensing.jac_tool[:3])
-            self._set_torques(tau)
+            if drive is None:
+                tau = self.controller.torque(q, dq, twist, sensing.jac_tool)
+                tau_link = tau
+            else:
+                tau = drive.torque(self.time_s, q, dq)
+                drive.external(self.time_s, q, dq)
+                tau_link = drive.link_torque(tau, dq)
+            ran = coupling.exchange(q, dq, tau_link, sensing.tool_pos, sensing.tool_vel, sensing.jac_tool[:3])
+            self._set_torques(tau_link)
             self._pyb_step()
             self.time_s += WORLD_DT_S
             self._tau = tau

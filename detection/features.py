@@ -38,6 +38,7 @@ __all__ = [
     "amplitude_scale",
     "amplitude_spectra",
     "slide",
+    "slide_sample",
     "window_ends",
 ]
 
@@ -268,35 +269,44 @@ FASTMATH = {"reassoc", "contract"}
 
 @njit(cache=True, fastmath=FASTMATH)
 def slide(x, sdft, hop):  # pragma: no cover - compiled
-    """Sliding-DFT update sample by sample; fills ``features`` when a window ends on a hop boundary.
+    """:func:`slide_sample` for each sample of ``x`` (1-D); whether a window ended in ``x``."""
+    ready = False
+    for i in range(x.size):
+        if slide_sample(x[i], sdft, hop):
+            ready = True
+    return ready
+
+
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def slide_sample(x, sdft, hop):  # pragma: no cover - compiled
+    """One sample into the sliding DFT ``sdft`` (a :class:`SlidingDft` as a plain tuple, updated in place).
 
     ``X_k(n+1) = (X_k(n) + x[n+1] - x[n+1-N]) e^{+2 pi i k / N}`` keeps ``X_k`` the DFT of the last
-    N samples with the oldest sample at index 0, which is the batch (rfft) convention. Returns
-    whether a window ended in ``x``.
+    N samples with the oldest sample at index 0, which is the batch (rfft) convention. When a window
+    ends on a hop boundary with this sample, ``features`` gets its amplitudes and the result is True.
+    Inlined into its compiled callers (a streaming detector computes each sample just before).
     """
     buffer, dft, twiddle, scale, features, counters = sdft
     n = buffer.size
-    bins = dft.shape[1]
+    pos = counters[1]
+    d = x - buffer[pos]
+    buffer[pos] = x
+    pos += 1
+    if pos == n:
+        pos = 0
+    counters[1] = pos
     re, im = dft[0], dft[1]
     cr, ci = twiddle[0], twiddle[1]
-    seen, pos, since = counters[0], counters[1], counters[2]
-    ready = False
-    for i in range(x.size):
-        d = x[i] - buffer[pos]
-        buffer[pos] = x[i]
-        pos += 1
-        if pos == n:
-            pos = 0
-        for k in range(bins):  # X_k <- (X_k + d) e^{2 pi i k / N}
-            a = re[k] + d
-            b = im[k]
-            re[k] = a * cr[k] - b * ci[k]
-            im[k] = a * ci[k] + b * cr[k]
-        seen += 1
-        since += 1
-        if seen >= n and seen % hop == 0:
-            ready = True
-            for k in range(bins):
-                features[k] = np.sqrt(re[k] * re[k] + im[k] * im[k]) * scale[k]
-    counters[0], counters[1], counters[2] = seen, pos, since
-    return ready
+    for k in range(dft.shape[1]):  # X_k <- (X_k + d) e^{2 pi i k / N}
+        a = re[k] + d
+        b = im[k]
+        re[k] = a * cr[k] - b * ci[k]
+        im[k] = a * ci[k] + b * cr[k]
+    counters[0] += 1
+    counters[2] += 1
+    seen = counters[0]
+    if seen >= n and seen % hop == 0:
+        for k in range(dft.shape[1]):
+            features[k] = np.sqrt(re[k] * re[k] + im[k] * im[k]) * scale[k]
+        return True
+    return False

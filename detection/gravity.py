@@ -12,7 +12,7 @@ What remains is the sensor's true motion (the rigid-body acceleration and the vi
 noise and bias.
 
 :class:`GravityCompensation` does this for recorded blocks and records; the compiled kernels
-:func:`resting_reading` and :func:`compensated_magnitudes` are the same steps for one block inside a
+:func:`resting_reading` and :func:`compensated_magnitude` are the same steps for one sample inside a
 streaming detector's cycle (``detection.spectrum``).
 """
 
@@ -29,6 +29,7 @@ from envs.model.robots import check_robot, urdf_path
 __all__ = [
     "STANDARD_GRAVITY_MPS2",
     "GravityCompensation",
+    "compensated_magnitude",
     "compensated_magnitudes",
     "magnitude",
     "resting_reading",
@@ -142,10 +143,20 @@ def resting_readings(q, chain, frame, out):  # pragma: no cover - compiled
         resting_reading(q[t], chain, frame, out[t])
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True)
 def compensated_magnitudes(acc, reading, out):  # pragma: no cover - compiled
-    """Eqs. 1-2 for a block: ``|acc_i - reading|`` of each row of ``acc`` (K, 3) into ``out`` (K,)."""
+    """Eqs. 1-2 for a block: ``|acc_i - reading|`` of each row of ``acc`` (K, 3) into ``out`` (K,).
+
+    Exact IEEE arithmetic (no fused or reordered operations), so the result does not depend on
+    how the compiler vectorises the loop.
+    """
     gx, gy, gz = reading[0], reading[1], reading[2]
     for i in range(acc.shape[0]):
-        ax, ay, az = acc[i, 0] - gx, acc[i, 1] - gy, acc[i, 2] - gz
-        out[i] = np.sqrt(ax * ax + ay * ay + az * az)
+        out[i] = compensated_magnitude(acc[i, 0], acc[i, 1], acc[i, 2], gx, gy, gz)
+
+
+@njit(cache=True, inline="always")
+def compensated_magnitude(ax, ay, az, gx, gy, gz):  # pragma: no cover - compiled
+    """Eqs. 1-2 for one sample: ``|(ax, ay, az) - (gx, gy, gz)|``; inlined with its caller's arithmetic flags."""
+    x, y, z = ax - gx, ay - gy, az - gz
+    return np.sqrt(x * x + y * y + z * z)

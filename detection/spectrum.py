@@ -28,8 +28,8 @@ from numba import njit
 from numpy.typing import NDArray
 
 from detection.base import NO_COLLISION, Detection
-from detection.features import FASTMATH, SlidingSpectrum, slide
-from detection.gravity import compensated_magnitudes, resting_reading
+from detection.features import FASTMATH, SlidingSpectrum, slide_sample
+from detection.gravity import compensated_magnitude, resting_reading
 from detection.model import ModelError, SpectrumModel, load_model
 from envs.model.kinematics import SerialChain
 from envs.model.robots import check_robot, urdf_path
@@ -105,7 +105,6 @@ class SpectrumDetector:
         self._probs = np.zeros(len(model.classes))
         self._work = np.zeros(w1.shape[0])  # hidden activations
         self._reading = np.zeros(3)  # the resting reading at the block's joint positions
-        self._mags = np.zeros(10)  # the block's compensated magnitudes (resized to the block)
         self._rate, self._hold_s = s.sample_rate_hz, s.hold_s
         self._kernel_args = (
             self._chain,
@@ -233,9 +232,7 @@ class SpectrumDetector:
                 f"imu_acc must be (K, 3) or (3K,) and joint_pos ({self.dof},); got {np.shape(obs['imu_acc'])} "
                 f"and {np.shape(q)}"
             )
-        if self._mags.size != acc.shape[0]:
-            self._mags = np.zeros(acc.shape[0])
-        cls = _cycle(acc, q, *self._kernel_args, self._mags)
+        cls = _cycle(acc, q, *self._kernel_args)
         if cls == -2:
             raise ValueError(f"imu_acc and joint_pos must be finite, got {np.asarray(acc).tolist()} and {q.tolist()}")
         if self._state[2] >= self._refresh:
@@ -262,7 +259,7 @@ class SpectrumDetector:
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def _cycle(acc, q, chain, sdft, hop, w1, b1, w2, b2, work, probs, reading, mags):  # pragma: no cover - compiled
+def _cycle(acc, q, chain, sdft, hop, w1, b1, w2, b2, work, probs, reading):  # pragma: no cover - compiled
     """Gravity compensation, magnitude, sliding DFT and network for one block; the class or -1.
 
     ``chain`` is the sensor frame's :class:`~envs.model.kinematics.ChainModel` (frame 0), ``sdft``
@@ -278,8 +275,12 @@ def _cycle(acc, q, chain, sdft, hop, w1, b1, w2, b2, work, probs, reading, mags)
         if not np.isfinite(q[i]):
             return -2
     resting_reading(q, chain, 0, reading)
-    compensated_magnitudes(acc, reading, mags)
-    if not slide(mags, sdft, hop):
+    gx, gy, gz = reading[0], reading[1], reading[2]
+    ready = False
+    for i in range(acc.shape[0]):  # each sample's magnitude straight into the sliding DFT
+        if slide_sample(compensated_magnitude(acc[i, 0], acc[i, 1], acc[i, 2], gx, gy, gz), sdft, hop):
+            ready = True
+    if not ready:
         return -1
     features = sdft[4]  # SlidingDft.features
     bins = features.size

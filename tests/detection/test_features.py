@@ -89,8 +89,9 @@ def test_a_record_shorter_than_a_window_has_no_features():
     assert f.shape == (0, S.n_bins) and ends.size == 0
 
 
-def test_the_spectrum_detector_runs_this_sliding_dft_bit_for_bit():
-    """One sliding DFT: fed the detector's own compensated magnitudes, SlidingSpectrum gives its features exactly."""
+def test_the_spectrum_detector_runs_this_sliding_dft():
+    """One sliding DFT: fed the compensated magnitudes, SlidingSpectrum gives the detector's features (its cycle
+    computes them with fused arithmetic, so they agree to rounding)."""
     from detection import SpectrumDetector
     from detection.gravity import compensated_magnitudes, resting_reading
 
@@ -104,10 +105,10 @@ def test_the_spectrum_detector_runs_this_sliding_dft_bit_for_bit():
         acc = (np.array([0.2, -0.5, 9.8]) + rng.normal(scale=0.5, size=(10, 3))).astype(np.float32)
         q = q + rng.normal(scale=1e-3, size=7)
         det.update({"imu_acc": acc, "joint_pos": q}, {"time_s": step * 1e-3})
-        resting_reading(q, det._chain, 0, reading)
+        resting_reading(q, det._chain, 0, reading)  # the detector's chain
         compensated_magnitudes(acc, reading, mags)
         out = stream.push(mags)
         if out is not None:
-            assert np.array_equal(out, det.spectrum.features)
+            np.testing.assert_allclose(out, det.spectrum.features, rtol=1e-9, atol=1e-12)
             compared += 1
     assert compared == 4200 - 409

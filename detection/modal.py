@@ -307,14 +307,14 @@ def stack_channels(blocks: Mapping[str, Any], settings: ModalSettings) -> NDArra
         if (axes == 1 and a.ndim != 1) or (axes == 3 and (a.ndim != 2 or a.shape[1] != 3)):
             want = "(K,)" if axes == 1 else "(K, 3)"
             raise ValueError(f"accelerometer {key!r} must be {want}, got shape {a.shape}")
-        cols.append(a.reshape(a.shape[0], -1))
+        if not np.isfinite(a).all():
+            raise ValueError(f"accelerometer {key!r} samples must be finite")
+        cols.append(a.reshape(a.shape[0], axes))  # an empty block too: (0, axes)
     n = {c.shape[0] for c in cols}
     if len(n) != 1:
-        raise ValueError(f"the accelerometers' sample counts differ: {[c.shape[0] for c in cols]}")
-    out = np.concatenate(cols, axis=1)
-    if not np.isfinite(out).all():
-        raise ValueError("accelerometer samples must be finite")
-    return out
+        counts = {key: c.shape[0] for (key, _), c in zip(settings.sensors, cols, strict=True)}
+        raise ValueError(f"the accelerometers' sample counts differ: {counts}")
+    return np.concatenate(cols, axis=1)
 
 
 def window_ends(n_samples: int, settings: ModalSettings) -> NDArray[np.int64]:

@@ -381,12 +381,17 @@ class ModalDetector:
         for key, axes in s.sensors:
             if key not in obs:
                 raise ValueError(f"observation lacks {key!r}; the modal detector reads {[k for k, _ in s.sensors]}")
-            a = np.asarray(obs[key], dtype=np.float64)
+            try:
+                a = np.asarray(obs[key], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"observation {key!r} must be an array of numbers, got {obs[key]!r:.80}") from None
             blocks[key] = a.reshape(-1, 3) if axes == 3 and a.ndim == 1 and a.size % 3 == 0 else a
         try:
             q = np.asarray(obs[self.joint_pos_key], dtype=np.float64)
         except KeyError:
             raise ValueError(f"observation lacks {self.joint_pos_key!r} (the joint positions)") from None
+        except (TypeError, ValueError):
+            raise ValueError(f"{self.joint_pos_key} must be numbers, got {obs[self.joint_pos_key]!r:.80}") from None
         if q.ndim != 1 or q.size <= max(s.joint_indices) or not np.isfinite(q).all():
             raise ValueError(f"{self.joint_pos_key} must be finite (dof,), got {q.tolist()}")
         block = stack_channels(blocks, s)

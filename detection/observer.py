@@ -259,7 +259,10 @@ class MomentumObserver:
         for name in ("joint_pos", "joint_vel", "joint_torque"):
             if name not in obs:
                 raise ValueError(f"observation lacks {name!r}; it needs joint_pos, joint_vel and joint_torque")
-            x = np.asarray(obs[name], dtype=np.float64)
+            try:
+                x = np.asarray(obs[name], dtype=np.float64)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name} must be an array of numbers, got {obs[name]!r:.80}") from None
             block = x.ndim == 2 and self.sample_rate_hz is not None
             if not (x.shape == (self.dof,) or (block and x.shape[1] == self.dof and x.shape[0] > 0)):
                 allowed = f"({self.dof},)" + ("" if self.sample_rate_hz is None else f" or (K, {self.dof})")

@@ -21,9 +21,12 @@ structure for the xArm6 as a 3D finite-element frame in the base frame at a conf
 
 ``M(q)`` changes with ``q`` through the geometry, so the generalised eigenproblem
 ``K φ = ω² M φ`` (mass-normalised, ``φᵀ M φ = 1``) gives frequencies that move with the
-configuration (eqs. 5-7). Damping is modal, ``ζ_i = ζ_0 + β ω_i / 2`` (Rayleigh's stiffness term:
-the higher modes die faster, the structure is the "low-pass filter" of Sec. 2.2) with
-``ζ_0 = 0.015``, ``β = 6e-6 s`` (ζ = 2-5 % over 50-1500 Hz, bolted aluminium structures [R]).
+configuration (eqs. 5-7). Damping is modal, by the modal strain energy method (Johnson and
+Kienholz, AIAA J. 20(9), 1982): ``ζ_i = ζ_0 + (η_J f_J,i + η_L (1 - f_J,i)) / 2`` where ``f_J,i``
+is the share of mode ``i``'s strain energy in the joints, ``η_J = 0.15`` the harmonic drives'
+hysteretic loss factor (0.1-0.2 [R]), ``η_L = 0.02`` the links' (aluminium with bolted covers and
+cables, 0.01-0.03 [R]) and ``ζ_0 = 0.005`` the rest (air, cables) [R]: modes that work the drives
+die fast (about 8 %), link bending modes ring (2-3 %).
 
 The response (:func:`modal_response`) is modal superposition of damped second-order modes,
 ``q̈_i + 2 ζ_i ω_i q̇_i + ω_i² q_i = φ_iᵀ f(t)``, integrated exactly for a force held over each
@@ -35,8 +38,8 @@ it; a mode's modal force is ``φᵀ F``, so the struck direction's axis carries 
 
 Example:
     >>> s = LinkModesSpec()
-    >>> s.damping_ratio(2 * np.pi * 1000.0) > s.damping_ratio(2 * np.pi * 100.0)
-    True
+    >>> round(float(s.damping_ratio(1.0)), 3), round(float(s.damping_ratio(0.0)), 3)  # all in the joints, none
+    (0.08, 0.015)
 """
 
 from __future__ import annotations
@@ -187,8 +190,9 @@ class LinkModesSpec:
         joint_tilt_nm_per_rad: ``k_tilt`` per joint: Harmonic Drive CSF-2UH/SHF cross-roller
             moment stiffness, sizes 20 / 17 / 14: 2.5e5 / 1.5e5 / 8.5e4 Nm/rad [R] (catalogue class).
         bearing_n_per_m: the joints' translational stiffness (cross-roller bearings 1e8-1e9 [R]).
-        damping_floor: ``ζ_0`` (bolted aluminium structures 1-3 % [R]).
-        damping_stiffness_s: ``β`` of ``ζ = ζ_0 + β ω / 2`` [R] (see the module docstring).
+        damping_floor: ``ζ_0`` (air, cables [R]).
+        joint_loss_factor: ``η_J``, the harmonic drives' hysteretic loss factor (0.1-0.2 [R]).
+        link_loss_factor: ``η_L``, the links' (aluminium, bolted covers, cables: 0.01-0.03 [R]).
         max_freq_hz: modes above are dropped (the 3.2 kHz sensors' anti-alias filter removes them).
     """
 
@@ -199,8 +203,9 @@ class LinkModesSpec:
     joint_torsion_nm_per_rad: tuple[float, ...] = (2.0e4, 2.0e4, 1.2e4, 5.0e3, 5.0e3, 5.0e3)
     joint_tilt_nm_per_rad: tuple[float, ...] = (2.5e5, 2.5e5, 1.5e5, 8.5e4, 8.5e4, 8.5e4)
     bearing_n_per_m: float = 3e8
-    damping_floor: float = 0.015
-    damping_stiffness_s: float = 6e-6
+    damping_floor: float = 0.005
+    joint_loss_factor: float = 0.15
+    link_loss_factor: float = 0.02
     max_freq_hz: float = 3000.0
     diameters_m: dict[str, float] = field(default_factory=lambda: dict(_DIAMETERS_M))
 
@@ -215,17 +220,19 @@ class LinkModesSpec:
                 raise ValueError(f"{name} must be 6 positive numbers, got {v!r}")
         if not 0.0 <= self.damping_floor < 0.5:
             raise ValueError(f"damping_floor must be in [0, 0.5), got {self.damping_floor!r}")
-        if not 0.0 <= self.damping_stiffness_s < 1e-3:
-            raise ValueError(f"damping_stiffness_s must be in [0, 1e-3) s, got {self.damping_stiffness_s!r}")
+        for name in ("joint_loss_factor", "link_loss_factor"):
+            if not 0.0 <= getattr(self, name) <= 0.5:
+                raise ValueError(f"{name} must be in [0, 0.5], got {getattr(self, name)!r}")
         missing = sorted(set(XARM6_PATHS) - set(self.diameters_m))
         if missing:
             raise ValueError(f"diameters_m lacks links {missing}")
         for _link, d in self.diameters_m.items():
             tube_section(d, self.wall_m)  # raises on a wall thicker than the radius
 
-    def damping_ratio(self, omega_rad_s: NDArray[np.float64] | float) -> NDArray[np.float64]:
-        """``ζ(ω) = ζ_0 + β ω / 2`` (capped at 0.5)."""
-        return np.minimum(self.damping_floor + 0.5 * self.damping_stiffness_s * np.asarray(omega_rad_s), 0.5)
+    def damping_ratio(self, joint_energy_share: NDArray[np.float64] | float) -> NDArray[np.float64]:
+        """``ζ = ζ_0 + (η_J f_J + η_L (1 - f_J)) / 2`` for a mode with the joint strain energy share ``f_J``."""
+        f = np.clip(np.asarray(joint_energy_share, dtype=np.float64), 0.0, 1.0)
+        return self.damping_floor + 0.5 * (self.joint_loss_factor * f + self.link_loss_factor * (1.0 - f))
 
 
 @dataclass(frozen=True, eq=False)
@@ -412,7 +419,8 @@ class LinkStructure:
             mass[path_n[a + 1]] += u * extra
             near = path_n[a] if u < 0.5 else path_n[a + 1]
             rot_inertia[near] += rot @ inertia.inertia @ rot.T
-        # Joint springs between the parent's last node and the link's first node.
+        # Joint springs between the parent's last node and the link's first node (also kept apart: their strain energy).
+        k_joint = np.zeros((ndof, ndof))
         parents = list(XARM6_PATHS)
         for jn, link in enumerate(_JOINT_LINKS):
             parent = parents[parents.index(link) - 1]
@@ -425,10 +433,11 @@ class LinkStructure:
             ks[:3, :3] = s.bearing_n_per_m * np.eye(3)
             ks[3:, 3:] = s.joint_torsion_nm_per_rad[jn] * aa + s.joint_tilt_nm_per_rad[jn] * (np.eye(3) - aa)
             ia, ib = np.r_[6 * na : 6 * na + 6], np.r_[6 * nb : 6 * nb + 6]
-            k[np.ix_(ia, ia)] += ks
-            k[np.ix_(ib, ib)] += ks
-            k[np.ix_(ia, ib)] -= ks
-            k[np.ix_(ib, ia)] -= ks
+            for blk in (k, k_joint):
+                blk[np.ix_(ia, ia)] += ks
+                blk[np.ix_(ib, ib)] += ks
+                blk[np.ix_(ia, ib)] -= ks
+                blk[np.ix_(ib, ia)] -= ks
         m = np.zeros((ndof, ndof))
         for nn in range(self.n_nodes):
             m[6 * nn : 6 * nn + 3, 6 * nn : 6 * nn + 3] = mass[nn] * np.eye(3)
@@ -460,7 +469,7 @@ class LinkStructure:
         cnodes = [self.node(c.link, c.node) for c in self.contacts]
         return LinkModes(
             freqs_hz=omega / (2 * math.pi),
-            damping=s.damping_ratio(omega),
+            damping=s.damping_ratio(np.einsum("di,de,ei->i", shapes, k_joint, shapes) / lam),
             sensor_gain=np.asarray(gains),
             contact_shape=sh[cnodes],
             contact_arm_m=pos[cnodes].copy(),

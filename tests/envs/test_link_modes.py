@@ -77,6 +77,11 @@ def test_modes_in_band_and_move_with_the_configuration(structure):
         assert ((m.freqs_hz > 50) & (m.freqs_hz < 1500)).sum() >= 10  # the paper's band holds many modes
     # reaching out puts the arm's mass farther from joint 1's axis: the lowest mode drops
     assert reaching.freqs_hz[0] < 0.97 * folded.freqs_hz[0]
+    # modal strain energy damping: between all-in-the-links and all-in-the-joints
+    spec = LinkModesSpec()
+    lo, hi = spec.damping_ratio(0.0), spec.damping_ratio(1.0)
+    assert np.all((folded.damping >= lo - 1e-12) & (folded.damping <= hi + 1e-12))
+    assert folded.damping[0] > 0.9 * hi  # the lowest mode is joint 1's twist: nearly all in the drive
     # the sensors' axes are the mount's axes in the base frame
     assert np.allclose(np.linalg.norm(folded.sensor_axes, axis=1), 1.0)
 

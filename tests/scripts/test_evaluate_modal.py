@@ -1,0 +1,41 @@
+"""scripts/evaluate_modal.py end to end on a few samples: the JSON's form and the figure."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _main():
+    spec = importlib.util.spec_from_file_location("evaluate_modal", ROOT / "scripts" / "evaluate_modal.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.main
+
+
+def test_tiny_protocol_json_and_figure(tmp_path, capsys):
+    assert _main()(["--json", "--samples", "16", "--seed", "1", "--out", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["split"] == {"samples": 16, "train": 14, "test": 2}
+    for part in (out, out["unseen"]):
+        assert set(part["detection"]) == {"27-5-1", "27-10-1", "27-6-4-1"}
+        assert set(part["isolation"]) == {"27-10-1", "27-5-5-1", "27-10-5-1", "27-15-10-3-1"}
+        for table in part["detection"].values():
+            assert set(table) == {"no_collision", "collision"}
+            assert all(set(row) == {"samples", "predicted", "accuracy"} for row in table.values())
+    unseen_rows = sum(r["samples"] for r in out["unseen"]["detection"]["27-6-4-1"].values())
+    assert unseen_rows == 16
+    assert "Table 5" in out["tables"] and "Table 7" in out["tables"]
+    assert set(out["wall_time_s"]) == {"simulation", "training", "total"}
+    assert all(out["phenomena"]["checks"].values())
+    assert (tmp_path / "section22_phenomena.png").stat().st_size > 10_000
+
+
+def test_bad_samples_are_refused():
+    with pytest.raises(SystemExit):
+        _main()(["--samples", "2"])

@@ -30,7 +30,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
-from envs.core import EpisodeSetup, GroundTruth, ImpactGymEnv, Target, Task
+from envs.core import EpisodeSetup, GroundTruth, ImpactGymEnv, Target, Task, check_control_dt
 from envs.model.robots import check_robot
 from envs.observations import box
 from envs.physics.materials import MATERIALS, Specimen, sample_specimen
@@ -44,6 +44,7 @@ __all__ = [
     "BODIES",
     "LID_MATERIALS",
     "PACKAGING_MATERIALS",
+    "REWARDS",
     "SCENES",
     "PackEpisode",
     "PackGeometry",
@@ -52,6 +53,7 @@ __all__ = [
 ]
 
 SCENES: tuple[str, ...] = ("packaging", "closed_box", "human", "free")
+REWARDS: tuple[str, ...] = ("sparse", "dense")
 PACKAGING_MATERIALS: tuple[str, ...] = ("foam", "cardboard")
 LID_MATERIALS: tuple[str, ...] = ("wood", "plastic")
 BODIES: tuple[str, ...] = ("lower_arm", "hand")
@@ -99,6 +101,7 @@ class PackGeometry:
         lid_damping_nms_per_rad: hinge damping [R].
         success_radius_m: success: the sphere centre within this distance of the place point...
         success_speed_mps: ...and slower than this.
+        clearance_m: the dense reward's way over the rim clears it (sphere bottom) by this much.
     """
 
     center_xy_m: tuple[float, float] = (0.498, 0.0)
@@ -123,6 +126,7 @@ class PackGeometry:
     lid_damping_nms_per_rad: float = 0.05
     success_radius_m: float = 0.015
     success_speed_mps: float = 0.05
+    clearance_m: float = 0.02
 
     @property
     def rim_z_m(self) -> float:
@@ -167,6 +171,24 @@ class PackGeometry:
         reach = sphere_radius_m + self.handle_push_gap_m
         below = math.sqrt(reach**2 - self.handle_push_out_m**2)
         return -(tip + self.handle_push_out_m), -0.5 * self.lid_thickness_m - below
+
+    def path_to_goal_m(self, pos_m: NDArray[np.floating], sphere_radius_m: float) -> float:
+        """Length of the way from sphere-centre position ``pos_m`` to the true place point, m.
+
+        Inside the column over the opening (the sphere clear of the inner walls laterally) the way
+        is the straight line. Outside it, it goes up (if lower) to ``clearance_m`` above the rim,
+        over to the column's nearest edge, and straight down to the place point: a tool beside the
+        box (after opening the lid) is not drawn into the wall. Obstacles inside the column (an
+        insert, a lid, a limb) are not routed around.
+        """
+        p, goal = np.asarray(pos_m, dtype=np.float64), self.goal_m
+        half = self.interior_half_m - sphere_radius_m
+        lateral = p[:2] - goal[:2]
+        if abs(lateral[0]) <= half and abs(lateral[1]) <= half:
+            return float(np.linalg.norm(p - goal))
+        edge = goal[:2] + np.clip(lateral, -half, half)
+        over = np.array([*edge, max(float(p[2]), self.rim_z_m + sphere_radius_m + self.clearance_m)])
+        return float(np.linalg.norm(p - over) + np.linalg.norm(over - goal))
 
     def box_parts(self) -> tuple[BoxPart, ...]:
         """Bottom and four walls, world frame."""
@@ -267,6 +289,7 @@ class PackItemTask(Task):
     """
 
     reset_options = _RESET_OPTIONS
+    fixed_options = ("control_dt_s",)
 
     def __init__(
         self,
@@ -278,9 +301,12 @@ class PackItemTask(Task):
         body: str = "random",
         positioning_error_m: float | None = None,
         episode_s: float = 6.0,
+        control_dt_s: float = 0.001,
+        reward: str = "sparse",
         success_reward: float = 1.0,
         force_penalty_per_kn: float = 0.1,
         time_penalty_per_s: float = 0.1,
+        progress_reward_per_m: float = 4.0,
     ) -> None:
         if robot != "panda":
             raise ValueError(f"PackItem is a Panda cell; robot must be 'panda', got {robot!r}")
@@ -295,8 +321,11 @@ class PackItemTask(Task):
         self.episode_s = check_number("episode_s", episode_s, lo=0, hi=60, lo_open=True, unit="s")
         self.success_reward = check_non_negative("success_reward", success_reward)
         self.force_penalty_per_kn = check_non_negative("force_penalty_per_kn", force_penalty_per_kn)
-        self.time_penalty_per_step = check_non_negative("time_penalty_per_s", time_penalty_per_s) * WORLD_DT_S
-        self.control_dt_s = WORLD_DT_S
+        self.control_dt_s = check_control_dt(control_dt_s) * WORLD_DT_S
+        self.time_penalty_per_step = check_non_negative("time_penalty_per_s", time_penalty_per_s) * self.control_dt_s
+        self.reward_kind = check_choice("reward", reward, REWARDS)
+        self.progress_reward_per_m = check_non_negative("progress_reward_per_m", progress_reward_per_m)
+        self._path_m: float | None = None  # the dense reward's way to go after the last step
         self.imu_spec = ImuSpec()
         self.joint_sensor_spec = JointSensorSpec()
         self.geometry = geo = PackGeometry()
@@ -338,6 +367,7 @@ class PackItemTask(Task):
         self._belief = (self._goal + error).astype(np.float32)
         self._is_body = episode.scene == "human"
         self._success_possible = episode.scene != "human"
+        self._path_m = None
         # The arm starts at rest above where it believes the slot is (it brought the item there), so
         # the only motion before the contact is the descent, as in the IMU paper's protocol.
         return EpisodeSetup(
@@ -433,6 +463,8 @@ class PackItemTask(Task):
 
     def observe(self, reading: WorldStep) -> dict[str, NDArray[np.float32]]:
         """``goal_pos``."""
+        if self.reward_kind == "dense" and self._path_m is None:  # the reset's reading: the way before step 1
+            self._path_m = self.geometry.path_to_goal_m(reading.ee_pos, self.robot.tool.sphere_radius_m)
         return {"goal_pos": self._belief.copy()}
 
     def is_success(self, reading: WorldStep, truth: GroundTruth) -> bool:
@@ -448,10 +480,15 @@ class PackItemTask(Task):
         )
 
     def reward(self, reading: WorldStep, truth: GroundTruth, success: bool) -> float:
-        """The success reward, minus the force and time penalties."""
+        """The success reward, minus the force and time penalties; "dense" adds the progress term."""
         reward = -self.force_penalty_per_kn * 1e-3 * truth.step_peak_force_n - self.time_penalty_per_step
         if success:
             reward += self.success_reward
+        if self.reward_kind == "dense":
+            path = self.geometry.path_to_goal_m(reading.ee_pos, self.robot.tool.sphere_radius_m)
+            before = path if self._path_m is None else self._path_m
+            self._path_m = path
+            reward += self.progress_reward_per_m * (before - path)
         return reward
 
     def info(self, reading: WorldStep, truth: GroundTruth, success: bool) -> dict[str, Any]:
@@ -522,13 +559,21 @@ class PackItemEnv(ImpactGymEnv):
             episode, magnitude uniform over ``PackGeometry.positioning_error_range_m``, random sign.
         flatten_imu: report the IMU blocks as (3K,) vectors instead of (K, 3).
         episode_s: episode length, s (truncation).
+        control_dt_s: control period, a whole number of milliseconds (default 1 ms): the action's
+            and the joint streams' rate; the IMU blocks hold the whole step (K = 10 per ms).
+        reward: "sparse" (default: success, force and time terms) or "dense" (adds the progress term,
+            for learning).
         success_reward: paid on the step that places the item.
         force_penalty_per_kn: times the step's peak instrumented contact force in kN, per step.
-        time_penalty_per_s: per second of episode (``time_penalty_per_s * 1 ms`` per step).
+        time_penalty_per_s: per second of episode (``time_penalty_per_s * control_dt_s`` per step).
+        progress_reward_per_m: "dense" only: paid per metre the step shortens the way to the true
+            place point (:meth:`PackGeometry.path_to_goal_m`: straight inside the column over the
+            opening, over the rim from outside it); a step away costs as much.
         render_mode: None, "human" or "rgb_array".
 
     Observation: ImpactProtocol's keys (``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``,
-    ``joint_torque``, ``ee_pos``, ``ee_vel``; float32, SI units; 1 ms control period, K = 10) plus
+    ``joint_torque``, ``ee_pos``, ``ee_vel``; float32, SI units; ``control_dt_s`` control period,
+    K = 10 IMU samples per ms of it) plus
     ``goal_pos`` (3,): where the agent believes the item goes (the slot centre at the place depth,
     plus the episode's positioning error in the packaging scene).
 
@@ -536,9 +581,11 @@ class PackItemEnv(ImpactGymEnv):
     1 rad/s).
 
     Reward: ``success_reward`` on success, minus ``force_penalty_per_kn`` times the step's peak
-    instrumented contact force (kN), minus the time penalty. ``terminated`` on success: the sphere
-    centre within 15 mm of the true place point and slower than 0.05 m/s (never in the human scene);
-    ``truncated`` at ``episode_s``.
+    instrumented contact force (kN), minus the time penalty; with ``reward="dense"`` plus
+    ``progress_reward_per_m`` times the metres the step shortened the way to the true place point
+    (a potential difference: it sums to the way covered over the episode, whatever the path).
+    ``terminated`` on success: the sphere centre within 15 mm of the true place point and slower
+    than 0.05 m/s (never in the human scene); ``truncated`` at ``episode_s``.
 
     Info: ImpactProtocol's keys (``time_s``, ``material`` (the obstacle's, "none" in the free scene),
     ``contact_force_n``, ``in_contact``, ``onset_time_s`` (inf until the first contact),
@@ -563,9 +610,12 @@ class PackItemEnv(ImpactGymEnv):
         positioning_error_m: float | None = None,
         flatten_imu: bool = False,
         episode_s: float = 6.0,
+        control_dt_s: float = 0.001,
+        reward: str = "sparse",
         success_reward: float = 1.0,
         force_penalty_per_kn: float = 0.1,
         time_penalty_per_s: float = 0.1,
+        progress_reward_per_m: float = 4.0,
         render_mode: str | None = None,
     ) -> None:
         task = PackItemTask(
@@ -576,9 +626,12 @@ class PackItemEnv(ImpactGymEnv):
             body=body,
             positioning_error_m=positioning_error_m,
             episode_s=episode_s,
+            control_dt_s=control_dt_s,
+            reward=reward,
             success_reward=success_reward,
             force_penalty_per_kn=force_penalty_per_kn,
             time_penalty_per_s=time_penalty_per_s,
+            progress_reward_per_m=progress_reward_per_m,
         )
         super().__init__(task, flatten_imu=flatten_imu, render_mode=render_mode)
 

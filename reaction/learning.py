@@ -1,0 +1,326 @@
+"""Learning on ``ImpactGym/PackItem-v0`` with detection and reaction in the loop: the env stack and its scoring.
+
+What ``scripts.train_policy``, ``scripts.evaluate_policy``, ``scripts.demo --agent policy`` and
+``scripts.benchmark`` share (the scripts hold the Stable-Baselines3 parts; this module imports no
+SB3). The training stack, bottom up::
+
+    PackItemEnv(control_dt_s=0.01, reward="dense")            # envs.tasks.pack_item
+    DetectionWrapper(.., learning_detector(0.01))             # the demo's detector stack
+    ReactionWrapper(..)                                       # the strategies override the agent
+    SceneSchedule(.., weights, EPISODE_S)                     # envs.agents.learning: scene per episode
+    SkipOverridden(..)                                        # one agent step per strategy run
+    LinearVelocityAction(..)                                  # (3,) linear velocity, acceleration-limited
+    PolicyObservation(..)                                     # (6,) features
+
+:func:`make_learning_env` builds it (``reaction=False``: without the detection and reaction
+wrappers and without ``SkipOverridden``, the same agent interface); :func:`make_agent_env` builds the
+Dict-observation stack an agent object drives (``agent.act(obs)`` -> (6,) twist), for evaluation
+and the demo; :func:`evaluate_agent` scores an agent over seeded episodes of each scene.
+
+Curriculum: :func:`parse_curriculum` reads ``"0:free=1;20000:free=1,packaging=1,closed_box=1,human=0.5"``
+(from each agent step on, the scene weights), :func:`curriculum_weights` answers the weights at a
+step.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+import envs  # noqa: F401  (registers ImpactGym/PackItem-v0)
+from detection import ContactGate, DetectionWrapper, MomentumObserver, SpectrumDetector
+from detection.spectrum import ONSET_MODEL
+from envs.agents.learning import (
+    LinearVelocityAction,
+    PolicyObservation,
+    SceneSchedule,
+    SkipOverridden,
+    score_episodes,
+)
+from envs.contract import REACTION_KEY
+from envs.tasks.pack_item import SCENES
+from envs.validate import check_choice, check_int, check_non_negative, check_number
+from reaction.episode import (
+    CLASS_CONFIRM_CYCLES,
+    CONFIRM_CYCLES,
+    ENV_ID,
+    EPISODE_S,
+    GATE_FALLBACK_AFTER_S,
+    GATE_FALLBACK_LABELS,
+    GATE_PRIORITY_LEVEL,
+    GATE_THRESHOLD_NM,
+    GATE_UNKNOWN_AFTER_S,
+    GATE_WINDOW_S,
+)
+from reaction.policy import HUMAN_LABELS
+from reaction.wrapper import ReactionWrapper
+
+__all__ = [
+    "DETECTOR_NAME",
+    "SUCCESS_SCENES",
+    "Agent",
+    "LearningSetup",
+    "curriculum_weights",
+    "evaluate_agent",
+    "learning_detector",
+    "make_agent_env",
+    "make_learning_env",
+    "parse_curriculum",
+    "run_scored_episode",
+]
+
+SUCCESS_SCENES: tuple[str, ...] = tuple(s for s in SCENES if s != "human")  # where placing is possible
+DETECTOR_NAME = "reaction.episode stack (spectrum + gate + onset fallback), confirmation counts in ms"
+_CONFIRM_MS = CONFIRM_CYCLES  # load_detector's counts are 1 ms cycles: 20 ms, "plastic" 50 ms
+
+
+def learning_detector(control_dt_s: float) -> ContactGate:
+    """The detector the learning stack runs (the one place to swap it).
+
+    The demo's stack (:func:`reaction.episode.load_detector` with ``model=None``: the shipped
+    spectrum classifier behind the momentum-observer gate, the onset model as the foam fallback),
+    with its confirmation counts kept in time rather than in steps: the classifier answers once a
+    control step, so at 10 ms a class is confirmed after 2 steps (20 ms) and "plastic" after 5
+    (50 ms), as at 1 ms after 20 and 50. Counted in steps, "plastic" would wait 0.5 s at 10 ms, past
+    the foam fallback's 0.2 s: plastic lids were then read as foam (2 of 3 closed boxes, seeds 0-2).
+    """
+    steps = max(1, round(control_dt_s * 1000.0))
+    cycles = max(1, round(_CONFIRM_MS / steps))
+    per_class = {k: max(1, round(v / steps)) for k, v in CLASS_CONFIRM_CYCLES.items()}
+    spectrum = SpectrumDetector.pretrained(confirm_cycles=cycles, class_confirm_cycles=per_class)
+    fallback = SpectrumDetector.pretrained(model=ONSET_MODEL, confirm_cycles=cycles, confidence="given_collision")
+    return ContactGate(
+        spectrum,
+        MomentumObserver(spectrum.settings.robot, threshold_nm=GATE_THRESHOLD_NM),
+        window_s=GATE_WINDOW_S,
+        priority_labels=HUMAN_LABELS,
+        priority_level=GATE_PRIORITY_LEVEL,
+        unknown_after_s=GATE_UNKNOWN_AFTER_S,
+        fallback=fallback,
+        fallback_labels=GATE_FALLBACK_LABELS,
+        fallback_after_s=GATE_FALLBACK_AFTER_S,
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class LearningSetup:
+    """The PackItem make kwargs of the learning stack, and whether the reaction runs.
+
+    Attributes:
+        control_dt_s: the control step, s (whole ms; 10 ms: 100 IMU samples a step).
+        reward: PackItem's ``reward`` ("dense": progress along the way to the place point).
+        success_reward: paid on the step that places the item.
+        progress_reward_per_m: the dense reward's pay per metre of way covered.
+        force_penalty_per_kn: per step, times the step's peak instrumented contact force, kN.
+        time_penalty_per_s: per second.
+        reaction: the detection and reaction wrappers (False: the bare env under the same agent
+            interface, to show what the reaction prevents).
+    """
+
+    control_dt_s: float = 0.01
+    reward: str = "dense"
+    success_reward: float = 2.0
+    progress_reward_per_m: float = 4.0
+    force_penalty_per_kn: float = 0.1
+    time_penalty_per_s: float = 0.1
+    reaction: bool = True
+
+    def __post_init__(self) -> None:
+        check_number("control_dt_s", self.control_dt_s, lo=0.001, hi=0.1, unit="s")
+        check_choice("reward", self.reward, ("sparse", "dense"))
+        for name in ("success_reward", "progress_reward_per_m", "force_penalty_per_kn", "time_penalty_per_s"):
+            check_non_negative(name, getattr(self, name))
+        if not isinstance(self.reaction, bool):
+            raise ValueError(f"reaction must be a bool, got {self.reaction!r}")
+
+    def make_kwargs(self, *, episode_s: float | None = None) -> dict[str, Any]:
+        """``gym.make(ENV_ID, **kwargs)`` for this setup (``episode_s`` None: the longest scene's)."""
+        return {
+            "control_dt_s": self.control_dt_s,
+            "reward": self.reward,
+            "success_reward": self.success_reward,
+            "progress_reward_per_m": self.progress_reward_per_m,
+            "force_penalty_per_kn": self.force_penalty_per_kn,
+            "time_penalty_per_s": self.time_penalty_per_s,
+            "episode_s": max(EPISODE_S.values()) if episode_s is None else episode_s,
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-simple dict (the constructor's kwargs)."""
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+def _reaction_stack(base: gym.Env, setup: LearningSetup, detector: Any | None) -> gym.Env:
+    if not setup.reaction:
+        return base
+    try:
+        det = learning_detector(setup.control_dt_s) if detector is None else detector
+        return ReactionWrapper(DetectionWrapper(base, det))
+    except BaseException:  # do not leak the PyBullet client of a stack that could not be built
+        base.close()
+        raise
+
+
+def make_learning_env(
+    setup: LearningSetup,
+    weights: Mapping[str, float],
+    *,
+    detector: Any | None = None,
+    episode_s: Mapping[str, float] | None = None,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """The training stack (module docstring): a ``Box(-1, 1, (3,))`` action, a (6,) observation.
+
+    Args:
+        setup: the env kwargs and the reaction switch.
+        weights: scene -> draw weight (:class:`envs.agents.learning.SceneSchedule`).
+        detector: the detector; None: :func:`learning_detector`.
+        episode_s: scene -> time limit, s, over :data:`reaction.episode.EPISODE_S` (the demo's).
+        render_mode: PackItem's.
+    """
+    base = gym.make(ENV_ID, **setup.make_kwargs(), render_mode=render_mode)
+    env = SceneSchedule(_reaction_stack(base, setup, detector), weights, {**EPISODE_S, **(episode_s or {})})
+    if setup.reaction:
+        env = SkipOverridden(env)
+    return PolicyObservation(LinearVelocityAction(env))
+
+
+def make_agent_env(
+    setup: LearningSetup,
+    scene: str,
+    *,
+    detector: Any | None = None,
+    render_mode: str | None = None,
+) -> gym.Env:
+    """The Dict-observation stack an agent object drives (``act(obs)`` -> (6,) twist): PackItem at
+    ``setup``'s control step, fixed to ``scene`` for :data:`reaction.episode.EPISODE_S` of it, with
+    the detection and reaction wrappers when ``setup.reaction``."""
+    check_choice("scene", scene, SCENES)
+    base = gym.make(ENV_ID, **setup.make_kwargs(episode_s=EPISODE_S[scene]), scene=scene, render_mode=render_mode)
+    return _reaction_stack(base, setup, detector)
+
+
+class Agent(Protocol):
+    """What :func:`evaluate_agent` drives: the (6,) twist action for a Dict observation."""
+
+    def act(self, obs: Mapping[str, NDArray[np.floating]]) -> NDArray[np.float32]: ...
+
+
+def run_scored_episode(env: gym.Env, agent: Agent, *, seed: int) -> dict[str, Any]:
+    """One episode of a :func:`make_agent_env` stack; a JSON-simple record.
+
+    Keys: ``scene``, ``material``, ``seed``, ``success``, ``success_possible``, ``peak_force_n``,
+    ``body_peak_force_n``, ``iso_limit_n`` (None without a body surrogate), ``strategies`` (each
+    strategy started, in order; [] without the reaction), ``end_s``.
+    """
+    reset = getattr(agent, "reset", None)
+    if callable(reset):
+        reset()
+    obs, info = env.reset(seed=int(seed))
+    starts: list[tuple[str, float]] = []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(agent.act(obs))
+        report = info.get(REACTION_KEY)
+        if report is not None and report["strategy"] is not None:
+            key = (report["strategy"], report["started_s"])
+            if not starts or starts[-1] != key:
+                starts.append(key)
+    return {
+        "scene": str(info["scene"]),
+        "material": str(info["material"]),
+        "seed": int(seed),
+        "success": bool(info["is_success"]),
+        "success_possible": bool(info["success_possible"]),
+        "peak_force_n": float(info["peak_force_n"]),
+        "body_peak_force_n": float(info["body_peak_force_n"]),
+        "iso_limit_n": float(info["iso_limit_n"]) if "iso_limit_n" in info else None,
+        "strategies": [name for name, _ in starts],
+        "end_s": float(info["time_s"]),
+    }
+
+
+def evaluate_agent(
+    make_agent: Callable[[], Agent],
+    setup: LearningSetup,
+    *,
+    scenes: Sequence[str] = SCENES,
+    episodes: int,
+    seed: int = 0,
+    detector: Any | None = None,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Score an agent over ``episodes`` seeded episodes of each scene (seeds ``seed``, ``seed + 1``, ...).
+
+    Returns:
+        ``{"scenes": {scene: score}, "overall": score, "success_scenes": score, "episodes": [records]}``,
+        each score a :class:`envs.agents.learning.SceneScore` dict; ``success_scenes`` pools the
+        scenes where success is possible (:data:`SUCCESS_SCENES`), ``overall`` all.
+    """
+    check_int("episodes", episodes, lo=1)
+    records: list[dict[str, Any]] = []
+    per_scene: dict[str, Any] = {}
+    for scene in dict.fromkeys(check_choice("scene", s, SCENES) for s in scenes):
+        rows = []
+        with make_agent_env(setup, scene, detector=detector) as env:
+            for i in range(episodes):
+                row = run_scored_episode(env, make_agent(), seed=seed + i)
+                rows.append(row)
+                if progress is not None:
+                    progress(row)
+        per_scene[scene] = score_episodes(rows).to_dict()
+        records += rows
+    possible = [r for r in records if r["scene"] in SUCCESS_SCENES]
+    return {
+        "scenes": per_scene,
+        "overall": score_episodes(records).to_dict(),
+        "success_scenes": score_episodes(possible).to_dict() if possible else None,
+        "episodes": records,
+    }
+
+
+def parse_curriculum(text: str) -> tuple[tuple[int, dict[str, float]], ...]:
+    """``"STEP:scene=w,scene=w;STEP:..."`` as ((step, weights), ...), steps ascending from 0.
+
+    >>> parse_curriculum("0:free=1;100:free=1,human=0.5")
+    ((0, {'free': 1.0}), (100, {'free': 1.0, 'human': 0.5}))
+
+    Raises:
+        ValueError: a malformed phase, an unknown scene, a bad weight, or steps not ascending from 0.
+    """
+    phases: list[tuple[int, dict[str, float]]] = []
+    for part in (p.strip() for p in str(text).split(";")):
+        if not part:
+            continue
+        head, sep, body = part.partition(":")
+        try:
+            step = int(head)
+            pairs = [kv.split("=") for kv in body.split(",") if kv.strip()]
+            weights = {check_choice("scene", k.strip(), SCENES): float(v) for k, v in pairs}
+        except ValueError as exc:
+            raise ValueError(f"curriculum phase {part!r} is not 'STEP:scene=weight,...' ({exc})") from None
+        if not sep or not weights or any(not (math.isfinite(w) and w >= 0.0) for w in weights.values()):
+            raise ValueError(f"curriculum phase {part!r} is not 'STEP:scene=weight,...' with weights >= 0")
+        if not sum(weights.values()) > 0.0:
+            raise ValueError(f"curriculum phase {part!r} has only zero weights")
+        phases.append((step, weights))
+    steps = [s for s, _ in phases]
+    if not phases or steps[0] != 0 or any(b <= a for a, b in itertools.pairwise(steps)):
+        raise ValueError(f"curriculum steps must start at 0 and ascend, got {steps} from {text!r}")
+    return tuple(phases)
+
+
+def curriculum_weights(phases: Sequence[tuple[int, Mapping[str, float]]], step: int) -> Mapping[str, float]:
+    """The weights of the last phase that has begun at agent step ``step``."""
+    current = phases[0][1]
+    for begin, weights in phases:
+        if step >= begin:
+            current = weights
+    return current

@@ -1,0 +1,227 @@
+"""envs.agents.learning's wrappers on stub envs, FeaturePolicy, and PackItem's dense reward against its closed form."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import envs  # noqa: F401
+from envs.agents.learning import (
+    FeaturePolicy,
+    LinearVelocityAction,
+    PolicyObservation,
+    SceneSchedule,
+    SkipOverridden,
+    VelocityAgent,
+    policy_features,
+    score_episodes,
+)
+from envs.contract import MAX_LINEAR_SPEED_MPS, limit_acceleration
+from envs.tasks.pack_item import PackGeometry
+
+
+class StubEnv(gym.Env):
+    """No physics: a tool that moves by the commanded twist; a scripted reaction report per step.
+
+    ``reactions[k]`` is ``(strategy, state)`` reported after step k (None: the agent has control);
+    the reward of step k is k + 1; ``time_s`` advances 10 ms a step.
+    """
+
+    def __init__(self, reactions: list[tuple[str, str] | None] | None = None, horizon: int = 50) -> None:
+        self.observation_space = spaces.Dict(
+            {k: spaces.Box(-np.inf, np.inf, (3,), np.float32) for k in ("goal_pos", "ee_pos", "ee_vel")}
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
+        self.reactions, self.horizon = reactions or [], horizon
+        self.actions: list[np.ndarray] = []
+        self.options: list[dict[str, Any]] = []
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {
+            "goal_pos": np.array([0.5, 0.0, 0.16], np.float32),
+            "ee_pos": self.pos.copy(),
+            "ee_vel": self.vel.copy(),
+        }
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self.options.append(dict(options or {}))
+        self.k, self.pos, self.vel = 0, np.array([0.5, 0.0, 0.41], np.float32), np.zeros(3, np.float32)
+        return self._obs(), {"time_s": 0.0, "reaction": {"strategy": None, "state": None}}
+
+    def step(self, action):
+        self.actions.append(np.asarray(action, dtype=np.float64).copy())
+        self.vel = (np.asarray(action[:3]) * MAX_LINEAR_SPEED_MPS).astype(np.float32)
+        self.pos = self.pos + 0.01 * self.vel
+        r = self.reactions[self.k] if self.k < len(self.reactions) else None
+        self.k += 1
+        report = {"strategy": None if r is None else r[0], "state": None if r is None else r[1]}
+        info = {"time_s": 0.01 * self.k, "reaction": report}
+        return self._obs(), float(self.k), False, self.k >= self.horizon, info
+
+
+def test_skip_overridden_sums_a_strategy_run_into_one_agent_step() -> None:
+    reactions = [None, ("retry", "backing_off"), ("retry", "approaching"), ("retry", "done"), None]
+    env = SkipOverridden(StubEnv(reactions))
+    env.reset(seed=0)
+    _, r, term, trunc, info = env.step(np.full(6, 0.1, np.float32))
+    assert (r, info["skipped_steps"], term, trunc) == (1.0, 0, False, False)
+    # The second agent step: the agent's action, then three steps of the strategy (zero actions below it).
+    _, r, term, trunc, info = env.step(np.full(6, 0.2, np.float32))
+    assert info["skipped_steps"] == 2 and r == 2.0 + 3.0 + 4.0 and not (term or trunc)
+    assert np.allclose(env.unwrapped.actions[1], 0.2) and all(np.all(a == 0) for a in env.unwrapped.actions[2:4])
+
+
+def test_skip_overridden_ends_the_episode_on_a_hold() -> None:
+    env = SkipOverridden(StubEnv([("stop", "braking"), ("stop", "braking"), ("stop", "holding")]))
+    env.reset(seed=0)
+    _, r, term, trunc, info = env.step(np.zeros(6, np.float32))
+    assert trunc and not term and info["skipped_steps"] == 2 and r == 6.0
+
+
+def test_skip_overridden_needs_a_reaction_report() -> None:
+    class NoReport(StubEnv):
+        def step(self, action):
+            obs, r, term, trunc, info = super().step(action)
+            del info["reaction"]
+            return obs, r, term, trunc, info
+
+    env = SkipOverridden(NoReport())
+    env.reset(seed=0)
+    with pytest.raises(RuntimeError, match="ReactionWrapper"):
+        env.step(np.zeros(6, np.float32))
+
+
+def test_scene_schedule_draws_by_weight_replays_by_seed_and_limits_time() -> None:
+    stub = StubEnv(horizon=1000)
+    env = SceneSchedule(stub, {"free": 1.0, "human": 3.0}, {"human": 0.05})
+    scenes = []
+    for seed in range(400):
+        env.reset(seed=seed)
+        scenes.append(stub.options[-1]["scene"])
+    assert set(scenes) == {"free", "human"} and 0.65 < scenes.count("human") / 400 < 0.85
+    env.reset(seed=7)
+    again = stub.options[-1]["scene"]
+    assert again == scenes[7]
+    env.reset(seed=0, options={"scene": "human"})  # an option wins over the draw
+    assert stub.options[-1]["scene"] == "human"
+    truncs = [env.step(np.zeros(6, np.float32))[3] for _ in range(5)]
+    assert truncs == [False, False, False, False, True]  # 5 steps of 10 ms: the 0.05 s limit
+    env.set_scene_weights({"packaging": 1.0})
+    env.reset(seed=1)
+    assert stub.options[-1]["scene"] == "packaging"
+    with pytest.raises(ValueError, match="all be 0"):
+        env.set_scene_weights({"free": 0.0})
+    with pytest.raises(ValueError, match="scene"):
+        env.set_scene_weights({"garden": 1.0})
+
+
+def test_linear_velocity_action_is_the_limited_twist() -> None:
+    stub = StubEnv()
+    env = LinearVelocityAction(stub, max_accel_mps2=3.0, accel_horizon_s=0.02)
+    assert env.action_space.shape == (3,)
+    env.reset(seed=0)
+    env.step(np.array([0.0, 0.0, -1.0]))
+    expected = limit_acceleration([0, 0, -1.0, 0, 0, 0], np.zeros(3), 0.06, free_braking=True)
+    assert np.allclose(stub.actions[-1], expected) and np.allclose(stub.actions[-1][2], -0.12)
+    assert np.all(stub.actions[-1][3:] == 0.0)
+    with pytest.raises(ValueError, match="3 finite"):
+        env.step(np.array([0.0, np.nan, 0.0]))
+
+
+def test_policy_observation_and_feature_policy_agree_with_the_wrapper_stack() -> None:
+    rng = np.random.default_rng(0)
+    policy = FeaturePolicy(
+        [rng.normal(size=(8, 6)), rng.normal(size=(3, 8))],
+        [rng.normal(size=8), rng.normal(size=3)],
+        activation="relu",
+        output="tanh",
+        metadata={"control_dt_s": 0.01},
+    )
+    stub = StubEnv()
+    env = PolicyObservation(LinearVelocityAction(stub))
+    x, _ = env.reset(seed=0)
+    agent = policy.agent()
+    for _ in range(5):  # the agent on the Dict observation sends what the stack sends for the same policy
+        twist = agent.act(env.dict_observation)
+        x, *_ = env.step(policy.predict(x))
+        assert np.allclose(stub.actions[-1], twist)
+    h = np.maximum(policy.weights[0] @ x + policy.biases[0], 0.0)
+    assert np.allclose(policy.predict(x), np.tanh(policy.weights[1] @ h + policy.biases[1]), atol=1e-6)
+    assert np.allclose(x, policy_features(env.dict_observation))
+
+
+def test_feature_policy_file_round_trip_and_bad_input(tmp_path) -> None:
+    rng = np.random.default_rng(1)
+    policy = FeaturePolicy(
+        [rng.normal(size=(3, 6))], [np.zeros(3)], activation="tanh", output="clip", metadata={"a": 1}
+    )
+    policy.save(tmp_path / "p.npz")
+    back = FeaturePolicy.load(tmp_path / "p.npz")
+    x = rng.normal(size=(10, 6))
+    assert np.array_equal(back.predict(x), policy.predict(x)) and back.metadata == {"a": 1}
+    assert np.all(np.abs(back.predict(100 * x)) <= 1.0)
+    with pytest.raises(ValueError, match="3 outputs"):
+        FeaturePolicy([np.zeros((4, 6))], [np.zeros(4)], activation="relu", output="tanh")
+    with pytest.raises(ValueError, match="take 6 inputs"):
+        FeaturePolicy([np.zeros((3, 5))], [np.zeros(3)], activation="relu", output="tanh")
+    with pytest.raises(ValueError, match="activation"):
+        FeaturePolicy([np.zeros((3, 6))], [np.zeros(3)], activation="gelu", output="tanh")
+    with pytest.raises(ValueError, match="not a FeaturePolicy file"):
+        FeaturePolicy.load(tmp_path / "missing.npz")
+    with pytest.raises(ValueError, match="3 finite"):
+        VelocityAgent(lambda x: np.zeros(2)).act(
+            {"goal_pos": np.zeros(3), "ee_pos": np.zeros(3), "ee_vel": np.zeros(3)}
+        )
+
+
+def test_score_episodes_counts_iso_exceedances_and_success_where_possible() -> None:
+    rows = [
+        {"success": True, "success_possible": True, "body_peak_force_n": 0.0, "iso_limit_n": None},
+        {"success": False, "success_possible": True, "body_peak_force_n": 0.0, "iso_limit_n": None},
+        {"success": False, "success_possible": False, "body_peak_force_n": 300.0, "iso_limit_n": 280.0},
+        {"success": False, "success_possible": False, "body_peak_force_n": 100.0, "iso_limit_n": 320.0},
+    ]
+    s = score_episodes(rows)
+    assert (s.episodes, s.success_rate, s.iso_limit_exceeded) == (4, 0.5, 1)
+    assert (s.mean_peak_human_force_n, s.max_peak_human_force_n) == (200.0, 300.0)
+    assert score_episodes(rows[2:]).success_rate is None
+
+
+def test_path_to_goal_closed_forms() -> None:
+    geo, r = PackGeometry(), 0.025
+    goal = geo.goal_m
+    above = goal + np.array([0.01, -0.02, 0.25])  # inside the column: the straight line
+    assert geo.path_to_goal_m(above, r) == pytest.approx(np.linalg.norm(above - goal))
+    # Beside the box, below the clearance height: up, over to the column's edge, straight down.
+    beside = goal + np.array([-0.23, 0.0, 0.09])
+    half, top = geo.interior_half_m - r, geo.rim_z_m + r + geo.clearance_m
+    over = np.array([goal[0] - half, goal[1], top])
+    up_and_over = np.hypot(beside[0] - over[0], beside[2] - over[2])
+    assert geo.path_to_goal_m(beside, r) == pytest.approx(up_and_over + np.linalg.norm(over - goal))
+    assert geo.path_to_goal_m(goal, r) == 0.0
+
+
+def test_dense_reward_is_the_sparse_reward_plus_the_way_covered() -> None:
+    """Same seed and actions, sparse and dense: the difference per step is the progress along the way."""
+    actions = [np.array([0.1, 0.0, -0.3, 0, 0, 0], np.float32)] * 15
+    runs = {}
+    for kind in ("sparse", "dense"):
+        with gym.make("ImpactGym/PackItem-v0", scene="free", control_dt_s=0.01, reward=kind) as env:
+            obs, _ = env.reset(seed=3)
+            start = obs["ee_pos"].astype(np.float64)
+            rows = []
+            for a in actions:
+                obs, reward, *_ = env.step(a)
+                rows.append((reward, obs["ee_pos"].astype(np.float64)))
+            runs[kind] = rows
+            geo, radius = env.unwrapped.geometry, env.unwrapped.robot.tool.sphere_radius_m
+    paths = [geo.path_to_goal_m(p, radius) for p in [start, *(p for _, p in runs["dense"])]]
+    diff = [d - s for (d, _), (s, _) in zip(runs["dense"], runs["sparse"], strict=True)]
+    assert np.allclose(diff, 4.0 * (np.array(paths[:-1]) - np.array(paths[1:])), atol=1e-6)
+    assert sum(diff) > 0.05  # it went down toward the place point
+    assert [p for _, p in runs["dense"]][-1] == pytest.approx([p for _, p in runs["sparse"]][-1])

@@ -1,6 +1,7 @@
 """Benchmarks: the figures the project claims, measured on this machine.
 
-    python -m scripts.benchmark [--json] [--episodes 3] [--sections rtf,materials,spectrum,dataset] [--dataset-full]
+    python -m scripts.benchmark [--json] [--episodes 3] [--sections rtf,materials,spectrum,dataset,packitem]
+        [--dataset-full]
 
 * ``rtf_impact_protocol``: simulated seconds per wall second of ImpactGym/ImpactProtocol-v0 with
   the Panda under the protocol controller (default scenario: foam, C2, 90 deg, 0.25 m/s), the
@@ -17,6 +18,9 @@
   paper: 57.4 +- 7.4 us in C++ with FFTW on an i5-9400). ``spectrum_detection_delay_ms``: per
   material, the median time from the contact onset to the first correct class over
   ``--delay-episodes`` streaming episodes (C2, 90 deg, 0.2 m/s).
+* ``packitem_steps_per_s``: ImpactGym/PackItem-v0 env steps per wall second at the training control
+  step (10 ms), with the detector and reaction wrappers on (``reaction.learning``'s stack, the
+  scripted PlacingPolicy, one episode per scene), one core; per scene, and as simulated s per wall s.
 * ``materials``: for each material at 0.25 m/s, 90 deg, C2 (nominal specimen): the first impact's
   contact duration and peak force, and the dominant frequency of the IMU response, next to the
   docs/physics.md section 6 values (t_c and F_peak at m_eff = 2 kg; the robot's own reflected mass and
@@ -306,7 +310,47 @@ def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
     }
 
 
-SECTIONS = {"rtf": bench_rtf, "materials": bench_materials, "spectrum": bench_spectrum, "dataset": bench_dataset}
+def bench_packitem(seed: int = 0) -> dict[str, Any]:
+    """PackItem env steps per wall second at the training control step, detector and reaction on.
+
+    The learning stack's env (``reaction.learning.make_agent_env``: 10 ms control, the detector
+    stack of ``reaction.learning.learning_detector``, the ReactionWrapper) driven by the scripted
+    PlacingPolicy, one episode of each scene (seed ``seed``), in this process (one core).
+    """
+    from envs.agents import PlacingPolicy
+    from envs.tasks.pack_item import SCENES
+    from reaction.learning import LearningSetup, learning_detector, make_agent_env
+
+    setup = LearningSetup()
+    detector = learning_detector(setup.control_dt_s)
+    per_scene: dict[str, float] = {}
+    steps = wall = 0.0
+    for scene in SCENES:
+        with make_agent_env(setup, scene, detector=detector) as env:
+            obs, _ = env.reset(seed=seed)
+            agent, n, done = PlacingPolicy(), 0, False
+            t0 = time.perf_counter()
+            while not done:
+                obs, _, terminated, truncated, _ = env.step(agent.act(obs))
+                n, done = n + 1, terminated or truncated
+            dt = time.perf_counter() - t0
+        per_scene[scene] = n / dt
+        steps, wall = steps + n, wall + dt
+    return {
+        "packitem_steps_per_s": steps / wall,
+        "packitem_steps_per_s_per_scene": per_scene,
+        "packitem_control_dt_s": setup.control_dt_s,
+        "packitem_sim_s_per_wall_s": steps * setup.control_dt_s / wall,
+    }
+
+
+SECTIONS = {
+    "rtf": bench_rtf,
+    "materials": bench_materials,
+    "spectrum": bench_spectrum,
+    "dataset": bench_dataset,
+    "packitem": bench_packitem,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -341,6 +385,8 @@ def main(argv: list[str] | None = None) -> int:
                 result.update(bench_rtf(args.episodes))
             elif name == "spectrum":
                 result.update(bench_spectrum(args.spectrum_cycles, args.delay_episodes))
+            elif name == "packitem":
+                result.update(bench_packitem())
             else:
                 result.update(bench_materials())
         finally:

@@ -18,7 +18,11 @@ observation its first command answers), the peak contact force (for a body regio
 ISO/TS 15066 transient limit), and the task outcome (placed / stopped / gave up / timeout).
 
     python -m scripts.demo [--scenes packaging,closed_box,human] [--seed 0] [--out demo_out]
-                           [--no-video] [--fps 25] [--model PATH] [--json]
+                           [--no-video] [--fps 25] [--model PATH] [--agent scripted|policy] [--json]
+
+``--agent policy`` runs the shipped trained policy (:class:`envs.agents.learning.FeaturePolicy`,
+made by ``impactgym-train``) instead of the scripted agent, on its training stack
+(``reaction.learning.make_agent_env``: its control step, the learning detector stack).
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ from numpy.typing import NDArray
 from PIL import Image, ImageDraw
 
 from detection import ModelError
+from envs.agents.learning import FeaturePolicy
 from envs.tasks.pack_item import SCENES
 from reaction.episode import (
     EpisodeResult,
@@ -56,6 +61,7 @@ from reaction.episode import (
     make_env,
     run_episode,
 )
+from reaction.learning import LearningSetup, learning_detector, make_agent_env
 
 __all__ = ["DEFAULT_SCENES", "main", "plot_episode", "write_video"]
 
@@ -234,7 +240,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fps", type=float, default=25.0, help="video frames per simulated second (1-50, default 25)")
     parser.add_argument("--model", default=None, help="spectrum model file (default: the shipped model)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    parser.add_argument(
+        "--agent", choices=("scripted", "policy"), default="scripted", help="the placing agent (default scripted)"
+    )
     args = parser.parse_args(argv)
+    if args.agent == "policy" and args.model is not None:
+        parser.error("--model (a spectrum model) applies to the scripted agent's stack; --agent policy runs its own")
     try:
         scenes = check_scenes(args.scenes)
     except ValueError as e:
@@ -243,8 +254,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--seed must be non-negative, got {args.seed}")
     if not 1.0 <= args.fps <= 50.0:
         parser.error(f"--fps must be in [1, 50], got {args.fps:g}")
+    policy, setup = None, None
     try:
-        detector = load_detector(args.model)
+        if args.agent == "policy":
+            policy = FeaturePolicy.shipped()
+            setup = LearningSetup(control_dt_s=float(policy.metadata.get("control_dt_s", 0.01)))
+            detector = learning_detector(setup.control_dt_s)
+        else:
+            detector = load_detector(args.model)
+    except ValueError as e:
+        parser.error(str(e))
     except ModelError as e:
         parser.error(f"{e} (pass --model PATH)" if args.model is None else str(e))
     out_dir = Path(args.out)
@@ -256,9 +275,14 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rows = []
     for scene in scenes:
-        with make_env(scene, detector, render_mode="rgb_array" if video else None) as env:
+        render = "rgb_array" if video else None
+        if policy is None:
+            env, agent = make_env(scene, detector, render_mode=render), None
+        else:
+            env, agent = make_agent_env(setup, scene, detector=detector, render_mode=render), policy.agent()
+        with env:
             result, trace = run_episode(
-                env, seed=args.seed, trace=True, frame_every_s=1.0 / args.fps if video else None
+                env, seed=args.seed, agent=agent, trace=True, frame_every_s=1.0 / args.fps if video else None
             )
         figure = plot_episode(result, trace, out_dir / f"{scene}.png")
         videos = write_video(trace, result.material, out_dir / scene, args.fps) if video else []
@@ -270,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
                 {
                     "seed": args.seed,
                     "model": args.model or "pretrained",
+                    "agent": args.agent,
                     "out": str(out_dir),
                     "reaction_latency": LATENCY,
                     "wall_s": wall_s,

@@ -37,6 +37,7 @@ import json
 import math
 import os
 import re
+import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -383,7 +384,12 @@ class BPNetwork:
                 (the message names both).
         """
         header, arrays = read_npz(path)
-        return cls.from_arrays(header, arrays, source=str(path), architecture=architecture, classes=classes)
+        try:
+            return cls.from_arrays(header, arrays, source=str(path), architecture=architecture, classes=classes)
+        except BPNetworkError:
+            raise
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:  # a header field of the wrong kind
+            raise BPNetworkError(f"{path}: inconsistent network file contents ({type(exc).__name__}: {exc})") from None
 
 
 def read_npz(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, NDArray[np.float64]]]:
@@ -396,7 +402,7 @@ def read_npz(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, ND
         with np.load(Path(path), allow_pickle=False) as data:
             header = json.loads(str(data["header"]))
             arrays = {k: np.asarray(data[k]) for k in data.files if k != "header"}
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as exc:  # missing, truncated, not an npz
         raise BPNetworkError(f"{path} is not a network file: {exc}") from None
     if not isinstance(header, dict):
         raise BPNetworkError(f"{path} has no header object")

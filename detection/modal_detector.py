@@ -193,6 +193,17 @@ class ModalModels:
         unknown = sorted(set(want) - set(_TASK_CLASSES))
         if unknown:
             raise ValueError(f"unknown tasks {unknown}; allowed: {', '.join(_TASK_CLASSES)}")
+        try:
+            return cls._from_header(path, header, arrays, want)
+        except BPNetworkError:
+            raise
+        except (AttributeError, KeyError, TypeError, ValueError) as exc:  # a header field of the wrong kind
+            raise BPNetworkError(f"{path}: inconsistent models file contents ({type(exc).__name__}: {exc})") from None
+
+    @classmethod
+    def _from_header(
+        cls, path: Any, header: dict[str, Any], arrays: dict[str, NDArray[np.float64]], want: dict[str, str]
+    ) -> ModalModels:
         nets: dict[str, BPNetwork | None] = {}
         for task in ("detection", "isolation", "direction"):
             h = header["networks"].get(task)

@@ -316,10 +316,10 @@ def read_header(file: h5py.File) -> dict[str, Any]:
             f"{file.filename} is an HDF5 file but not an impactgym dataset "
             f"(root attribute 'format' is {fmt!r}, expected {FORMAT!r})"
         )
-    version = int(attrs.get("format_version", -1))
-    if version != FORMAT_VERSION:
+    version = decode_attr(attrs.get("format_version", -1))
+    if isinstance(version, bool) or not isinstance(version, int) or version != FORMAT_VERSION:
         raise DatasetError(
-            f"{file.filename} has dataset format version {version}; this code reads version {FORMAT_VERSION}"
+            f"{file.filename} has dataset format version {version!r}; this code reads version {FORMAT_VERSION}"
         )
     header = {k: decode_attr(v) for k, v in attrs.items()}
     missing = [k for k in _HEADER_KEYS if k not in header]
@@ -331,17 +331,31 @@ def read_header(file: h5py.File) -> dict[str, Any]:
         raise DatasetError(
             f"{file.filename}: the dataset header's settings are not JSON; the file is damaged"
         ) from None
+    _check_time_base(file.filename, header)
     return header
 
 
-def check_experiment_group(group: h5py.Group) -> str | None:
-    """Why ``group`` is not a whole experiment, or None when it is."""
+def _check_time_base(filename: str, header: Mapping[str, Any]) -> None:
+    """The rates must be positive, the IMU's a whole multiple of the joints' (up to 1000), the origins finite."""
+    values = {k: header[k] for k in ("imu_rate_hz", "joint_rate_hz", "imu_t0_s", "joint_t0_s")}
+    ok = all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in values.values())
+    if ok and values["imu_rate_hz"] > 0 and values["joint_rate_hz"] > 0:
+        ratio = values["imu_rate_hz"] / values["joint_rate_hz"]
+        ok = 1 <= round(ratio) <= 1000 and abs(ratio - round(ratio)) < 1e-9
+    else:
+        ok = False
+    if not ok:
+        raise DatasetError(f"{filename}: the dataset header's time base {values} is not valid; the file is damaged")
+
+
+def check_experiment_group(group: h5py.Group, samples_per_step: int = 10) -> str | None:
+    """Why ``group`` is not a whole experiment (``samples_per_step`` IMU rows per joint row), or None when it is."""
     if not bool(group.attrs.get("complete", False)):
         return "not marked complete"
     missing = [k for k in STREAMS if not isinstance(group.get(k), h5py.Dataset)]
     if missing:
         return f"missing streams {missing}"
-    return _shape_problem({k: group[k].shape for k in STREAMS})
+    return _shape_problem({k: group[k].shape for k in STREAMS}, samples_per_step)
 
 
 def decode_attr(value: Any) -> Any:

@@ -35,6 +35,7 @@ from envs.datasets.format import (
     STREAMS,
     DatasetError,
     ExperimentKey,
+    check_experiment_group,
     check_stream,
     decode_attr,
     read_header,
@@ -106,6 +107,8 @@ class ExperimentInfo(ExperimentKey):
             )
         except KeyError as e:
             raise DatasetError(f"{group.file.filename}: experiment {group.name} lacks attribute {e}") from None
+        except (TypeError, ValueError) as e:  # an attribute of the wrong type
+            raise DatasetError(f"{group.file.filename}: experiment {group.name} has a bad attribute ({e})") from None
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -365,6 +368,11 @@ class ImpactDataset:
         info = self.info(experiment if isinstance(experiment, str) else experiment.name)
         group = self._file[EXPERIMENTS_GROUP][info.name]
         h = self.header
+        problem = check_experiment_group(group, round(h["imu_rate_hz"] / h["joint_rate_hz"]))
+        bad = [k for k in STREAMS if problem is None and group[k].dtype.kind != "f"]
+        if problem is not None or bad:
+            why = problem or f"non-float streams {bad}"
+            raise DatasetError(f"{self.path}: experiment {info.name!r} is damaged: {why}")
         return Experiment(
             info=info,
             streams={k: group[k][()] for k in STREAMS},

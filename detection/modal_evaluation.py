@@ -34,6 +34,7 @@ from detection.modal import (
     ModalEstimate,
     ModalSettings,
     estimate_modes,
+    feature_count,
     features,
     impact_window_stop,
     isolation_class,
@@ -45,6 +46,7 @@ from detection.modal_detector import DETECTION_CLASSES
 from envs.agents.modal_motion import PoseCycler
 
 __all__ = [
+    "JOINT3_SENSOR",
     "TABLE_ARCHITECTURES",
     "ModalSamples",
     "collect_samples",
@@ -52,6 +54,7 @@ __all__ = [
     "phenomena",
     "record_episode",
     "run_protocol",
+    "with_joint3_sensor",
 ]
 
 ENV_ID = "ImpactGym/ModalTest-v0"
@@ -61,7 +64,15 @@ TABLE_ARCHITECTURES: dict[str, tuple[str, ...]] = {
     "isolation": ("27-10-1", "27-5-5-1", "27-10-5-1", "27-15-10-3-1"),
     "direction": ("33-8-2", "33-10-6-2", "33-15-10-2"),
 }
-BP2_FOR_BP3 = "27-10-5-1"
+BP2_FOR_BP3 = "27-10-5-1"  # matched on its hidden layers (10-5) where the inputs differ
+# Sec. 4.2: "One more accelerometer located beside joint 3 may be used for the enhancement of accuracy": a
+# triaxial one on link 3 at joint 3's axis (the elbow housing), its axes link 3's.
+JOINT3_SENSOR: dict[str, Any] = {
+    "name": "acc_j3",
+    "link": "link3",
+    "offset_m": (0.0, 0.0, 0.0),
+    "axes": ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
+}
 _CLASSES = {"detection": DETECTION_CLASSES, "isolation": ISOLATION_CLASSES, "direction": DIRECTIONS}
 
 
@@ -222,6 +233,19 @@ def collect_samples(
     )
 
 
+def with_joint3_sensor() -> tuple[ModalSettings, dict[str, Any], dict[str, tuple[str, ...]]]:
+    """Settings, env kwargs and the tables' architectures (inputs resized) with :data:`JOINT3_SENSOR` added."""
+    from envs.tasks.modal_test import DEFAULT_SENSORS
+
+    settings = ModalSettings(sensors=(("acc_j2", 1), ("acc_j3", 3), ("acc_ee", 3)))
+    mounts = [DEFAULT_SENSORS[0], JOINT3_SENSOR, DEFAULT_SENSORS[1]]
+    arch = {
+        task: tuple(f"{feature_count(task, settings)}-{a.split('-', 1)[1]}" for a in names)
+        for task, names in TABLE_ARCHITECTURES.items()
+    }
+    return settings, {"sensors": mounts}, arch
+
+
 def rec_name(env: gym.Env, contact: int) -> str:
     """The name of contact point ``contact`` of the env ("P1".."P8")."""
     return env.unwrapped.task.structure.contacts[contact].name
@@ -294,7 +318,9 @@ def run_protocol(
             nets["isolation"][a] = train_network(a, x2, tr.part[hit], classes=ISOLATION_CLASSES, settings=lm)[0]
     if not nets["isolation"]:
         raise ValueError(f"the training split needs collisions on both parts {ISOLATION_CLASSES}")
-    bp2 = nets["isolation"].get(BP2_FOR_BP3) or next(iter(nets["isolation"].values()))
+    tail = BP2_FOR_BP3.split("-", 1)[1]
+    bp2 = next((v for a, v in nets["isolation"].items() if a.split("-", 1)[1] == tail), None)
+    bp2 = bp2 or next(iter(nets["isolation"].values()))
     part2 = ISOLATION_CLASSES.index("link4-6")
 
     def direction_x(sm: ModalSamples, est: ModalEstimate, rows: NDArray[np.bool_]) -> NDArray[np.float64]:

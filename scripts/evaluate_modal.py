@@ -19,6 +19,7 @@ unseen set), ``tables`` (the text form), ``phenomena`` (Sec. 2.2's checks and me
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -27,7 +28,15 @@ from typing import Any
 
 import numpy as np
 
-from detection.modal_evaluation import collect_samples, format_tables, mean_accuracy, phenomena, run_protocol
+from detection.modal import ModalSettings
+from detection.modal_evaluation import (
+    collect_samples,
+    format_tables,
+    mean_accuracy,
+    phenomena,
+    run_protocol,
+    with_joint3_sensor,
+)
 
 
 def _figure(ph: dict[str, Any], path: Path) -> None:
@@ -65,13 +74,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--samples", type=int, default=800, help="windows per set (half collisions); default 800")
     p.add_argument("--seed", type=int, default=0, help="seed of the paper set's episodes and of the split")
     p.add_argument("--out", type=Path, default=None, help="folder for the Sec. 2.2 figure")
+    p.add_argument(
+        "--joint3-sensor",
+        action="store_true",
+        help="add Sec. 4.2's suggested triaxial accelerometer beside joint 3 (the networks' inputs grow to 42)",
+    )
+    p.add_argument(
+        "--relative",
+        choices=("ratio", "log_ratio"),
+        default="ratio",
+        help="the relative modal features: the paper's ratio (default) or its log10 (ModalSettings.relative)",
+    )
     args = p.parse_args(argv)
     if args.samples < 8:
         p.error(f"--samples must be at least 8, got {args.samples}")
     t0 = time.perf_counter()
-    paper = collect_samples(args.samples, seed=args.seed, poses="paper")
-    unseen = collect_samples(args.samples, seed=args.seed + 1000, poses="unseen")
-    result = run_protocol(paper, seed=args.seed, extra_sets={"unseen": unseen})
+    settings, env_kwargs, arch = with_joint3_sensor() if args.joint3_sensor else (ModalSettings(), None, None)
+    settings = dataclasses.replace(settings, relative=args.relative)
+    kw = {"settings": settings, "env_kwargs": env_kwargs}
+    paper = collect_samples(args.samples, seed=args.seed, poses="paper", **kw)
+    unseen = collect_samples(args.samples, seed=args.seed + 1000, poses="unseen", **kw)
+    result = run_protocol(paper, seed=args.seed, extra_sets={"unseen": unseen}, architectures=arch, settings=settings)
     ph = phenomena(seed=args.seed)
     total = time.perf_counter() - t0
     tables = format_tables(result, f"paper split ({result['split']['test']} test of {args.samples})")

@@ -25,10 +25,12 @@ _ENVS: dict[str, str] = {
     "ImpactGym/ModalTest-v0": "envs.tasks.modal_test:ModalTestEnv",
 }
 ENV_IDS: tuple[str, ...] = tuple(_ENVS)
+# id -> vector entry point (``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``)
+_VECTOR_ENVS: dict[str, str] = {"ImpactGym/ImpactProtocol-v0": "envs.vector:ImpactProtocolVectorEnv"}
 
 for _id, _entry_point in _ENVS.items():
     if _id not in gym.registry:
-        gym.register(id=_id, entry_point=_entry_point)
+        gym.register(id=_id, entry_point=_entry_point, vector_entry_point=_VECTOR_ENVS.get(_id))
 
 
 def __getattr__(name: str) -> Any:

@@ -7,13 +7,15 @@ touches (the observer says so)::
 
     E_c = sum over the contact's cycles of  log( p_c / (1 - p_no_collision) )
 
-from ``lookback_s`` before the contact's start (the IMU sees a hit a few ms before the residual
-crosses its threshold) on. A material is reported once its lead over every other material,
-``E_c - max_{c' != c} E_c'`` (a log-likelihood ratio, nats), reaches its row of the threshold
-table (:attr:`DecisionSettings.margins_nats`); a contact that no material has won
-``unknown_after_s`` after its start is reported as ``"collision"`` (unknown) by the same rule: the
-unknown row's threshold is a time. A later material that takes the lead by its own margin replaces
-the report (one new :class:`Detection`); the report is held ``hold_s`` after the contact's end is seen.
+from ``lookback_s`` before the contact's start on (default 0: on the development grid a 5 ms
+look-back, meant for the IMU's earlier view of a hit, let the windows before the contact, which
+read as foam once a collision is given, name 6 of 6 metal impacts foam). A material is reported
+once its lead over every other material, ``E_c - max_{c' != c} E_c'`` (a log-likelihood ratio,
+nats), reaches its row of the threshold table (:attr:`DecisionSettings.margins_nats`); a contact
+that no material has won ``unknown_after_s`` after its start is reported as ``"collision"``
+(unknown) by the same rule: the unknown row's threshold is a time. A later material that takes the
+lead by its own margin replaces the report (one new :class:`Detection`); the report is held
+``hold_s`` after the contact's end is seen.
 
 Everything here is arithmetic on arrays the caller owns; the rule knows no classifier and no
 simulator.
@@ -21,7 +23,7 @@ simulator.
 Example:
     >>> rule = EvidenceRule(DecisionSettings(), classes=("no_collision", "foam", "metal"))
     >>> rule.start(0.0, 0.0)
-    >>> [rule.update(t / 1000, np.log([0.01, 0.04, 0.95])) for t in range(1, 3)][-1].label
+    >>> [rule.update(t / 1000, np.log([0.01, 0.04, 0.95])) for t in range(1, 5)][-1].label  # 4 x 3.2 nats
     'metal'
 """
 
@@ -40,8 +42,12 @@ from envs.validate import check_number
 
 __all__ = ["DEFAULT_MARGIN_NATS", "DecisionSettings", "EvidenceRule"]
 
-# Lead (nats) a material needs over the next one: 4.6 nats is a likelihood ratio of 100.
-DEFAULT_MARGIN_NATS = 4.6
+# Lead (nats) a material needs over the next one (10 nats: a likelihood ratio of 2.2e4). On the
+# small development grid (48 off-grid impacts, scripts/train_fused.py's model on 200 runs) 4.6 nats
+# (a ratio of 100) made the first report right in 58 % of impacts, 10 in 77 %, 15-20 in 79 %, 30 in
+# 81 %, at 6, 12, 20, 23 ms median metal delay: the remaining errors are the classifier's
+# (plastic read as metal, a lower arm as an upper arm), not the rule's.
+DEFAULT_MARGIN_NATS = 10.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,7 +70,7 @@ class DecisionSettings:
     margins_nats: Mapping[str, float] = field(default_factory=dict)
     default_margin_nats: float = DEFAULT_MARGIN_NATS
     unknown_after_s: float = 0.2
-    lookback_s: float = 0.005
+    lookback_s: float = 0.0
     hold_s: float = 0.05
     min_probability: float = 1e-4
 

@@ -31,8 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from types import MappingProxyType
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,8 +55,9 @@ class DecisionSettings:
 
     Attributes:
         margins_nats: per material, the lead over every other material its summed log-probability
-            needs before it is reported, nats (> 0), as ``{label: margin}``; a material not named
-            uses ``default_margin_nats``.
+            needs before it is reported, nats (> 0), given as ``{label: margin}`` (kept as sorted
+            ``(label, margin)`` pairs: immutable, and copyable with the detector); a material not
+            named uses ``default_margin_nats``.
         default_margin_nats: the margin of every material not in ``margins_nats``, nats (> 0).
         unknown_after_s: the unknown row: a contact no material has won this long after its start
             is reported as ``"collision"``, s (> 0).
@@ -67,7 +67,7 @@ class DecisionSettings:
             at most ``-log(min_probability)`` nats).
     """
 
-    margins_nats: Mapping[str, float] = field(default_factory=dict)
+    margins_nats: Mapping[str, float] | tuple[tuple[str, float], ...] = ()
     default_margin_nats: float = DEFAULT_MARGIN_NATS
     unknown_after_s: float = 0.2
     lookback_s: float = 0.0
@@ -75,26 +75,26 @@ class DecisionSettings:
     min_probability: float = 1e-4
 
     def __post_init__(self) -> None:
-        if not isinstance(self.margins_nats, Mapping):
+        raw = self.margins_nats
+        if isinstance(raw, tuple) and all(isinstance(p, tuple) and len(p) == 2 for p in raw):
+            raw = dict(raw)
+        if not isinstance(raw, Mapping):
             raise ValueError(f"margins_nats must be a mapping of label to nats, got {self.margins_nats!r}")
         table = {}
-        for label, m in self.margins_nats.items():
+        for label, m in raw.items():
             if not isinstance(label, str) or label in (NO_COLLISION, COLLISION):
                 raise ValueError(f"margins_nats keys must be material labels, got {label!r}")
             table[label] = check_number(f"margins_nats[{label!r}]", m, lo=0.0, hi=1e3, lo_open=True, unit="nats")
-        object.__setattr__(self, "margins_nats", MappingProxyType(dict(sorted(table.items()))))
+        object.__setattr__(self, "margins_nats", tuple(sorted(table.items())))
         check_number("default_margin_nats", self.default_margin_nats, lo=0.0, hi=1e3, lo_open=True, unit="nats")
         check_number("unknown_after_s", self.unknown_after_s, lo=0.0, hi=60.0, lo_open=True, unit="s")
         check_number("lookback_s", self.lookback_s, lo=0.0, hi=1.0, unit="s")
         check_number("hold_s", self.hold_s, lo=0.0, hi=10.0, unit="s")
         check_number("min_probability", self.min_probability, lo=0.0, hi=0.5, lo_open=True)
 
-    def __hash__(self) -> int:
-        return hash((tuple(self.margins_nats.items()), self.default_margin_nats, self.unknown_after_s))
-
     def margin(self, label: str) -> float:
         """The threshold row of ``label``, nats."""
-        return float(self.margins_nats.get(label, self.default_margin_nats))
+        return float(dict(self.margins_nats).get(label, self.default_margin_nats))
 
     def to_dict(self) -> dict[str, object]:
         """JSON-simple form (saved with a model's metadata)."""
@@ -130,7 +130,7 @@ class EvidenceRule:
         classes = tuple(classes)
         if len(classes) < 2 or classes[0] != NO_COLLISION:
             raise ValueError(f"classes must be {NO_COLLISION!r} then the materials, got {list(classes)}")
-        unknown = sorted(set(settings.margins_nats) - set(classes[1:]))
+        unknown = sorted({label for label, _ in settings.margins_nats} - set(classes[1:]))
         if unknown:
             raise ValueError(
                 f"margins_nats names {unknown}, not classes of the model; allowed: {', '.join(classes[1:])}"

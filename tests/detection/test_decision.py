@@ -121,7 +121,7 @@ def test_bad_settings_are_refused(kwargs, match):
 def test_the_table_is_frozen_and_checked_against_the_classes():
     s = DecisionSettings(margins_nats={"metal": 2.0})
     with pytest.raises(TypeError):
-        s.margins_nats["metal"] = 3.0  # type: ignore[index]
+        s.margins_nats[0] = ("metal", 3.0)  # type: ignore[index]
     assert s.margin("metal") == 2.0 and s.margin("foam") == DEFAULT_MARGIN_NATS
     with pytest.raises(ValueError, match="hand"):
         EvidenceRule(DecisionSettings(margins_nats={"hand": 1.0}), classes=CLASSES)

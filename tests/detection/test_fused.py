@@ -161,3 +161,28 @@ def test_settings_are_checked():
     assert FusedSettings.from_dict(S.to_dict()) == S
     with pytest.raises(ValueError, match="no fused model is shipped for the iiwa"):
         default_detector("iiwa")
+
+
+def test_default_detector_loads_and_runs_in_the_detection_wrapper():
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+    from detection import DetectionWrapper
+    from envs.agents import ProtocolController
+
+    det = default_detector("panda")
+    assert det.classifier.model.metadata["labelling"] == "onset" and "decision" in det.classifier.model.metadata
+    assert det.decision == DecisionSettings(**det.classifier.model.metadata["decision"])
+    with DetectionWrapper(gym.make("ImpactGym/ImpactProtocol-v0", material="metal", episode_s=0.6), det) as env:
+        obs, info = env.reset(seed=3)
+        ctl = ProtocolController(env.unwrapped)
+        seen = [info["detection"]]
+        for _ in range(200):
+            obs, _, term, trunc, info = env.step(ctl.act(obs, info))
+            seen.append(info["detection"])
+            if term or trunc:
+                break
+    assert all(d is None for d in seen)  # the arm is still approaching: no contact, nothing reported
+    assert det.events.count == 0 and det.observer.residual.shape == (7,)
+    with gym.make("ImpactGym/ImpactProtocol-v0", robot="iiwa") as env, pytest.raises(ValueError, match="iiwa"):
+        DetectionWrapper(env, default_detector("panda"))

@@ -39,7 +39,7 @@ from envs.world.drive import JointDrive
 from envs.world.sensing import EE_SPEED_RANGE_MPS, SENSED_FRAMES, Sensing, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
-from envs.world.step import sense_world_step
+from envs.world.step import new_step_kernel, set_step_structure, step_kernel_call
 from envs.world.structure import Structure, StructureSpec
 from envs.world.timing import BIN_DT_S, BINS_PER_STEP, WORLD_DT_S
 
@@ -120,6 +120,9 @@ class ImpactWorld:
         self._target_bodies: list[str] = []
         self._no_imu_noise = np.zeros((BINS_PER_STEP, 6))  # the kernel's noise arguments when it does not read
         self._no_joint_noise = np.zeros((2, robot.dof))
+        # The compiled step's state tuples in one object (one pointer to pass, not fifty arrays).
+        self._kernel = new_step_kernel(self.chain.args, self.sensing.args, self.structure.args, self.coupling.args)
+        self._kernel_structure = self.structure.args
         self.time_s = 0.0
 
     # ------------------------------------------------------------------ set-up
@@ -296,19 +299,10 @@ class ImpactWorld:
                 imu_noise, joint_noise = sensing.imu.draw_noise(rng), sensing.joint_sensors.draw_noise(rng)
             else:
                 imu_noise, joint_noise = self._no_imu_noise, self._no_joint_noise
-            packed = sense_world_step(
-                q,
-                dq,
-                tau,
-                self.chain.args,
-                sensing.args,
-                structure.args,
-                coupling.args,
-                k,
-                compiled_read,
-                imu_noise,
-                joint_noise,
-            )
+            if structure.args is not self._kernel_structure:  # rebuilt at a reset or a contact's start
+                self._kernel_structure = structure.args
+                set_step_structure(self._kernel, structure.args)
+            packed = step_kernel_call(self._kernel, q, dq, tau, k, compiled_read, imu_noise, joint_noise)
             sl = slice(k * BINS_PER_STEP, (k + 1) * BINS_PER_STEP)
             if ran:
                 sensing.forces[sl] = contact.force

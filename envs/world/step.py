@@ -1,8 +1,9 @@
 """The compiled part of a world step that follows PyBullet's: sensing, the contact's motion, the modes.
 
-One call per 1 ms world step, on the world's state objects: the kinematics at the new joint state
-and the IMU's rigid-body input (:func:`envs.world.sensing.sense_rigid`), the tool's high-rate motion
-in a contact (:func:`envs.world.sensing.add_axis_motion`), the structural modes
+One call per 1 ms world step, on the world's state objects (held in one :class:`StepKernel`): the
+kinematics at the new joint state and the IMU's rigid-body input
+(:func:`envs.world.sensing.sense_rigid`), the tool's high-rate motion in a contact
+(:func:`envs.world.sensing.add_axis_motion`), the structural modes
 (:func:`envs.world.structure.structure_step`) and, on the last world step of a control step whose
 IMU samples on fixed bins, the readings (:func:`envs.world.sensing.read_block`).
 """
@@ -10,12 +11,61 @@ IMU samples on fixed bins, the readings (:func:`envs.world.sensing.read_block`).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
 
 from envs.world.sensing import add_axis_motion, read_block, sense_rigid
 from envs.world.structure import structure_step
 
-__all__ = ["sense_world_step"]
+__all__ = ["StepKernel", "new_step_kernel", "sense_world_step", "set_step_structure", "step_kernel_call"]
+
+
+@structref.register
+class StepKernelType(types.StructRef):
+    """numba's type of :class:`StepKernel` (its fields typed as the state tuples they hold)."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class StepKernel(structref.StructRefProxy):
+    """The state tuples one world's :func:`sense_world_step` reads, held in one compiled object.
+
+    Passing the four state tuples (about fifty arrays) to a compiled call costs numba a type
+    fingerprint and an unboxing of every array on every call: about 17 us a world step on this
+    machine, against about 3 us for this object (one pointer). The tuples hold the world's arrays
+    themselves (shared, not copied), so the world's in-place updates reach the kernel; a state whose
+    tuple is rebuilt (the structure at a reset and at a contact's start) is handed over again with
+    :func:`set_step_structure`.
+
+    Fields: ``chain``, ``sensing``, ``structure``, ``contact`` (as :func:`sense_world_step` takes them).
+    """
+
+    def __new__(cls, chain, sensing, structure, contact):
+        return structref.StructRefProxy.__new__(cls, chain, sensing, structure, contact)
+
+
+structref.define_proxy(StepKernel, StepKernelType, ["chain", "sensing", "structure", "contact"])
+
+
+@njit(cache=True)
+def new_step_kernel(chain, sensing, structure, contact):  # pragma: no cover - compiled
+    """A :class:`StepKernel` of the four state tuples (compiled and cached, unlike the proxy's constructor)."""
+    return StepKernel(chain, sensing, structure, contact)
+
+
+@njit(cache=True)
+def set_step_structure(kernel, structure):  # pragma: no cover - compiled
+    """Hand ``kernel`` the structure's rebuilt state tuple."""
+    kernel.structure = structure
+
+
+@njit(cache=True)
+def step_kernel_call(kernel, q, dq, tau, k, read, imu_noise, joint_noise):  # pragma: no cover - compiled
+    """:func:`sense_world_step` on the state tuples ``kernel`` holds (the same arithmetic, bit for bit)."""
+    return sense_world_step(
+        q, dq, tau, kernel.chain, kernel.sensing, kernel.structure, kernel.contact, k, read, imu_noise, joint_noise
+    )
 
 
 @njit(cache=True)

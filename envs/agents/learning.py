@@ -10,8 +10,9 @@ stack; nothing here imports ``detection`` or ``reaction``: the reaction is read 
   between episodes (``set_scene_weights``), and a time limit per scene.
 * :class:`SkipOverridden`: while a reaction strategy overrides the agent (a Retry, the lid opening,
   a Stop), the env is stepped on without asking the agent: one agent step covers the strategy's
-  whole run, its rewards summed. A strategy that holds the arm for good (a Stop or Retract
-  "holding", a Retry or OpenLid that "gave_up") ends the episode (truncated).
+  whole run, its rewards summed (less the progress the strategy made itself). A strategy that holds
+  the arm for good (a Stop or Retract "holding", a Retry or OpenLid that "gave_up") ends the
+  episode (terminated).
 * :class:`LinearVelocityAction`: the agent's action is the tool's linear velocity, ``Box(-1, 1,
   (3,))`` at :data:`AGENT_SPEED_MPS` (0.25 m/s) per unit (no rotation), through the acceleration limit that
   :class:`~envs.agents.PlacingPolicy` uses (a velocity step rings the IMU like a contact).
@@ -172,9 +173,12 @@ class SkipOverridden(gym.Wrapper):
     strategy runs, and will override the next action too), the env is stepped again with a zero
     action (which the strategy overrides; a strategy that hands back within that step leaves the
     zero twist for one control step), until the strategy hands back or the episode ends. The
-    rewards are summed; ``info`` is the last step's, with ``skipped_steps`` (how many steps the agent
-    did not see). A strategy that reaches a state of :data:`HOLDING_STATES` holds the arm for good:
-    the episode ends there, truncated.
+    rewards are summed, but for the progress the strategy made itself (``info["progress_reward"]``
+    of PackItem's dense reward, where present, is left out of the skipped steps: the agent is paid
+    for the way it covers, and a Retract's or the lid opening's way back is not charged to it);
+    ``info`` is the last step's, with ``skipped_steps`` (how many steps the agent did not see). A
+    strategy that reaches a state of :data:`HOLDING_STATES` holds the arm for good: the episode ends
+    there, terminated (nothing the agent does changes anything after it).
 
     Args:
         env: a ``reaction.ReactionWrapper`` (or above one that passes its ``info["reaction"]`` up).
@@ -199,12 +203,12 @@ class SkipOverridden(gym.Wrapper):
             if report["strategy"] is None or report["state"] == "done":  # handed back: the agent's turn
                 break
             if report["state"] in HOLDING_STATES:
-                truncated = True
+                terminated = True
                 break
             if skipped >= _MAX_SKIPPED_STEPS:
                 raise RuntimeError(f"a reaction strategy overrode {skipped} steps without ending: {report}")
             obs, reward, terminated, truncated, info = self.env.step(self._zero)
-            total += float(reward)
+            total += float(reward) - float(info.get("progress_reward", 0.0))
             skipped += 1
         info["skipped_steps"] = skipped
         return obs, total, bool(terminated), bool(truncated), info

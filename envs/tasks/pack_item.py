@@ -326,6 +326,7 @@ class PackItemTask(Task):
         self.reward_kind = check_choice("reward", reward, REWARDS)
         self.progress_reward_per_m = check_non_negative("progress_reward_per_m", progress_reward_per_m)
         self._path_m: float | None = None  # the dense reward's way to go after the last step
+        self._progress_reward = 0.0  # the dense reward's progress term of the last step
         self.imu_spec = ImuSpec()
         self.joint_sensor_spec = JointSensorSpec()
         self.geometry = geo = PackGeometry()
@@ -367,7 +368,7 @@ class PackItemTask(Task):
         self._belief = (self._goal + error).astype(np.float32)
         self._is_body = episode.scene == "human"
         self._success_possible = episode.scene != "human"
-        self._path_m = None
+        self._path_m, self._progress_reward = None, 0.0
         # The arm starts at rest above where it believes the slot is (it brought the item there), so
         # the only motion before the contact is the descent, as in the IMU paper's protocol.
         return EpisodeSetup(
@@ -488,11 +489,13 @@ class PackItemTask(Task):
             path = self.geometry.path_to_goal_m(reading.ee_pos, self.robot.tool.sphere_radius_m)
             before = path if self._path_m is None else self._path_m
             self._path_m = path
-            reward += self.progress_reward_per_m * (before - path)
+            self._progress_reward = self.progress_reward_per_m * (before - path)
+            reward += self._progress_reward
         return reward
 
     def info(self, reading: WorldStep, truth: GroundTruth, success: bool) -> dict[str, Any]:
-        """``scene``, ``is_success``, ``success_possible``, ``goal_m``, ``body_peak_force_n``, ``lid``."""
+        """``scene``, ``is_success``, ``success_possible``, ``goal_m``, ``body_peak_force_n``, ``lid``;
+        with the dense reward ``progress_reward`` (the step's progress term, already in the reward)."""
         info = {
             "scene": self.episode.scene,
             "is_success": bool(success),
@@ -500,6 +503,8 @@ class PackItemTask(Task):
             "goal_m": self._goal.copy(),
             "body_peak_force_n": float(truth.peak_force_n) if self._is_body else 0.0,
         }
+        if self.reward_kind == "dense":
+            info["progress_reward"] = self._progress_reward
         if self._lid_angle is not None:
             angle = self._lid_angle
             c, s = math.cos(angle), math.sin(angle)
@@ -591,7 +596,8 @@ class PackItemEnv(ImpactGymEnv):
     ``contact_force_n``, ``in_contact``, ``onset_time_s`` (inf until the first contact),
     ``peak_force_n``, and ``iso_limit_n`` for the body surrogates), plus ``scene``, ``is_success``,
     ``success_possible``, ``goal_m`` (the true place point), ``body_peak_force_n`` (the episode's
-    peak force on the body surrogate, 0 without one) and, in the closed_box scene, ``lid``:
+    peak force on the body surrogate, 0 without one), with ``reward="dense"`` ``progress_reward`` (the
+    step's progress term, included in the reward) and, in the closed_box scene, ``lid``:
     ``hinge_m``, ``axis``, ``handle_m`` (the push point now: where the sphere centre touches the
     handle from below, sphere radius included; it turns with the lid), ``angle_rad`` (about ``axis``,
     positive opening), ``open_angle_rad``.

@@ -60,7 +60,7 @@ class StubEnv(gym.Env):
         r = self.reactions[self.k] if self.k < len(self.reactions) else None
         self.k += 1
         report = {"strategy": None if r is None else r[0], "state": None if r is None else r[1]}
-        info = {"time_s": 0.01 * self.k, "reaction": report}
+        info = {"time_s": 0.01 * self.k, "reaction": report, "progress_reward": 0.25}
         return self._obs(), float(self.k), False, self.k >= self.horizon, info
 
 
@@ -72,7 +72,8 @@ def test_skip_overridden_sums_a_strategy_run_into_one_agent_step() -> None:
     assert (r, info["skipped_steps"], term, trunc) == (1.0, 0, False, False)
     # The second agent step: the agent's action, then three steps of the strategy (zero actions below it).
     _, r, term, trunc, info = env.step(np.full(6, 0.2, np.float32))
-    assert info["skipped_steps"] == 2 and r == 2.0 + 3.0 + 4.0 and not (term or trunc)
+    # The strategy's own progress (0.25 a step here) is not paid; the agent's own step's is.
+    assert info["skipped_steps"] == 2 and r == 2.0 + 2.75 + 3.75 and not (term or trunc)
     assert np.allclose(env.unwrapped.actions[1], 0.2) and all(np.all(a == 0) for a in env.unwrapped.actions[2:4])
 
 
@@ -80,7 +81,7 @@ def test_skip_overridden_ends_the_episode_on_a_hold() -> None:
     env = SkipOverridden(StubEnv([("stop", "braking"), ("stop", "braking"), ("stop", "holding")]))
     env.reset(seed=0)
     _, r, term, trunc, info = env.step(np.zeros(6, np.float32))
-    assert trunc and not term and info["skipped_steps"] == 2 and r == 6.0
+    assert term and not trunc and info["skipped_steps"] == 2 and r == 1.0 + 1.75 + 2.75
 
 
 def test_skip_overridden_needs_a_reaction_report() -> None:

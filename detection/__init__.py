@@ -1,6 +1,9 @@
 """impactgym detection: detectors, their features and models, the detection wrapper and the dataset reader.
 
 - :class:`Detection` and :class:`Detector`: the contract every detector follows (docs/design.md section 5).
+- :func:`default_detector`: the recommended stack, the fused classifier (IMU spectrum plus the
+  momentum observer's residual) on the observer's contact events, with one decision rule
+  (:class:`ContactDetector`, :class:`ContactEvents`, :class:`DecisionSettings`; docs/contact_detection.md).
 - :class:`SpectrumDetector`: the IMU paper's real-time material classifier (gravity-compensated
   acceleration magnitude, amplitude spectrum of a 4096-sample window every 1 ms, MLP);
   ``SpectrumDetector.pretrained()`` loads the model shipped in ``detection/weights``.
@@ -19,8 +22,12 @@ from __future__ import annotations
 from detection.arx import ARDetector, ExternallyDependentAR, OrderSelection, decimate, select_order
 from detection.base import NO_COLLISION, Detection, Detector
 from detection.bpnet import Architecture, BPNetwork, BPNetworkError, LMSettings, train_network
+from detection.contact import ContactDetector, SpectrumEvidence, default_detector
 from detection.datasets import DatasetError, Experiment, ExperimentInfo, ImpactDataset, Windows, sliding_windows
+from detection.decision import DecisionSettings, EvidenceRule
+from detection.events import ContactEvents, ContactEventSettings
 from detection.features import SlidingSpectrum, SpectrumSettings, amplitude_spectra
+from detection.fused import FusedClassifier, FusedModel, FusedSettings, load_fused_model, save_fused_model
 from detection.fuzzy import FUZZY_OBS_KEYS, FuzzyDetector, TakagiSugeno, grid_premises
 from detection.gravity import GravityCompensation
 from detection.modal import ModalEstimate, ModalSettings, estimate_modes, window_spectra
@@ -39,14 +46,22 @@ __all__ = [
     "Architecture",
     "BPNetwork",
     "BPNetworkError",
+    "ContactDetector",
+    "ContactEventSettings",
+    "ContactEvents",
     "ContactGate",
     "DatasetError",
+    "DecisionSettings",
     "Detection",
     "DetectionWrapper",
     "Detector",
+    "EvidenceRule",
     "Experiment",
     "ExperimentInfo",
     "ExternallyDependentAR",
+    "FusedClassifier",
+    "FusedModel",
+    "FusedSettings",
     "FuzzyDetector",
     "GravityCompensation",
     "ImpactDataset",
@@ -62,6 +77,7 @@ __all__ = [
     "OrderSelection",
     "SlidingSpectrum",
     "SpectrumDetector",
+    "SpectrumEvidence",
     "SpectrumModel",
     "SpectrumSettings",
     "TakagiSugeno",
@@ -69,9 +85,12 @@ __all__ = [
     "Windows",
     "amplitude_spectra",
     "decimate",
+    "default_detector",
     "estimate_modes",
     "grid_premises",
+    "load_fused_model",
     "load_model",
+    "save_fused_model",
     "save_model",
     "select_order",
     "sliding_windows",

@@ -404,7 +404,8 @@ def phenomena(*, seed: int = 0, high_band_hz: tuple[float, float] = (300.0, 1500
         per experiment the channels' band spectra (``freqs_hz``, ``spectra``: (l, B) of the window
         after the touch), ``high_fraction`` per channel (the share of band energy in
         ``high_band_hz``), ``axis_energy`` (the end-effector sensor's band energy per axis) and
-        ``bandwidth_hz`` (the -10 dB width of the struck direction's end-effector spectrum), and
+        ``high_energy`` per channel (the band energy in ``high_band_hz``, (m/s^2)^2), ``bandwidth_hz``
+        (the -10 dB width of the struck direction's end-effector spectrum), and
         the three checks of Sec. 2.2.
     """
     from envs.tasks.modal_vibration import ImpactEvent
@@ -450,6 +451,7 @@ def phenomena(*, seed: int = 0, high_band_hz: tuple[float, float] = (300.0, 1500
                 "freqs_hz": freqs.tolist(),
                 "spectra": amp[0].tolist(),
                 "high_fraction": (e[:, hi].sum(axis=1) / e.sum(axis=1)).tolist(),
+                "high_energy": e[:, hi].sum(axis=1).tolist(),
                 "axis_energy": e[ee].sum(axis=1).tolist(),
                 "bandwidth_hz": float(above.max() - above.min()) if above.size else 0.0,
                 "peak_force_n": float(vib.started[0][2]),
@@ -457,16 +459,14 @@ def phenomena(*, seed: int = 0, high_band_hz: tuple[float, float] = (300.0, 1500
     finally:
         env.close()
     ex = out["experiments"]
-    j2 = s.sensor_channels("acc_j2")[0]
-    ee = list(s.sensor_channels("acc_ee"))
 
-    def ee_high(name: str) -> float:
-        return float(np.max(np.asarray(ex[name]["high_fraction"])[ee]))
+    def high(name: str, sensor: str) -> float:  # a sensor's high-band modal energy, its axes together
+        return float(sum(ex[name]["high_energy"][c] for c in s.sensor_channels(sensor)))
 
     out["checks"] = {
-        # 1: the nearer sensor has the larger share of high-frequency modal energy
-        "near_ee_impact_ee_sensor_higher": ee_high("1_ee_x_hammer") > ex["1_ee_x_hammer"]["high_fraction"][j2],
-        "near_base_impact_j2_sensor_higher": ex["3_base_y_hammer"]["high_fraction"][j2] > ee_high("3_base_y_hammer"),
+        # 1: the nearer sensor carries more high-frequency modal energy
+        "near_ee_impact_ee_sensor_higher": high("1_ee_x_hammer", "acc_ee") > high("1_ee_x_hammer", "acc_j2"),
+        "near_base_impact_j2_sensor_higher": high("3_base_y_hammer", "acc_j2") > high("3_base_y_hammer", "acc_ee"),
         # 2: the struck direction's axis carries the most energy
         "x_impact_x_axis_most": int(np.argmax(ex["1_ee_x_hammer"]["axis_energy"])) == 0,
         "z_impact_z_axis_most": int(np.argmax(ex["2_ee_z_hammer"]["axis_energy"])) == 2,

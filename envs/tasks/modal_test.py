@@ -69,13 +69,14 @@ POSE_SETS: dict[str, tuple[tuple[float, float, float], ...]] = {
     "unseen": ((0.40, 0.10, 0.30), (0.30, -0.15, 0.40), (0.48, 0.05, 0.28), (0.28, 0.18, 0.22), (0.38, -0.08, 0.42)),
 }
 IMPACTOR_CHOICES = (*IMPACTORS, "mixed")
-# The modal paper's mounts (Sec. 2.2): the uniaxial 1A113E beside joint 2 on the shoulder (link1), along
-# link1's x axis, perpendicular to joint 1's (z1) and joint 2's (y1) axes; the triaxial 1A114A beside the
+# The modal paper's mounts (Sec. 2.2): the uniaxial 1A113E beside joint 2 on the shoulder (link1), on the
+# side of joint 2's housing (70 mm out along joint 2's axis y1, off joint 1's axis), along link1's x axis,
+# perpendicular to joint 1's (z1) and joint 2's (y1) axes; the triaxial 1A114A beside the
 # end effector, in the tool's housing on the flange axis (where the world's imu_link sits), its axes the
 # flange's. On the axis it does not read joint 6's torsion as a sideways acceleration (an off-axis mount
 # 45 mm out reads every impact's torsion mostly along one axis, whatever the impact's direction) [D].
 DEFAULT_SENSORS: tuple[dict[str, Any], ...] = (
-    {"name": "acc_j2", "link": "link1", "offset_m": (0.0, 0.0, -0.05), "axes": ((1.0, 0.0, 0.0),)},
+    {"name": "acc_j2", "link": "link1", "offset_m": (0.0, 0.07, 0.0), "axes": ((1.0, 0.0, 0.0),)},
     {
         "name": "acc_ee",
         "link": "link6",

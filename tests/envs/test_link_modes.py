@@ -21,7 +21,7 @@ from envs.physics.link_modes import (
 )
 
 SENSORS = (
-    SensorMount(name="acc_j2", link="link1", offset_m=(0.0, 0.0, -0.05), axes=((1.0, 0.0, 0.0),)),
+    SensorMount(name="acc_j2", link="link1", offset_m=(0.0, 0.07, 0.0), axes=((1.0, 0.0, 0.0),)),
     SensorMount(
         name="acc_ee",
         link="link6",

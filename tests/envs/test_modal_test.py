@@ -120,7 +120,7 @@ def test_misspelt_kwarg_and_reset_option():
 
 def test_more_sensors_and_another_rate():
     sensors = [
-        {"name": "acc_j2", "link": "link1", "offset_m": [0, 0, -0.05], "axes": [[1, 0, 0]]},
+        {"name": "acc_j2", "link": "link1", "offset_m": [0, 0.07, 0], "axes": [[1, 0, 0]]},
         {"name": "acc_j3", "link": "link3", "offset_m": [0.03, 0.06, 0], "axes": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]},
         {"name": "acc_ee", "link": "link6", "offset_m": [0, 0, 0.0075], "axes": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]},
     ]

@@ -23,6 +23,7 @@ _ENVS: dict[str, str] = {
     "ImpactGym/ImpactProtocol-v0": "envs.tasks.impact_protocol:ImpactProtocolEnv",
     "ImpactGym/PackItem-v0": "envs.tasks.pack_item:PackItemEnv",
     "ImpactGym/ModalTest-v0": "envs.tasks.modal_test:ModalTestEnv",
+    "ImpactGym/SingleJointSine-v0": "envs.tasks.single_joint:SingleJointEnv",
 }
 ENV_IDS: tuple[str, ...] = tuple(_ENVS)
 # id -> vector entry point (``gym.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``)

@@ -1,0 +1,622 @@
+"""The fuzzy/time-series paper's evaluation (sections 3-4, Tab. 1, Figs. 7-9) on ``ImpactGym/SingleJointSine-v0``.
+
+The protocol, as the paper's:
+
+1. **Data.** Two training runs of the sine chirp (0.05-0.3 Hz, up to 2 rad/s), one contact-free
+   and one with the hand touching at random (:func:`record_run`); for the evaluation, one
+   constant-velocity pass with one collision at each of 0.5 and 1.0 rad/s, and ``free_eval_s`` of
+   contact-free constant-velocity passes at each speed (the false alarms and the acceleration
+   phases). Joint 1's torque is tared on each run's rest at its start (its axis is vertical, so at
+   rest the sensor reads only its bias, drawn per episode by the sensor model).
+2. **Training.** The Takagi-Sugeno system on both training runs (target: the force sensor's
+   torque), the externally-dependent AR model on the contact-free one (orders by BIC), the
+   momentum observer exact and with a stated model error; each threshold is the largest error on
+   the contact-free training run (section 3.1: the fuzzy system's estimate, section 3.2: the AR
+   prediction error, and for the observers their residual).
+3. **Scoring.** Each trained detector streams the recorded runs offline, as the paper's did
+   (section 4: "we record the data ... and provide them to the trained systems"): a collision is
+   detected at the first sample at or above the threshold after the force sensor's first non-zero
+   sample; the detection time is the difference (Tab. 1). False alarms are threshold crossings on
+   the contact-free evaluation runs, per minute. The observers' and the fuzzy system's largest
+   ``|estimate|`` during the acceleration phases of the contact-free runs is the paper's false
+   torque during acceleration (section 4: 1.2 Nm of the model-based estimate, none of the fuzzy).
+4. **Torque windows.** :func:`torque_windows` records ImpactProtocol-v0 impacts (hard: metal,
+   wood, plastic; soft: foam, cardboard; body: hand, lower arm, upper arm) and cuts a window of the
+   link-side joint torques around each onset; :func:`window_accuracy` is the
+   :class:`detection.TorqueWindowClassifier`'s 5-fold cross-validated accuracy on the three classes.
+
+:func:`evaluate` runs it all and answers the JSON-simple result; :func:`save_plots` draws Figs. 7-9.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
+
+import envs
+from detection.arx import ARDetector
+from detection.fuzzy import FuzzyDetector, TakagiSugeno
+from detection.observer import ModelMismatch, MomentumObserver
+from detection.torque_window import TorqueWindowClassifier
+from envs.physics.friction import IIWA_FRICTION
+from envs.validate import check_int, check_number, check_seed
+
+__all__ = [
+    "MATERIAL_CLASSES",
+    "METHODS",
+    "EvaluationSettings",
+    "Run",
+    "Scores",
+    "TrainedDetectors",
+    "detection_time_s",
+    "evaluate",
+    "false_alarms",
+    "record_run",
+    "save_plots",
+    "series",
+    "torque_windows",
+    "train_detectors",
+    "window_accuracy",
+]
+
+ENV_ID = "ImpactGym/SingleJointSine-v0"
+METHODS = ("fuzzy", "time_series", "model_based", "model_based_exact")
+# Tab. 1 of the paper: threshold (Nm) and detection time (ms) at 0.5 / 1.0 rad/s.
+PAPER_TABLE = {
+    "fuzzy": {"threshold_nm": 0.4, "detection_time_ms": {"0.5": 28.0, "1.0": 16.0}},
+    "time_series": {"threshold_nm": 1.3, "detection_time_ms": {"0.5": 26.0, "1.0": 32.0}},
+    "model_based": {"threshold_nm": 1.2, "detection_time_ms": {"0.5": 42.0, "1.0": 28.0}},
+}
+# The torque-window classes: the IMU paper's materials grouped by what they are [D].
+MATERIAL_CLASSES = {
+    "metal": "hard",
+    "wood": "hard",
+    "plastic": "hard",
+    "foam": "soft",
+    "cardboard": "soft",
+    "hand": "body",
+    "lower_arm": "body",
+    "upper_arm": "body",
+}
+DETECTION_WINDOW_S = 0.3  # a crossing this long after the onset still detects the collision; after it, a miss
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvaluationSettings:
+    """What :func:`evaluate` runs.
+
+    Attributes:
+        seed: the first episode seed (the others follow it).
+        train_s: each training run's length (contact-free and with touches), s; 70 s gives the
+            paper's 70 000 samples at 500 Hz over both.
+        free_eval_s: the contact-free constant-velocity motion at each speed, s (>= 60 for the
+            false-alarm rate the paper's Tab. 1 implies).
+        speeds_radps: the evaluation speeds (the paper's 0.5 and 1.0 rad/s).
+        model_error: the inexact observer's model (masses, inertias and friction off by stated
+            percentages).
+        observer_gain_per_s: the observers' gain ``K_O``, 1/s.
+        fuzzy_epochs: the hybrid training's epochs (at most; it stops earlier when it stalls).
+        windows_per_material: ImpactProtocol impacts per material for the torque windows.
+        window_before_s, window_after_s: the torque window around the onset, s.
+        folds: the cross-validation's folds.
+    """
+
+    seed: int = 0
+    train_s: float = 70.0
+    free_eval_s: float = 60.0
+    speeds_radps: tuple[float, ...] = (0.5, 1.0)
+    model_error: ModelMismatch = field(
+        default_factory=lambda: ModelMismatch(mass_pct=30.0, inertia_pct=30.0, friction_pct=-30.0)
+    )
+    observer_gain_per_s: float = 25.0
+    fuzzy_epochs: int = 30
+    windows_per_material: int = 15
+    window_before_s: float = 0.02
+    window_after_s: float = 0.1
+    folds: int = 5
+
+    def __post_init__(self) -> None:
+        check_seed(self.seed)
+        check_number("train_s", self.train_s, lo=2.0, hi=3600.0, unit="s")
+        check_number("free_eval_s", self.free_eval_s, lo=1.0, hi=3600.0, unit="s")
+        if not self.speeds_radps or not all(0.0 < float(v) <= 2.0 for v in self.speeds_radps):
+            raise ValueError(f"speeds_radps must be speeds in (0, 2] rad/s, got {self.speeds_radps!r}")
+        if not isinstance(self.model_error, ModelMismatch):
+            raise ValueError(f"model_error must be a ModelMismatch, got {self.model_error!r}")
+        check_number("observer_gain_per_s", self.observer_gain_per_s, lo=0.0, hi=200.0, lo_open=True, unit="1/s")
+        check_int("fuzzy_epochs", self.fuzzy_epochs, lo=1)
+        check_int("windows_per_material", self.windows_per_material, lo=0)
+        check_number("window_before_s", self.window_before_s, lo=0.0, hi=1.0, unit="s")
+        check_number("window_after_s", self.window_after_s, lo=0.02, hi=1.0, unit="s")
+        check_int("folds", self.folds, lo=2)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Run:
+    """One recorded episode of the single-joint bed, joint 1's torque tared.
+
+    Attributes:
+        name: what it is ("train_free", "eval_0.5", ...).
+        time_s: (N,) the samples' times, s.
+        joint_pos, joint_vel, joint_torque, joint_pos_cmd, joint_vel_cmd: (N, 7) the observation's streams.
+        tau_ext_nm: (N,) the force sensor's torque on joint 1, Nm.
+        accel_radps2: (N,) joint 1's reference acceleration (non-zero: an acceleration phase), rad/s^2.
+        touch_times_s: the touches' start times, s.
+        sample_rate_hz: the streams' rate, Hz.
+        tare_nm: joint 1's tare (its mean reading over the rest at the start), Nm.
+    """
+
+    name: str
+    time_s: NDArray[np.float64]
+    joint_pos: NDArray[np.float64]
+    joint_vel: NDArray[np.float64]
+    joint_torque: NDArray[np.float64]
+    joint_pos_cmd: NDArray[np.float64]
+    joint_vel_cmd: NDArray[np.float64]
+    tau_ext_nm: NDArray[np.float64]
+    accel_radps2: NDArray[np.float64]
+    touch_times_s: tuple[float, ...]
+    sample_rate_hz: float
+    tare_nm: float
+
+    @property
+    def duration_s(self) -> float:
+        """The run's length, s."""
+        return float(self.time_s[-1] - self.time_s[0] + 1.0 / self.sample_rate_hz)
+
+    @property
+    def onsets_s(self) -> NDArray[np.float64]:
+        """The force sensor's detections: the first sample of each contact with a non-zero torque, s."""
+        on = np.abs(self.tau_ext_nm) > 0.0
+        starts = np.flatnonzero(on & ~np.concatenate([[False], on[:-1]]))
+        return self.time_s[starts]
+
+    def obs(self) -> dict[str, NDArray[np.float64]]:
+        """The run as one observation block (K = N samples, newest last)."""
+        return {
+            "joint_pos": self.joint_pos,
+            "joint_vel": self.joint_vel,
+            "joint_torque": self.joint_torque,
+            "joint_pos_cmd": self.joint_pos_cmd,
+            "joint_vel_cmd": self.joint_vel_cmd,
+        }
+
+
+def record_run(
+    name: str,
+    *,
+    motion: str,
+    collisions: bool,
+    seed: int,
+    speed_radps: float = 0.5,
+    episode_s: float | None = None,
+) -> Run:
+    """Record one episode of ``ImpactGym/SingleJointSine-v0`` with a zero action (the profile alone).
+
+    Joint 1's torque is tared on the mean of the samples of the rest at the start (its first
+    ``rest_s``), the sensor's per-episode bias.
+    """
+    env = gym.make(ENV_ID, motion=motion, collisions=collisions, speed_radps=speed_radps, episode_s=episode_s)
+    try:
+        obs, info = env.reset(seed=seed)
+        task = env.unwrapped.task
+        keys = ("joint_pos", "joint_vel", "joint_torque", "joint_pos_cmd", "joint_vel_cmd")
+        rows: dict[str, list] = {k: [] for k in keys}
+        times, tau_ext = [], []
+        action = np.zeros(1, dtype=np.float32)
+        truncated = terminated = False
+        while not (truncated or terminated):
+            obs, _, terminated, truncated, info = env.step(action)
+            for k in keys:
+                rows[k].append(obs[k])
+            times.append(info["time_s"])
+            tau_ext.append(info["tau_ext_nm"])
+        t = np.asarray(times, dtype=np.float64)
+        arrays = {k: np.asarray(v, dtype=np.float64) for k, v in rows.items()}
+        rest = t < task.profile.rest_s - 1e-9
+        tare = float(arrays["joint_torque"][rest, 0].mean()) if rest.any() else 0.0
+        arrays["joint_torque"][:, 0] -= tare
+        accel = task.profile.at(t)[2]
+        touches = tuple(float(e["time_s"]) for e in task.drive.events)
+        return Run(
+            name=name,
+            time_s=t,
+            tau_ext_nm=np.asarray(tau_ext, dtype=np.float64),
+            accel_radps2=np.asarray(accel, dtype=np.float64),
+            touch_times_s=touches,
+            sample_rate_hz=float(env.unwrapped.sample_rate_hz),
+            tare_nm=tare,
+            **arrays,
+        )
+    finally:
+        env.close()
+
+
+@dataclass
+class TrainedDetectors:
+    """The four detectors of Tab. 1, trained (thresholds set)."""
+
+    fuzzy: FuzzyDetector
+    time_series: ARDetector
+    model_based: MomentumObserver
+    model_based_exact: MomentumObserver
+    train_s: dict[str, float]
+
+    def get(self, method: str) -> Any:
+        """The detector of ``method`` (a name of :data:`METHODS`)."""
+        return getattr(self, method)
+
+
+def _observer(gain: float, threshold: float, model_error: ModelMismatch | None) -> MomentumObserver:
+    return MomentumObserver(
+        "iiwa",
+        gain_per_s=gain,
+        threshold_nm=threshold,
+        friction=IIWA_FRICTION.torque,
+        model_error=model_error,
+        joints=[0],
+    )
+
+
+def series(detector: Any, run: Run) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """A detector's signal on a run: ``(times (M,), values (M,))`` in Nm.
+
+    The fuzzy system's estimate and the AR model's prediction error (10 ms samples) from one block
+    of the whole run; the observer's joint-1 residual sample by sample (it keeps only its latest).
+    """
+    detector.reset()
+    info = {"time_s": float(run.time_s[-1])}
+    if isinstance(detector, FuzzyDetector):
+        detector.update(run.obs(), info)
+        return run.time_s, detector.estimates_nm.copy()
+    if isinstance(detector, ARDetector):
+        detector.update(run.obs(), info)
+        return detector.error_times_s.copy(), detector.errors_nm.copy()
+    out = np.empty(run.time_s.size)
+    q, dq, tau = run.joint_pos, run.joint_vel, run.joint_torque
+    for i, t in enumerate(run.time_s):
+        detector.update({"joint_pos": q[i], "joint_vel": dq[i], "joint_torque": tau[i]}, {"time_s": float(t)})
+        out[i] = detector.residual[detector.joints[0]]
+    return run.time_s, out
+
+
+def train_detectors(
+    free: Run, touched: Run, settings: EvaluationSettings, *, log: Callable[[str], None] | None = None
+) -> TrainedDetectors:
+    """The paper's training: the fuzzy system on both runs, the AR model on the contact-free one,
+    each threshold the largest contact-free training error (the observers': their residual's)."""
+    say = log or (lambda _m: None)
+    times: dict[str, float] = {}
+    with threadpool_limits(1):
+        t0 = time.perf_counter()
+        both = [
+            np.concatenate([free_x, touched_x])
+            for free_x, touched_x in zip(_fuzzy_inputs(free), _fuzzy_inputs(touched), strict=True)
+        ]
+        mask = np.concatenate([np.ones(free.time_s.size, bool), np.zeros(touched.time_s.size, bool)])
+        fuzzy = FuzzyDetector.train(
+            *both,
+            contact_free=mask,
+            joint=0,
+            sample_rate_hz=free.sample_rate_hz,
+            model=TakagiSugeno(epochs=settings.fuzzy_epochs),
+        )
+        times["fuzzy"] = time.perf_counter() - t0
+        say(f"fuzzy: threshold {fuzzy.threshold_nm:.3f} Nm ({times['fuzzy']:.1f} s)")
+        t0 = time.perf_counter()
+        ar = ARDetector.train(
+            free.joint_pos[:, 0], free.joint_torque[:, 0], joint=0, sample_rate_hz=free.sample_rate_hz
+        )
+        times["time_series"] = time.perf_counter() - t0
+        say(f"time series: AR({ar.model.na}){ar.model.pa}, threshold {ar.threshold_nm:.3f} Nm")
+    observers = {}
+    for name, error in (("model_based", settings.model_error), ("model_based_exact", None)):
+        t0 = time.perf_counter()
+        probe = _observer(settings.observer_gain_per_s, 1e6, error)
+        _, r = series(probe, free)
+        observers[name] = _observer(settings.observer_gain_per_s, float(np.abs(r).max()), error)
+        times[name] = time.perf_counter() - t0
+        say(f"{name}: threshold {observers[name].threshold_nm[0]:.3f} Nm")
+    return TrainedDetectors(fuzzy=fuzzy, time_series=ar, train_s=times, **observers)
+
+
+def _fuzzy_inputs(run: Run) -> tuple[NDArray[np.float64], ...]:
+    """The fuzzy system's inputs and target on joint 1: ``q_cmd - q``, ``dq_cmd``, ``tau``, ``tau_ext``."""
+    return (
+        run.joint_pos_cmd[:, 0] - run.joint_pos[:, 0],
+        run.joint_vel_cmd[:, 0],
+        run.joint_torque[:, 0],
+        run.tau_ext_nm,
+    )
+
+
+def _threshold(detector: Any) -> float:
+    thr = detector.threshold_nm
+    return float(thr[detector.joints[0]]) if isinstance(detector, MomentumObserver) else float(thr)
+
+
+def detection_time_s(
+    times: NDArray[np.float64], values: NDArray[np.float64], threshold: float, onset_s: float
+) -> float:
+    """The time from ``onset_s`` to the first sample at or after it with ``|value| >= threshold``, s
+    (inf: none within :data:`DETECTION_WINDOW_S`)."""
+    after = (times >= onset_s - 1e-9) & (times <= onset_s + DETECTION_WINDOW_S)
+    hit = np.flatnonzero(after & (np.abs(values) >= threshold))
+    return float(times[hit[0]] - onset_s) if hit.size else math.inf
+
+
+def false_alarms(values: NDArray[np.float64], threshold: float, keep: NDArray[np.bool_] | None = None) -> int:
+    """How many runs of ``|value| >= threshold`` start (optionally only where ``keep``)."""
+    above = np.abs(values) >= threshold
+    if keep is not None:
+        above &= keep
+    return int(np.count_nonzero(above & ~np.concatenate([[False], above[:-1]])))
+
+
+@dataclass
+class Scores:
+    """What :func:`score` measured (JSON-simple via :meth:`as_dict`)."""
+
+    table: dict[str, Any]
+    false_alarms_per_min: dict[str, Any]
+    peak_false_torque_accel_nm: dict[str, float]
+    traces: dict[str, Any]
+
+
+def score(detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs: Sequence[Run]) -> Scores:
+    """Tab. 1 (thresholds, detection times), false alarms per minute and the false torque during acceleration."""
+    table: dict[str, Any] = {}
+    alarms: dict[str, Any] = {}
+    accel_peak: dict[str, float] = {}
+    traces: dict[str, Any] = {}
+    for method in METHODS:
+        det = detectors.get(method)
+        thr = _threshold(det)
+        entry: dict[str, Any] = {"threshold_nm": thr, "detection_time_ms": {}, "detected": {}}
+        for run in collision_runs:
+            key = run.name.removeprefix("eval_")
+            t, v = series(det, run)
+            traces[f"{method}/{run.name}"] = (t, v)
+            onsets = run.onsets_s
+            dt = detection_time_s(t, v, thr, float(onsets[0])) if onsets.size else math.inf
+            entry["detection_time_ms"][key] = None if math.isinf(dt) else round(1000.0 * dt, 1)
+            entry["detected"][key] = not math.isinf(dt)
+            before = t < (onsets[0] if onsets.size else math.inf) - 1e-9
+            entry.setdefault("false_alarms_before_collision", {})[key] = false_alarms(v, thr, before)
+        table[method] = entry
+        count, minutes, peak = 0, 0.0, 0.0
+        per_speed = {}
+        for run in free_runs:
+            t, v = series(det, run)
+            traces[f"{method}/{run.name}"] = (t, v)
+            n = false_alarms(v, thr)
+            per_speed[run.name.removeprefix("free_")] = n / (run.duration_s / 60.0)
+            count += n
+            minutes += run.duration_s / 60.0
+            accel = np.interp(t, run.time_s, np.abs(run.accel_radps2)) > 0.0
+            if accel.any():
+                peak = max(peak, float(np.abs(v[accel]).max()))
+        alarms[method] = {"all": count / minutes, "per_speed": per_speed, "minutes": minutes}
+        accel_peak[method] = peak
+    return Scores(table=table, false_alarms_per_min=alarms, peak_false_torque_accel_nm=accel_peak, traces=traces)
+
+
+def torque_windows(
+    settings: EvaluationSettings, *, log: Callable[[str], None] | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.str_], NDArray[np.str_]]:
+    """Windows of the Panda's link-side joint torques around ImpactProtocol-v0 impacts.
+
+    Each material of :data:`MATERIAL_CLASSES` is struck ``windows_per_material`` times (drawn
+    location C2/C3, direction 30-90 deg and speed 0.05-0.45 m/s, a specimen per episode) under
+    :class:`envs.ProtocolController`; the window runs from ``window_before_s`` before the onset to
+    ``window_after_s`` after it (1 kHz samples, all 7 joints).
+
+    Returns:
+        ``(X (n, samples, 7), classes (n,), materials (n,))``.
+    """
+    say = log or (lambda _m: None)
+    rng = np.random.default_rng(settings.seed + 7919)
+    xs, classes, materials = [], [], []
+    before_n = round(settings.window_before_s * 1000.0)
+    after_n = round(settings.window_after_s * 1000.0)
+    for material, cls in MATERIAL_CLASSES.items():
+        env = gym.make("ImpactGym/ImpactProtocol-v0", material=material)
+        try:
+            got = 0
+            for _ in range(3 * settings.windows_per_material):
+                if got >= settings.windows_per_material:
+                    break
+                options = {
+                    "location": str(rng.choice(["C2", "C3"])),
+                    "direction_deg": float(rng.uniform(30.0, 90.0)),
+                    "speed_mps": float(rng.uniform(0.05, 0.45)),
+                    "seed": int(rng.integers(2**31)),
+                }
+                obs, info = env.reset(options=options)
+                controller = envs.ProtocolController(env)
+                torques, times = [], []
+                onset_i, done = None, False
+                while not done:
+                    obs, _, term, trunc, info = env.step(controller.act(obs, info))
+                    torques.append(obs["joint_torque"])
+                    times.append(info["time_s"])
+                    if onset_i is None and math.isfinite(info["onset_time_s"]):
+                        onset_i = int(np.searchsorted(np.asarray(times), info["onset_time_s"] - 1e-9))
+                    done = term or trunc or (onset_i is not None and len(torques) >= onset_i + after_n)
+                if onset_i is None or onset_i < before_n or len(torques) < onset_i + after_n:
+                    continue
+                xs.append(np.asarray(torques[onset_i - before_n : onset_i + after_n], dtype=np.float64))
+                classes.append(cls)
+                materials.append(material)
+                got += 1
+            say(f"windows: {material} {got}")
+        finally:
+            env.close()
+    return np.stack(xs), np.asarray(classes), np.asarray(materials)
+
+
+def window_accuracy(x: NDArray[np.float64], y: NDArray[np.str_], *, folds: int, seed: int) -> dict[str, Any]:
+    """The torque-window classifier's stratified ``folds``-fold cross-validated accuracy."""
+    from sklearn.model_selection import StratifiedKFold, cross_val_score
+
+    with threadpool_limits(1):
+        cv = StratifiedKFold(n_splits=folds, shuffle=True, random_state=seed)
+        scores = cross_val_score(TorqueWindowClassifier(random_state=seed), x, y, cv=cv)
+    labels, counts = np.unique(y, return_counts=True)
+    return {
+        "accuracy": float(scores.mean()),
+        "fold_accuracies": [float(s) for s in scores],
+        "folds": folds,
+        "windows": len(y),
+        "per_class": {str(c): int(n) for c, n in zip(labels, counts, strict=True)},
+        "window_samples": int(x.shape[1]),
+    }
+
+
+def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Record, train and score everything (module docstring); the JSON-simple result and the runs for plots."""
+    say = log or (lambda _m: None)
+    wall: dict[str, float] = {}
+    t0 = time.perf_counter()
+    seed = settings.seed
+    free = record_run("train_free", motion="sine", collisions=False, seed=seed, episode_s=settings.train_s)
+    touched = record_run("train_touched", motion="sine", collisions=True, seed=seed + 1, episode_s=settings.train_s)
+    collision_runs, free_runs = [], []
+    for i, v in enumerate(settings.speeds_radps):
+        collision_runs.append(
+            record_run(f"eval_{v:.1f}", motion="constant", collisions=True, seed=seed + 10 + i, speed_radps=v)
+        )
+        free_runs.append(
+            record_run(
+                f"free_{v:.1f}",
+                motion="constant",
+                collisions=False,
+                seed=seed + 20 + i,
+                speed_radps=v,
+                episode_s=settings.free_eval_s,
+            )
+        )
+    wall["simulation"] = time.perf_counter() - t0
+    say(f"simulated {wall['simulation']:.0f} s")
+    t0 = time.perf_counter()
+    detectors = train_detectors(free, touched, settings, log=say)
+    wall["training"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    scores = score(detectors, collision_runs, free_runs)
+    wall["scoring"] = time.perf_counter() - t0
+    windows: dict[str, Any] = {"skipped": True}
+    if settings.windows_per_material > 0:
+        t0 = time.perf_counter()
+        x, y, _ = torque_windows(settings, log=say)
+        wall["windows_simulation"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        windows = window_accuracy(
+            x, y, folds=min(settings.folds, int(np.unique(y, return_counts=True)[1].min())), seed=seed
+        )
+        wall["windows_cv"] = time.perf_counter() - t0
+    ar = detectors.time_series
+    me = settings.model_error
+    result = {
+        "table": scores.table,
+        "paper_table": PAPER_TABLE,
+        "false_alarms_per_min": scores.false_alarms_per_min,
+        "peak_false_torque_accel_nm": {
+            "model_based": scores.peak_false_torque_accel_nm["model_based"],
+            "model_based_exact": scores.peak_false_torque_accel_nm["model_based_exact"],
+            "fuzzy": scores.peak_false_torque_accel_nm["fuzzy"],
+            "time_series": scores.peak_false_torque_accel_nm["time_series"],
+        },
+        "model_error_pct": {"mass": me.mass_pct, "inertia": me.inertia_pct, "friction": me.friction_pct},
+        "ar_order": {"na": ar.model.na, "pa": ar.model.pa, "sigma_nm": ar.model.sigma_nm},
+        "collisions": {
+            run.name: {
+                "onset_s": float(run.onsets_s[0]) if run.onsets_s.size else None,
+                "peak_tau_ext_nm": float(np.abs(run.tau_ext_nm).max()),
+            }
+            for run in collision_runs
+        },
+        "training_samples": int(free.time_s.size + touched.time_s.size),
+        "free_eval_minutes": float(sum(r.duration_s for r in free_runs) / 60.0),
+        "torque_window_classifier": windows,
+        "wall_time_s": wall | {"training_per_method": detectors.train_s},
+    }
+    result["_runs"] = {"free": free, "touched": touched, "collision": collision_runs, "free_eval": free_runs}
+    result["_detectors"] = detectors
+    result["_traces"] = scores.traces
+    return result
+
+
+def save_plots(result: dict[str, Any], out_dir: str) -> list[str]:
+    """Figs. 7-9 of the paper from :func:`evaluate`'s result, as PNG files in ``out_dir``; their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, det, traces = result["_runs"], result["_detectors"], result["_traces"]
+    paths = []
+    # Fig. 7: the AR model on the training data with contact (actual and predicted external torque).
+    touched = runs["touched"]
+    t, e = series(det.time_series, touched)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
+    ax[0].plot(touched.time_s, touched.tau_ext_nm, label="actual (force sensor)")
+    ax[0].plot(t, e, label="AR prediction error")
+    ax[0].set_ylabel("torque [Nm]")
+    ax[0].legend(loc="lower right")
+    tf, ef = series(det.time_series, runs["free"])
+    ax[1].plot(tf, ef, lw=0.6)
+    ax[1].axhline(det.time_series.threshold_nm, ls="--", c="k")
+    ax[1].axhline(-det.time_series.threshold_nm, ls="--", c="k")
+    ax[1].set_ylabel("contact-free error [Nm]")
+    ax[1].set_xlabel("time [s]")
+    fig.suptitle(
+        f"Fig. 7: externally-dependent AR({det.time_series.model.na}){det.time_series.model.pa}, training data"
+    )
+    paths.append(_save(fig, out / "fig7_ar_training.png"))
+    for fig_name, methods in (("fig8_fuzzy_model", ("fuzzy", "model_based")), ("fig9_time_series", ("time_series",))):
+        runs_c = runs["collision"]
+        fig, axes = plt.subplots(len(runs_c), 1, figsize=(8, 3 * len(runs_c)))
+        for ax, run in zip(np.atleast_1d(axes), runs_c, strict=True):
+            ax.plot(run.time_s, run.tau_ext_nm, c="k", lw=1.0, label="actual (force sensor)")
+            for m in methods:
+                tt, vv = traces[f"{m}/{run.name}"]
+                line = ax.plot(
+                    tt,
+                    vv,
+                    lw=0.9,
+                    label={
+                        "fuzzy": "fuzzy estimate",
+                        "model_based": "model-based (model error)",
+                        "time_series": "AR prediction error",
+                    }[m],
+                )[0]
+                thr = _threshold(det.get(m))
+                ax.axhline(thr, ls="--", c=line.get_color(), lw=0.7)
+                ax.axhline(-thr, ls="--", c=line.get_color(), lw=0.7)
+            ax.set_title(f"speed {run.name.removeprefix('eval_')} rad/s")
+            ax.set_ylabel("collision torque [Nm]")
+            ax.legend(loc="lower left", fontsize=8)
+        np.atleast_1d(axes)[-1].set_xlabel("time [s]")
+        paths.append(_save(fig, out / f"{fig_name}.png"))
+    return paths
+
+
+def _save(fig: Any, path: Any) -> str:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)

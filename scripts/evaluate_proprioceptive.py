@@ -1,0 +1,85 @@
+"""The fuzzy/time-series paper's evaluation on ``ImpactGym/SingleJointSine-v0``: Tab. 1, Figs. 7-9.
+
+Records the training chirps (contact-free and touched) and the constant-velocity evaluation runs
+(one collision each at 0.5 and 1.0 rad/s; ``--free-eval-s`` contact-free at each speed), trains
+the Takagi-Sugeno system, the externally-dependent AR model and the momentum observer (exact and
+with model error), scores them as the paper does, and cross-validates the torque-window classifier
+on ImpactProtocol-v0 impact windows (:mod:`detection.proprioceptive_evaluation`).
+
+Usage::
+
+    python -m scripts.evaluate_proprioceptive --json --out results/proprioceptive
+
+The JSON object: ``table`` (per method ``threshold_nm``, ``detection_time_ms`` and ``detected`` at
+each speed, ``false_alarms_before_collision``), ``paper_table`` (Tab. 1), ``false_alarms_per_min``,
+``peak_false_torque_accel_nm``, ``model_error_pct``, ``ar_order``, ``collisions``,
+``torque_window_classifier`` (``accuracy``, folds, windows), ``plots``, ``wall_time_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from detection.observer import ModelMismatch
+from detection.proprioceptive_evaluation import EvaluationSettings, evaluate, save_plots
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="evaluate_proprioceptive", description=__doc__.split("\n\n")[0])
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--out", default=None, help="directory for the Figs. 7-9 plots (none without it)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--train-s", type=float, default=70.0, help="each training run's length, s")
+    p.add_argument("--free-eval-s", type=float, default=60.0, help="contact-free evaluation per speed, s")
+    p.add_argument("--speeds", type=float, nargs="+", default=[0.5, 1.0], help="evaluation speeds, rad/s")
+    p.add_argument("--mass-error-pct", type=float, default=25.0)
+    p.add_argument("--inertia-error-pct", type=float, default=25.0)
+    p.add_argument("--friction-error-pct", type=float, default=-30.0)
+    p.add_argument("--fuzzy-epochs", type=int, default=30)
+    p.add_argument("--windows-per-material", type=int, default=15, help="ImpactProtocol impacts per material (0: skip)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        settings = EvaluationSettings(
+            seed=args.seed,
+            train_s=args.train_s,
+            free_eval_s=args.free_eval_s,
+            speeds_radps=tuple(args.speeds),
+            model_error=ModelMismatch(
+                mass_pct=args.mass_error_pct, inertia_pct=args.inertia_error_pct, friction_pct=args.friction_error_pct
+            ),
+            fuzzy_epochs=args.fuzzy_epochs,
+            windows_per_material=args.windows_per_material,
+        )
+    except ValueError as err:
+        print(f"evaluate_proprioceptive: {err}", file=sys.stderr)
+        return 2
+
+    def log(message: str) -> None:
+        if not args.quiet:
+            print(message, file=sys.stderr, flush=True)
+
+    result = evaluate(settings, log=log)
+    plots = save_plots(result, args.out) if args.out else []
+    public: dict[str, Any] = {k: v for k, v in result.items() if not k.startswith("_")}
+    public["plots"] = plots
+    if args.json:
+        print(json.dumps(public, indent=2))
+    else:
+        for method, row in public["table"].items():
+            times = ", ".join(f"{k} rad/s: {v} ms" for k, v in row["detection_time_ms"].items())
+            alarms = public["false_alarms_per_min"][method]["all"]
+            print(f"{method:18s} threshold {row['threshold_nm']:.3f} Nm; {times}; {alarms:.2f} false alarms/min")
+        print(f"torque-window classifier: {public['torque_window_classifier']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""scripts.evaluate_proprioceptive: a tiny end-to-end run through main()."""
+
+from __future__ import annotations
+
+import json
+
+from scripts.evaluate_proprioceptive import main
+
+METHODS = ("fuzzy", "time_series", "model_based", "model_based_exact")
+
+
+def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
+    rc = main(
+        [
+            "--json",
+            "--quiet",
+            "--out",
+            str(tmp_path),
+            "--train-s",
+            "3",
+            "--free-eval-s",
+            "2",
+            "--fuzzy-epochs",
+            "2",
+            "--windows-per-material",
+            "0",
+        ]
+    )
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["table"]) == set(METHODS)
+    for method in METHODS:
+        row = out["table"][method]
+        assert row["threshold_nm"] > 0.0
+        assert set(row["detection_time_ms"]) == {"0.5", "1.0"}
+        assert set(out["false_alarms_per_min"][method]["per_speed"]) == {"0.5", "1.0"}
+    assert set(out["peak_false_torque_accel_nm"]) >= {"model_based", "model_based_exact", "fuzzy"}
+    assert out["model_error_pct"] == {"mass": 30.0, "inertia": 30.0, "friction": -30.0}
+    assert out["torque_window_classifier"] == {"skipped": True}
+    assert {p.split("/")[-1] for p in out["plots"]} == {
+        "fig7_ar_training.png",
+        "fig8_fuzzy_model.png",
+        "fig9_time_series.png",
+    }
+    assert all((tmp_path / p.split("/")[-1]).stat().st_size > 1000 for p in out["plots"])
+
+
+def test_bad_settings_exit_2(capsys):
+    assert main(["--speeds", "3.0", "--quiet"]) == 2
+    assert "speeds_radps" in capsys.readouterr().err

@@ -72,6 +72,10 @@ class ImpactVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.metadata = {**type(self).metadata, "render_fps": first.metadata.get("render_fps")}
         self._obs = create_empty_array(self.single_observation_space, n=self.num_envs, fn=np.zeros)
+        space = self.single_observation_space
+        self._flat_dict = isinstance(space, gym.spaces.Dict) and all(
+            isinstance(sub, gym.spaces.Box) for sub in space.spaces.values()
+        )
         self._rewards = np.zeros(self.num_envs, dtype=np.float64)
         self._terminations = np.zeros(self.num_envs, dtype=np.bool_)
         self._truncations = np.zeros(self.num_envs, dtype=np.bool_)
@@ -139,7 +143,14 @@ class ImpactVectorEnv(VectorEnv):
 
     def _batch(self, observations: list[dict[str, NDArray[Any]]]) -> dict[str, NDArray[Any]]:
         """The scenes' observations stacked, as a fresh copy (no step's output aliases another's)."""
-        return copy.deepcopy(concatenate(self.single_observation_space, observations, self._obs))
+        if not self._flat_dict:
+            return copy.deepcopy(concatenate(self.single_observation_space, observations, self._obs))
+        out = {}
+        for key, buffer in self._obs.items():  # a Dict of Boxes: row by row into the buffer, then one copy
+            for i, obs in enumerate(observations):
+                buffer[i] = obs[key]
+            out[key] = buffer.copy()
+        return out
 
     def render(self) -> tuple[NDArray[np.uint8], ...] | None:
         """One RGB frame per scene for ``render_mode="rgb_array"``; None otherwise."""

@@ -9,7 +9,13 @@
   listed, and so is the same figure for every material. For scale, ``rtf_pybullet_only`` and
   ``rtf_pybullet_and_control``: the same arm's PyBullet calls alone, and with the controller.
   ``step_breakdown``: one default episode's wall time per step, in and out of contact, and the
-  part of it spent in those PyBullet calls.
+  part of it spent in those PyBullet calls. ``rtf_fraction_of_pybullet_floor``:
+  ``rtf_impact_protocol / rtf_pybullet_only`` of the same run (the ratio is what this shared
+  machine measures reliably). ``vector_rtf_aggregate``: the vector env's
+  (``gym.make_vec(..., vectorization_mode="vector_entry_point")``) simulated seconds of all its
+  scenes per wall second, one core, at the best of ``vector_num_envs_tried`` (``vector_best_num_envs``),
+  each scene driven by its own protocol controller; ``vector_fraction_of_pybullet_floor`` is that
+  over ``rtf_pybullet_only``.
 * ``dataset_bytes_per_impact`` (a 16-impact sub-grid) and ``dataset_full_grid_s`` (Table I, 6000
   impacts, only with ``--dataset-full``): dataset generation with one worker per core.
 * ``spectrum_cycle_us_mean`` and ``spectrum_cycle_us_p99``: the shipped spectrum detector's
@@ -99,13 +105,50 @@ def bench_rtf(episodes: int) -> dict[str, Any]:
         }
         breakdown = _step_breakdown(env, seed=0)
         floor = _rtf_floor(env)
+    vector = {n: _vector_rtf(n, seed=0) for n in VECTOR_NUM_ENVS}
+    best = max(vector, key=vector.get)
+    rtf = statistics.median(default)
     return {
-        "rtf_impact_protocol": statistics.median(default),
+        "rtf_impact_protocol": rtf,
         "rtf_episodes": default,
         "rtf_per_material": per_material,
         **floor,
+        "rtf_fraction_of_pybullet_floor": rtf / floor["rtf_pybullet_only"],
+        "vector_rtf_per_num_envs": {str(n): v for n, v in vector.items()},
+        "vector_num_envs_tried": list(VECTOR_NUM_ENVS),
+        "vector_best_num_envs": best,
+        "vector_rtf_aggregate": vector[best],
+        "vector_fraction_of_pybullet_floor": vector[best] / floor["rtf_pybullet_only"],
         "step_breakdown": breakdown,
     }
+
+
+VECTOR_NUM_ENVS = (1, 2, 4, 8)
+
+
+def _vector_rtf(num_envs: int, *, seed: int) -> float:
+    """Simulated seconds of all scenes per wall second of one default episode of the vector env.
+
+    Scene ``i`` (seed ``seed + i``) is driven by its own protocol controller on its rows of the
+    batched observation and info; the episode's steps up to its end, not the autoreset step.
+    """
+    import numpy as np
+
+    with gym.make_vec(
+        "ImpactGym/ImpactProtocol-v0", num_envs=num_envs, vectorization_mode="vector_entry_point", robot="panda"
+    ) as vec:
+        obs, info = vec.reset(seed=seed)
+        scenes = vec.unwrapped.envs
+        ctrls = [envs.ProtocolController(scene) for scene in scenes]
+        steps = round(scenes[0].duration_s / scenes[0].control_dt_s)
+        actions = np.zeros((num_envs, 6), np.float32)
+        clock = time.perf_counter()
+        for _ in range(steps):
+            for i, ctrl in enumerate(ctrls):
+                actions[i] = ctrl.act({"ee_pos": obs["ee_pos"][i]}, {"time_s": info["time_s"][i]})
+            obs, _, _, _, info = vec.step(actions)
+        wall = time.perf_counter() - clock
+    return num_envs * steps * scenes[0].control_dt_s / wall
 
 
 def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:

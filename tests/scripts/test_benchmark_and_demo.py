@@ -19,8 +19,12 @@ def _positive(x: object) -> bool:
 
 def test_benchmark_json_has_the_figures(capsys, monkeypatch) -> None:
     monkeypatch.setattr(benchmark, "MATERIAL_NAMES", ("metal",))
+    monkeypatch.setattr(benchmark, "VECTOR_NUM_ENVS", (1, 2))
     assert benchmark.main(["--json", "--episodes", "1", "--sections", "rtf,materials"]) == 0
     out = json.loads(capsys.readouterr().out)
+    for key in ("rtf_fraction_of_pybullet_floor", "vector_rtf_aggregate", "vector_fraction_of_pybullet_floor"):
+        assert _positive(out[key]), (key, out[key])
+    assert out["vector_best_num_envs"] in (1, 2) and set(out["vector_rtf_per_num_envs"]) == {"1", "2"}
     for key in ("rtf_impact_protocol", "rtf_pybullet_only", "rtf_pybullet_and_control", "benchmark_wall_s"):
         assert _positive(out[key]), (key, out[key])
     assert isinstance(out["rtf_episodes"], list) and len(out["rtf_episodes"]) == 1

@@ -36,17 +36,19 @@ _RAY_TASK_RETRIES = 3  # Ray reruns a task whose worker died this often
 _WORKER_ENVS: dict[tuple[str, float | None], Any] = {}
 
 
-def _worker_init() -> None:
+def _worker_init(parent: int) -> None:
     """Workers leave Ctrl-C to the parent, which stops them in order, and keep stdout for the parent.
 
     PyBullet's C code prints to file descriptor 1; in a worker that goes to stderr, so that the
-    parent's ``--json`` output stays one JSON object.
+    parent's ``--json`` output stays one JSON object. ``parent`` is the parent's pid, passed by the
+    parent itself: a parent killed while the worker still imported has already left the worker to
+    init, whose pid ``os.getppid()`` would then give (and the worker would wait for it for ever).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     with contextlib.suppress(OSError, ValueError):
         sys.stdout.flush()
         os.dup2(2, 1)
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+    threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -105,7 +107,12 @@ def process_results(tasks: Sequence[ExperimentTask], workers: int) -> Iterator[O
     pending = iter(tasks)
     in_flight: deque[tuple[ExperimentTask, Any]] = deque()
     with _one_thread_per_worker():
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=context, initializer=_worker_init)
+        pool = ProcessPoolExecutor(
+            max_workers=min(workers, len(tasks)),
+            mp_context=context,
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
+        )
         try:
             for task in pending:  # spawns the workers, here
                 in_flight.append((task, pool.submit(_run_in_worker, task)))

@@ -27,8 +27,12 @@ the link is driven by ``tau_J - tau_f(dq)`` while the sensor reads ``tau_J``. Co
   about ``3 / phi2`` (0.2-0.6 rad/s), and nothing at rest. An observer that subtracts Gaz's model
   removes it.
 
-In the world step this is ``applied_link_torque(tau_J, dq)`` in place of ``tau_J`` for the torque
-handed to PyBullet, with ``tau_J`` kept for the sensors.
+In the world step this is ``tau_J`` less the friction for the torque handed to PyBullet, with
+``tau_J`` kept for the sensors. The world takes the friction linearly implicitly
+(:meth:`GazFriction.implicit_link_torque`): near rest the model is a viscous term of slope
+``phi1 phi2 s0 (1 - s0)`` (up to 1.8 Nm s/rad), and on a light distal joint (the wrist's last joint,
+effective inertia ``1 / (M^-1)_77``, about 5e-4 kg m^2 on the Panda) an explicit 1 ms step of it has ``c dt / I`` of
+about 3 and diverges; the implicit form is stable at any step and equals ``tau_f(dq)`` in steady motion.
 
 **iiwa.** Stürz, Affolter & Smith, "Parameter identification of the KUKA LBR iiwa robot including
 constraints on physical feasibility", IFAC-PapersOnLine 50(1), 2017, identified Coulomb and viscous
@@ -130,6 +134,39 @@ class GazFriction:
     ) -> NDArray[np.float64]:
         """The torque that drives the link: the link-side sensor's torque less the friction, Nm."""
         return np.asarray(sensor_torque_nm, dtype=float) - self.torque(joint_velocity_radps)
+
+    def slope(self, joint_velocity_radps: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``d tau_f / d dq`` per joint, Nm s/rad (``phi1 phi2 s (1 - s)``, ``s`` the sigmoid at ``dq``)."""
+        dq = np.asarray(joint_velocity_radps, dtype=float)
+        p1, p2, p3 = self.arrays
+        s = _expit(p2 * (dq + p3))
+        return p1 * p2 * s * (1.0 - s)
+
+    def implicit_link_torque(
+        self,
+        sensor_torque_nm: NDArray[np.float64],
+        joint_velocity_radps: NDArray[np.float64],
+        free_acceleration_radps2: NDArray[np.float64],
+        mass_matrix: NDArray[np.float64],
+        dt_s: float,
+    ) -> NDArray[np.float64]:
+        """The links' torque over a step ``dt_s`` with the friction at the step's end velocity (linearised).
+
+        With ``C = diag(slope(dq))``, ``a`` the joints' acceleration without friction and ``M`` the mass
+        matrix at the step's start: the end velocity is ``dq + dt (a - M^-1 tau_f)`` and
+        ``tau_f(dq_end) ~ tau_f(dq) + C (dq_end - dq)``, so ``(1 + dt C M^-1) tau_f = b`` with
+        ``b = tau_f(dq) + dt C a``, i.e. ``tau_f = b - dt C (M + dt C)^-1 b``. In steady motion
+        (``a = M^-1 tau_f(dq)``) this is ``tau_f(dq)``; near rest it is the implicit Euler step of coupled
+        viscous dampers, stable at any ``dt``.
+
+        Returns:
+            ``sensor_torque_nm`` less that friction, Nm.
+        """
+        dq = np.asarray(joint_velocity_radps, dtype=float)
+        c_dt = self.slope(dq) * dt_s
+        b = self.torque(dq) + c_dt * np.asarray(free_acceleration_radps2, dtype=float)
+        tau_f = b - c_dt * np.linalg.solve(np.asarray(mass_matrix, dtype=float) + np.diag(c_dt), b)
+        return np.asarray(sensor_torque_nm, dtype=float) - tau_f
 
     def scaled(self, factors: tuple[float, ...]) -> GazFriction:
         """The same velocity shape with ``phi1`` multiplied per joint by ``factors``."""

@@ -17,7 +17,12 @@ chain, from the robot side:
   wall's modal mass on the panel spring, the body grounded); or a PRMS-like surrogate: a pad on a
   light face plate, a spring to the ISO body mass, a soft support to ground.
 
-The contact law is Hunt-Crossley (``envs.physics.contact``). The integration (compiled with numba) is symplectic
+The contact law is Hunt-Crossley (``envs.physics.contact``), except on foam: a foam block is a
+cellular-solid layer (``envs.physics.foam.FoamLayer``, docs/physics.md section 7.1: Avalle's law on a
+Winkler layer, rate-independent hysteresis, the layer's lumped mass), integrated by
+:func:`_integrate_foam` with the sub-step at most ``FoamLayer.substep_bound_s()``; its layer state lives
+in the subsystem and is zeroed on reset and whenever the tool is out of reach (the foam recovers
+between contacts). The integration (compiled with numba) is symplectic
 Euler with a sub-step chosen from the current contact's time scale (about 150 sub-steps per contact) and from
 the chain's linear modes. Output comes in bins of ``bin_dt_s`` (25 us, 40 kHz): mean contact force
 and mean tool acceleration per bin, which is what the IMU model and the impulse hand-back need.
@@ -33,6 +38,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from envs.physics.contact import HuntCrossley, power_law_contact_time
+from envs.physics.foam import FoamLayer, FoamSpec, foam_substep
 from envs.physics.materials import Specimen
 from envs.validate import check_positive
 
@@ -209,6 +215,8 @@ class ImpactSubsystem:
         mount: the tool and its mount mode.
         bin_dt_s: output bin width, s (25 us gives 40 kHz, 4 x the 10 kHz IMU rate).
         substeps_per_contact: sub-steps per expected contact duration.
+        foam: a foam layer (docs/physics.md section 7.1) in place of ``contact``'s power law; it needs a
+            fixed target (the block is rigidly backed). None: the power law.
     """
 
     def __init__(
@@ -219,8 +227,13 @@ class ImpactSubsystem:
         mount: ToolMount,
         bin_dt_s: float = 25e-6,
         substeps_per_contact: int = 150,
+        foam: FoamSpec | None = None,
     ) -> None:
         check_positive("bin_dt_s", bin_dt_s, unit="s")
+        if foam is not None and not target.is_fixed:
+            raise ValueError(f"a foam layer needs a fixed target (a rigidly backed block), got {target!r}")
+        self.foam = FoamLayer(foam) if foam is not None else None
+        self._foam_dt_s = self.foam.substep_bound_s() if self.foam is not None else _INF
         self.contact = contact
         self.target = target
         self.mount = mount
@@ -233,6 +246,8 @@ class ImpactSubsystem:
     def reset(self, *, s_arm_m: float = -1.0, v_arm_mps: float = 0.0) -> None:
         """Zero every internal state; the arm starts at ``s_arm_m`` (negative: away from the target)."""
         self.state = _State(s_arm=s_arm_m, v_arm=v_arm_mps)
+        if self.foam is not None:
+            self.foam.reset()
 
     # ------------------------------------------------------------------ helpers
     def _mount_constants(self, reflected_mass_kg: float) -> tuple[float, float, float, float]:
@@ -338,6 +353,9 @@ class ImpactSubsystem:
         reach = 2.0 * closing * dt_step + abs(free_acc_mps2) * dt_step**2 + 1e-5
         force = np.zeros(n_bins)
         acc = np.zeros(n_bins)
+        foam = self.foam
+        if foam is not None and not st.in_contact and gap > reach:
+            foam.reset()  # out of reach: the layer has recovered by the next contact (docs/physics.md section 7.1)
         if not st.in_contact and gap > reach and self.quiescent():
             st.s_arm += st.v_arm * dt_step + 0.5 * free_acc_mps2 * dt_step**2
             st.v_arm += free_acc_mps2 * dt_step
@@ -352,7 +370,9 @@ class ImpactSubsystem:
         law = self.contact
         m_c = m_t if tgt.is_fixed else 1.0 / (1.0 / m_t + 1.0 / tgt.face_mass_kg)
         onset_possible = not st.in_contact and gap <= reach
-        if (onset_possible and closing > _SLOW_CONTACT_MPS) or (
+        if foam is not None:
+            dt_sub = min(dt_sub, self._foam_dt_s)  # the layer's stable sub-step (FoamLayer.substep_bound_s)
+        elif (onset_possible and closing > _SLOW_CONTACT_MPS) or (
             st.in_contact and st.contact_age_s < 2.0 * st.impact_time_s
         ):
             # An impact: ~150 sub-steps over the contact time expected at this closing speed.
@@ -384,7 +404,22 @@ class ImpactSubsystem:
             ]
         )
         params = self._params(m_t, m_a, k_w, c_w, free_acc_mps2)
-        impulse = _integrate(x, params, n_sub, h, self.bin_dt_s, force, acc)
+        if foam is None:
+            impulse = _integrate(x, params, n_sub, h, self.bin_dt_s, force, acc)
+        else:
+            impulse = _integrate_foam(
+                x,
+                params,
+                n_sub,
+                h,
+                self.bin_dt_s,
+                force,
+                acc,
+                foam.state,
+                foam.params,
+                foam.tables,
+                foam.loss_exponents,
+            )
         st.s_arm, st.v_arm, st.u, st.du, st.w_face, st.v_face, st.w_body, st.v_body = x[:8].tolist()
         in_c, alpha = bool(x[8] > 0.5), float(x[9])
         st.contact_age_s = st.contact_age_s + dt_step if in_c and st.in_contact else 0.0
@@ -420,15 +455,16 @@ def simulate_impact(
     mount: ToolMount | None = None,
     bin_dt_s: float = 5e-6,
     max_time_s: float = 1.0,
+    foam: FoamSpec | None = None,
 ) -> ImpactResult:
     """A free mass (no drive, no gravity) hitting the target at ``speed_mps``; for closed-form checks.
 
     With ``mount=None`` the impactor is one rigid mass ``mass_kg``; otherwise ``mass_kg`` is the
-    reflected mass and ``mount`` its tool.
+    reflected mass and ``mount`` its tool. ``foam``: a foam layer in place of ``contact``'s law.
     """
     check_positive("speed_mps", speed_mps, unit="m/s")
     mount = mount or ToolMount(tool_mass_kg=mass_kg, mount_freq_hz=None)
-    sub = ImpactSubsystem(contact=contact, target=target, mount=mount, bin_dt_s=bin_dt_s)
+    sub = ImpactSubsystem(contact=contact, target=target, mount=mount, bin_dt_s=bin_dt_s, foam=foam)
     sub.reset(s_arm_m=-1e-7, v_arm_mps=speed_mps)
     chunk = 200
     forces: list[NDArray[np.float64]] = []
@@ -549,4 +585,50 @@ def _integrate(
     x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7] = s_a, v_a, u, du, w_f, v_f, w_b, v_b
     x[8] = 1.0 if in_c else 0.0
     x[9] = alpha
+    return impulse
+
+
+@njit(cache=True)
+def _integrate_foam(x, p, n_sub, h, bin_dt, force, acc, fstate, fparams, ftables, fk):  # pragma: no cover - compiled
+    """:func:`_integrate` for a foam layer on a fixed base (``envs.physics.foam.foam_substep`` as the contact).
+
+    Same ``x``, ``p`` (the power-law and target entries unused) and outputs; ``fstate`` is the
+    layer's state (updated in place), ``fparams``, ``ftables``, ``fk`` the layer's tables. The tool's
+    update is linearly implicit in the layer's tangent stiffness and damping, as
+    :func:`~envs.physics.foam.foam_substep` documents.
+    """
+    m_t, m_a, k_w, c_w, a0 = p[3], p[4], p[5], p[6], p[13]
+    rigid_tool = math.isinf(m_a)
+    s_a, v_a, u, du = x[0], x[1], x[2], x[3]
+    in_c = x[8] > 0.5
+    impulse = 0.0
+    for i in range(force.size):
+        v_tool_start = v_a + du
+        f_bin = 0.0
+        for _ in range(n_sub):
+            delta = s_a + u
+            f, k_lin, c_lin = foam_substep(fstate, delta, v_a + du, h, fparams, ftables, fk)
+            in_c = delta > 0.0
+            implicit = 1.0
+            if f > 0.0:
+                implicit = 1.0 / (1.0 + h * (k_lin * h + c_lin) / m_t)
+            if rigid_tool:
+                a_a = (a0 - f / m_t) * implicit
+                v_a += a_a * h
+                s_a += v_a * h
+            else:
+                f_w = k_w * u + c_w * du
+                a_a = a0 + f_w / m_a
+                a_t = a_a + (a0 - (f + f_w) / m_t - a_a) * implicit
+                v_a += a_a * h
+                du += (a_t - a_a) * h
+                s_a += v_a * h
+                u += du * h
+            f_bin += f
+        f_mean = f_bin / n_sub
+        force[i] = f_mean
+        impulse += f_mean * bin_dt
+        acc[i] = (v_a + du - v_tool_start) / bin_dt
+    x[0], x[1], x[2], x[3] = s_a, v_a, u, du
+    x[8] = 1.0 if in_c else 0.0
     return impulse

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.physics.contact import HuntCrossley
+from envs.physics.foam import FOAM_NOMINAL, FOAM_RANGES, FoamSpec, sample_foam
 from envs.validate import check_choice, check_positive
 
 __all__ = [
@@ -25,6 +26,7 @@ __all__ = [
     "Panel",
     "Specimen",
     "check_material",
+    "foam_equivalent_contact",
     "sample_specimen",
 ]
 
@@ -116,6 +118,10 @@ class Material:
         panel: the bending wall behind the contact for box walls, else None (a rigidly backed
             plate or block); ``exponent``, ``stiffness`` and ``restitution`` are then the local
             contact between the sphere and the wall.
+        foam: the nominal cellular-solid layer (``envs.physics.foam``, docs/physics.md section 7.1) for
+            a foam block, else None. The impact subsystem then resolves the contact with the layer's
+            law in place of the power law; ``exponent``, ``stiffness`` and ``restitution`` are the
+            layer's small-strain Winkler equivalent (docs/physics.md section 6), kept for estimates.
     """
 
     name: str
@@ -128,10 +134,13 @@ class Material:
     rgba: tuple[float, float, float, float]
     body: BodyRegion | None = None
     panel: Panel | None = None
+    foam: FoamSpec | None = None
 
     def __post_init__(self) -> None:
         if self.body is not None and self.panel is not None:
             raise ValueError(f"material {self.name!r}: a body surrogate has no panel")
+        if self.foam is not None and (self.body is not None or self.panel is not None):
+            raise ValueError(f"material {self.name!r}: a foam layer is rigidly backed (no body, no panel)")
         lo, hi = self.stiffness_factor_range
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"stiffness_factor_range must bracket 1, got {self.stiffness_factor_range!r}")
@@ -161,17 +170,35 @@ _PAD = {
     "friction": 0.6,
 }
 
+
+def _foam_winkler_k(modulus_pa: float, thickness_m: float) -> float:
+    """``pi R E / h``: the small-strain Winkler stiffness of a foam layer under the sphere, N/m^2 (section 6)."""
+    return math.pi * FOAM_NOMINAL.tool_radius_m * modulus_pa / thickness_m
+
+
+_FOAM_K_FACTORS = (
+    _foam_winkler_k(FOAM_RANGES["modulus_pa"][0], FOAM_RANGES["thickness_m"][1])
+    / _foam_winkler_k(FOAM_NOMINAL.modulus_pa, FOAM_NOMINAL.thickness_m),
+    _foam_winkler_k(FOAM_RANGES["modulus_pa"][1], FOAM_RANGES["thickness_m"][0])
+    / _foam_winkler_k(FOAM_NOMINAL.modulus_pa, FOAM_NOMINAL.thickness_m),
+)
+_FOAM_E_RANGE = (math.sqrt(1.0 - FOAM_RANGES["hysteresis_loss"][1]), math.sqrt(1.0 - FOAM_RANGES["hysteresis_loss"][0]))
+
 MATERIALS: dict[str, Material] = {
-    # docs/physics.md section 6: PU foam block 50 mm, Winkler n = 2, k 3e4-2.4e5, e 0.2-0.5.
+    # docs/physics.md section 7.1: PU foam block as a cellular solid (Avalle law on a Winkler layer, hysteresis,
+    # layer mass), drawn by envs.physics.foam.sample_foam over FOAM_RANGES. The power-law fields are its
+    # small-strain Winkler equivalent (section 6: n = 2, k = pi R E / h = 7.85e4 nominal), with the spread
+    # that FOAM_RANGES implies, and the restitution of the hysteresis alone, sqrt(1 - psi), psi 0.3-0.6.
     "foam": Material(
         name="foam",
         exponent=2.0,
-        stiffness=7.85e4,
-        stiffness_factor_range=(0.38, 3.0),
-        restitution=0.35,
-        restitution_range=(0.2, 0.5),
+        stiffness=_foam_winkler_k(FOAM_NOMINAL.modulus_pa, FOAM_NOMINAL.thickness_m),
+        stiffness_factor_range=_FOAM_K_FACTORS,
+        restitution=math.sqrt(1.0 - FOAM_NOMINAL.hysteresis_loss),
+        restitution_range=_FOAM_E_RANGE,
         friction=0.6,
         rgba=(0.95, 0.85, 0.3, 1.0),
+        foam=FOAM_NOMINAL,
     ),
     # docs/physics.md sections 2.1 and 6: corrugated box panel. Local contact: plastic flute crush at 150-250 kPa
     # over the sphere's cap (area 2 pi R delta for R = 25 mm: F = 2 pi R p delta, linear,
@@ -279,6 +306,8 @@ class Specimen:
         panel_stiffness_n_per_m: the wall's bending stiffness, for box walls (else None).
         panel_mass_kg: the wall's modal mass, ``k / (2 pi f)^2``, for box walls (else None).
         panel_damping_ratio: the wall's modal damping ratio, for box walls (else None).
+        foam: the drawn foam layer, for foam blocks (else None); ``contact`` is then its small-strain
+            Winkler equivalent ``k = pi R E / h``, ``n = 2``, ``e = sqrt(1 - hysteresis_loss)``.
     """
 
     material: Material
@@ -288,6 +317,7 @@ class Specimen:
     panel_stiffness_n_per_m: float | None = None
     panel_mass_kg: float | None = None
     panel_damping_ratio: float | None = None
+    foam: FoamSpec | None = None
 
     @property
     def panel_freq_hz(self) -> float | None:
@@ -295,6 +325,15 @@ class Specimen:
         if self.panel_mass_kg is None:
             return None
         return math.sqrt(self.panel_stiffness_n_per_m / self.panel_mass_kg) / (2.0 * math.pi)
+
+
+def foam_equivalent_contact(foam: FoamSpec) -> HuntCrossley:
+    """The small-strain power law of a foam layer: ``F = (pi R E / h) delta^2`` (docs/physics.md sections 6, 7.1),
+    with the restitution of its hysteresis alone, ``e = sqrt(1 - psi)`` (a cycle that keeps ``1 - psi`` of
+    the loading work returns it as kinetic energy). For estimates (contact times, reports); the impact
+    subsystem uses the layer itself."""
+    k = math.pi * foam.tool_radius_m * foam.modulus_pa / foam.thickness_m
+    return HuntCrossley(stiffness=k, exponent=2.0, restitution=math.sqrt(1.0 - foam.hysteresis_loss))
 
 
 def _log_uniform(rng: np.random.Generator, factor_range: tuple[float, float]) -> float:
@@ -307,8 +346,12 @@ def sample_specimen(material: Material, rng: np.random.Generator | None) -> Spec
     """Draw a specimen; ``rng=None`` gives the nominal one.
 
     Body surrogates keep the ISO spring and mass within +-5 % (spring-set tolerance [R]); their pad
-    varies like a material. A box wall draws its panel (see :class:`Panel`).
+    varies like a material. A box wall draws its panel (see :class:`Panel`). A foam block draws its
+    layer over ``envs.physics.foam.FOAM_RANGES`` (:func:`~envs.physics.foam.sample_foam`) and nothing else.
     """
+    if material.foam is not None:
+        layer = material.foam if rng is None else sample_foam(rng, base=material.foam)
+        return Specimen(material=material, contact=foam_equivalent_contact(layer), foam=layer)
     if rng is None:
         k_factor, e = 1.0, material.restitution
         body_k_factor = body_m_factor = 1.0

@@ -188,6 +188,7 @@ class ContactCoupling:
             target=TargetDynamics.for_specimen(specimen),
             mount=self._mount(mount_freq_hz),
             bin_dt_s=BIN_DT_S,
+            foam=specimen.foam,
         )
 
     def _mount(self, mount_freq_hz: float) -> ToolMount:

@@ -31,6 +31,7 @@ from envs.model.controller import CartesianVelocityController, ControllerSpec
 from envs.model.dynamics import RobotDynamics
 from envs.model.kinematics import SerialChain
 from envs.model.robots import RobotSpec, tool_down_rotation, urdf_path
+from envs.physics.friction import FRICTION
 from envs.physics.impact import ImpactSubsystem
 from envs.physics.materials import Material, Specimen
 from envs.tasks.scenario import ProtocolPlan
@@ -103,6 +104,7 @@ class ImpactWorld:
             dt_s=WORLD_DT_S,
         )
         self.tool_mass_kg = robot.tool.sphere_mass_kg + robot.tool.imu_mass_kg
+        self.friction = FRICTION.get(robot.name)  # link-side joint friction (docs/physics.md section 7.2); None: none
         self.sensing = Sensing(
             robot, self.chain, world_steps=self.n_world, imu=self.imu_spec, joint_sensors=self.joint_sensor_spec
         )
@@ -275,7 +277,8 @@ class ImpactWorld:
             q, dq = self._q, self._dq
             if drive is None:
                 tau = self.controller.torque(q, dq, twist, sensing.jac_tool)
-                tau_link = tau
+                # Link-side friction (docs/physics.md 7.2): the link gets tau_J - tau_f(dq), the sensors read tau_J.
+                tau_link = tau if self.friction is None else self._link_torque(q, dq, tau, sensing.jac_tool[:3])
             else:
                 tau = drive.torque(self.time_s, q, dq)
                 drive.external(self.time_s, q, dq)
@@ -294,7 +297,9 @@ class ImpactWorld:
             if contact.flags[1] and not structure.joint_ringing:
                 # A contact starts: the joint modes of the configuration it meets (frames at the new state).
                 sensing.update_kinematics(q, dq)
-                structure.start_contact(self.dyn.mass_matrix(q), sensing.jac_tool[:3], contact.normal, sensing.jac_imu)
+                structure.start_contact(
+                    self.dyn.mass_matrix(q), sensing.jac_tool[:3], contact.normal, sensing.jac_imu, joint_torque_nm=tau
+                )
             if compiled_read:  # one world step per control step: the readings come from the same call
                 imu_noise, joint_noise = sensing.imu.draw_noise(rng), sensing.joint_sensors.draw_noise(rng)
             else:
@@ -319,6 +324,21 @@ class ImpactWorld:
             return sensing.unpack(packed, in_contact, first)
         tau_link = self._tau + structure.ring_torque
         return sensing.read(self._q, self._dq, tau_link, rng, in_contact=in_contact, first_contact_s=first)
+
+    def _link_torque(
+        self, q: NDArray[np.float64], dq: NDArray[np.float64], tau: NDArray[np.float64], jac_tool: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``tau_J`` less the link-side friction, linearly implicit over the world step (GazFriction docs).
+
+        The joints' acceleration without friction includes the latest step's normal contact force, so a
+        pressing arm's friction is not fed the push that the surface holds.
+        """
+        coupling = self.coupling
+        drive = tau
+        if coupling.last_normal_n > 0.0:
+            drive = tau + jac_tool.T @ (coupling.state.normal * coupling.last_normal_n)
+        free = self.dyn.free_acceleration(q, dq, drive)
+        return self.friction.implicit_link_torque(tau, dq, free, self.dyn.mass_matrix(q), WORLD_DT_S)
 
     # ------------------------------------------------------------------ output and lifetime
     def render(self) -> NDArray[np.uint8]:

@@ -3,7 +3,11 @@
 A contact starts the elastic-joint modes of the configuration it meets (``envs.world.modes``: the
 generalised eigenproblem of the joint stiffness and Pinocchio's ``M(q)``), driven by the contact
 force through the sphere's Jacobian and felt by the IMU through its own; the link-side torque
-sensors feel the transmission's ringing ``K Phi (eta - eta_static)``. The flange's local modes
+sensors feel the transmission's ringing ``K Phi (eta - eta_static)``. ``K`` follows the joint-torque load
+at the contact's start: the strain-wave gears' three-segment stiffness in series with the rest of the
+joint (``envs.physics.transmission.TRANSMISSIONS[robot].stiffness_at(tau_J)``, docs/physics.md section 7.3),
+so a lightly loaded joint rings lower than a pressing one; a robot without a transmission model keeps
+its constant ``joint_elasticity_nm_per_rad``. The flange's local modes
 (several 100 Hz to kHz, docs/physics.md section 3) are driven by the normal force along fixed
 directions of the sensor frame, drawn per episode. A bank starts with a contact and stops once no
 force drives it and what it adds to the sensor is below 1e-4 m/s^2 (about 1/300 of the
@@ -23,6 +27,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from envs.model.robots import RobotSpec
+from envs.physics.transmission import TRANSMISSIONS
 from envs.world.modes import ModalBank, ModalKernel, elastic_joint_modes, modal_sensor_block
 from envs.world.timing import BIN_DT_S
 
@@ -102,6 +107,9 @@ class Structure:
         self.spec = spec
         self.dof = robot.dof
         self.joint_elasticity = np.asarray(robot.joint_elasticity_nm_per_rad, dtype=float)
+        # Load-dependent joint stiffness (docs/physics.md section 7.3); None: the constant elasticity.
+        self.transmission = TRANSMISSIONS.get(robot.name)
+        self.contact_stiffness = self.joint_elasticity  # the stiffness of the latest contact's modes, Nm/rad
         self.freq_scale = 1.0
         self.mount_freq_hz = spec.mount_freq_hz
         self.joint_modes: ModalBank | None = None
@@ -178,6 +186,7 @@ class Structure:
         jac_tool: NDArray[np.float64],
         normal: NDArray[np.float64],
         jac_imu: NDArray[np.float64],
+        joint_torque_nm: NDArray[np.float64] | None = None,
     ) -> None:
         """A contact starts: the elastic-joint modes of this configuration (modal paper, eqs. 5-7).
 
@@ -186,8 +195,16 @@ class Structure:
             jac_tool: (3, n) the sphere centre's linear Jacobian.
             normal: (3,) the surface normal (the contact force acts along it).
             jac_imu: (6, n) the IMU's Jacobian.
+            joint_torque_nm: (n,) the link-side joint torques ``tau_J`` at the contact's start, Nm: the load
+                that sets each joint's stiffness (``JointTransmission.stiffness_at``). None, or a robot
+                without a transmission model: the constant ``joint_elasticity_nm_per_rad``.
         """
-        freqs, phi = elastic_joint_modes(mass_matrix, self.joint_elasticity)
+        if self.transmission is not None and joint_torque_nm is not None:
+            stiffness = self.transmission.stiffness_at(joint_torque_nm)
+        else:
+            stiffness = self.joint_elasticity
+        self.contact_stiffness = stiffness
+        freqs, phi = elastic_joint_modes(mass_matrix, stiffness)
         keep = freqs < self.spec.joint_modes_max_hz
         phi = np.ascontiguousarray(phi[:, keep])  # C order: one compiled signature for the kernels
         bank = self.joint_modes = ModalBank(
@@ -199,7 +216,7 @@ class Structure:
                 joint_gain=phi.T @ (jac_tool.T @ normal),  # modal force per newton of contact
                 joint_lin=jac_imu[:3] @ phi,
                 joint_ang=jac_imu[3:] @ phi,
-                joint_tau=np.ascontiguousarray(self.joint_elasticity[:, None] * phi),
+                joint_tau=np.ascontiguousarray(stiffness[:, None] * phi),
                 joint_omega2=bank.omega2,
             )
         )

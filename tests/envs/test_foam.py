@@ -200,3 +200,81 @@ def test_sample_foam_stays_in_its_ranges() -> None:
 def test_bad_foam_is_refused(kw: dict[str, object], word: str) -> None:
     with pytest.raises(ValueError, match=word):
         FoamSpec(**kw)
+
+
+# ---------------------------------------------------------------------- the layer in the impact subsystem
+def _foam_subsystem(spec: FoamSpec = FoamSpec(), mass: float = 2.0):
+    from envs.physics.impact import ImpactSubsystem, TargetDynamics, ToolMount
+    from envs.physics.materials import foam_equivalent_contact
+
+    return ImpactSubsystem(
+        contact=foam_equivalent_contact(spec),
+        target=TargetDynamics(),
+        mount=ToolMount(tool_mass_kg=mass, mount_freq_hz=None),
+        foam=spec,
+    )
+
+
+def test_a_slow_press_in_the_subsystem_follows_the_layers_static_law() -> None:
+    # A 2 kg tool resting on the foam, pushed by 10, 30 then 60 N, each held 0.8 s, through a viscous drag
+    # (60 N s/m, as a controller's damping: it does not move a static equilibrium, it only stops the tool
+    # ringing on the layer). At the end of each hold the depth is the loading curve's depth at the push
+    # (FoamLayer.press_depth_m, the Winkler integral of Avalle's law) and the contact force is the push.
+    mass, n_bins = 2.0, 40
+    sub = _foam_subsystem(mass=mass)
+    sub.reset(s_arm_m=0.0, v_arm_mps=0.0)
+    st, layer = sub.state, _layer()
+    assert sub.foam.substep_bound_s() == pytest.approx(layer.substep_bound_s())
+    for push in (10.0, 30.0, 60.0):
+        for _ in range(800):
+            out = sub.step(
+                n_bins=n_bins,
+                s_arm_m=st.s_arm,
+                v_arm_mps=st.v_arm,
+                reflected_mass_kg=mass,
+                free_acc_mps2=(push - 60.0 * st.v_arm) / mass,
+            )
+        assert st.s_arm == pytest.approx(layer.press_depth_m(push), rel=0.01)
+        assert out.force_n.mean() == pytest.approx(push, rel=0.01)
+
+
+@pytest.mark.parametrize("speed", [0.1, 0.25, 0.45])
+def test_impact_in_the_subsystem_loses_at_least_the_hysteresis(speed: float) -> None:
+    # Returned work <= (1 - psi) of the loading work (the layer's dampers only take more), so the rebound
+    # speed is at most sqrt(1 - psi) of the approach: no contact creates energy. The lumped layer's
+    # dampers take little at these speeds: e stays within 0.03 of the bound.
+    from envs.physics.impact import TargetDynamics, simulate_impact
+    from envs.physics.materials import foam_equivalent_contact
+
+    spec = FoamSpec()
+    r = simulate_impact(
+        contact=foam_equivalent_contact(spec), target=TargetDynamics(), mass_kg=2.0, speed_mps=speed, foam=spec
+    )
+    bound = math.sqrt(1.0 - spec.hysteresis_loss)
+    assert bound - 0.03 < r.rebound_speed_mps / speed <= bound
+    # The same impact as the standalone layer's (its own loop, a free mass): peak force within 0.5 %.
+    alone = FoamLayer(spec).simulate_impact(mass_kg=2.0, speed_mps=speed)
+    assert r.peak_force_n == pytest.approx(alone.peak_force_n, rel=5e-3)
+
+
+def test_foam_specimens_draw_the_layer_in_its_ranges() -> None:
+    from envs.physics.impact import ImpactSubsystem
+    from envs.physics.materials import MATERIALS, sample_specimen
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        sp = sample_specimen(MATERIALS["foam"], rng)
+        for name, (lo, hi) in FOAM_RANGES.items():
+            assert lo <= getattr(sp.foam, name) <= hi
+        assert sp.contact.stiffness == pytest.approx(math.pi * R * sp.foam.modulus_pa / sp.foam.thickness_m)
+        assert sp.contact.restitution == pytest.approx(math.sqrt(1.0 - sp.foam.hysteresis_loss))
+    assert sample_specimen(MATERIALS["foam"], None).foam == FoamSpec()
+    from envs.physics.impact import TargetDynamics, ToolMount
+
+    with pytest.raises(ValueError, match="fixed target"):
+        ImpactSubsystem(
+            contact=sp.contact,
+            target=TargetDynamics.panel(stiffness_n_per_m=1e4, modal_mass_kg=0.1, damping_ratio=0.1),
+            mount=ToolMount(tool_mass_kg=1.0),
+            foam=sp.foam,
+        )

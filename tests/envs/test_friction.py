@@ -91,7 +91,8 @@ def test_iiwa_is_the_panda_scaled_by_the_torque_limits() -> None:
     np.testing.assert_allclose(np.asarray(IIWA_FRICTION.phi1_nm) / np.asarray(PANDA_FRICTION.phi1_nm), ratio)
     assert IIWA_FRICTION.phi2_s_per_rad == PANDA_FRICTION.phi2_s_per_rad
     assert IIWA_FRICTION.phi3_radps == PANDA_FRICTION.phi3_radps
-    assert set(FRICTION) == set(ROBOTS)
+    # The xArm6 has no published friction identification: no model (its world runs friction-free).
+    assert set(FRICTION) == {"panda", "iiwa"} and set(FRICTION) < set(ROBOTS)
 
 
 def test_bad_input_is_refused() -> None:
@@ -104,3 +105,67 @@ def test_bad_input_is_refused() -> None:
     with pytest.raises(ValueError, match="ur5"):
         check_friction_robot("ur5")
     assert check_friction_robot("panda") is PANDA_FRICTION
+
+
+# ---------------------------------------------------------------------- in the world
+def _free_motion_residuals(robot: str, steps: int = 400) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A friction-free and a Gaz-model observer on the world's true joint state in free motion.
+
+    Returns the last residuals of both observers, the closed-form residual of the friction-free one (its
+    first-order response ``r' = K_O (tau_ext - r)`` to ``tau_ext = -tau_f(dq(t))``) and the last joint velocities.
+    """
+    from detection.observer import MomentumObserver
+    from envs.world.impact_world import ImpactWorld
+
+    world = ImpactWorld(ROBOTS[robot], control_dt_s=1e-3)
+    try:
+        q0 = world.start_configuration(np.array([0.45, 0.05, 0.35]))
+        rng = np.random.default_rng(0)
+        world.reset(q0, rng)
+        plain = MomentumObserver(robot, gain_per_s=50.0, threshold_nm=100.0)
+        modelled = MomentumObserver(robot, gain_per_s=50.0, threshold_nm=100.0, friction=FRICTION[robot].torque)
+        twist = np.array([0.0, 0.12, -0.10, 0.0, 0.0, 0.0])
+        expected = np.zeros(ROBOTS[robot].dof)
+        for _ in range(steps):
+            world.step(twist, rng)
+            obs = {"joint_pos": world._q, "joint_vel": world._dq, "joint_torque": world._tau}
+            info = {"time_s": world.time_s}
+            plain.update(obs, info)
+            modelled.update(obs, info)
+            expected += 50.0 * 1e-3 * (-FRICTION[robot].torque(world._dq) - expected)
+        return plain.residual.copy(), modelled.residual.copy(), expected, world._dq.copy()
+    finally:
+        world.close()
+
+
+@pytest.mark.parametrize("robot", ["panda", "iiwa"])
+def test_the_worlds_link_side_friction_is_gazs_torque_in_a_friction_free_residual(robot: str) -> None:
+    # The link is driven by tau_J - tau_f(dq) and the sensor reads tau_J (docs/physics.md section 7.2), so a
+    # friction-free observer on tau_J sees r = -tau_f(dq) in steady free motion, and one that subtracts
+    # Gaz's model sees the observer's own error only (the same URDF, 1 kHz trapezoidal integration).
+    plain, modelled, expected, dq = _free_motion_residuals(robot)
+    tau_f = FRICTION[robot].torque(dq)
+    assert np.max(np.abs(dq)) > 0.05  # the arm moves
+    np.testing.assert_allclose(plain, expected, atol=0.01 + 0.05 * np.max(np.abs(tau_f)))
+    assert np.max(np.abs(modelled)) < 0.01 + 0.05 * np.max(np.abs(tau_f))
+
+
+def test_the_implicit_step_is_gazs_torque_in_steady_motion_and_stable_on_a_light_joint() -> None:
+    rng = np.random.default_rng(4)
+    a = rng.standard_normal((7, 7))
+    mass = a @ a.T + 0.05 * np.eye(7)
+    dq = rng.uniform(-0.6, 0.6, 7)
+    tau_f = PANDA_FRICTION.torque(dq)
+    steady = np.linalg.solve(mass, tau_f)  # the acceleration without friction that friction exactly balances
+    tau = rng.standard_normal(7)
+    out = PANDA_FRICTION.implicit_link_torque(tau, dq, steady, mass, 1e-3)
+    np.testing.assert_allclose(tau - out, tau_f, rtol=1e-12, atol=1e-15)
+    # One joint of 5e-4 kg m^2 near rest, nothing else acting: Gaz's model is a viscous term of slope c; its
+    # implicit Euler step is v1 = v0 / (1 + c dt / I) (explicit: v1 = v0 (1 - c dt / I), which flips and grows).
+    one = GazFriction(phi1_nm=(0.56489,), phi2_s_per_rad=(10.336,), phi3_radps=(0.0,))
+    inertia, dt, v = 5e-4, 1e-3, 1e-4
+    c = float(one.slope(np.array([v]))[0])
+    applied = float(one.implicit_link_torque(np.zeros(1), np.array([v]), np.zeros(1), np.array([[inertia]]), dt)[0])
+    v1 = v + dt * applied / inertia
+    assert c * dt / inertia > 2.0  # the explicit step would diverge
+    assert v1 == pytest.approx(v / (1.0 + c * dt / inertia), rel=1e-3)

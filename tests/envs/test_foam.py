@@ -203,10 +203,11 @@ def test_bad_foam_is_refused(kw: dict[str, object], word: str) -> None:
 
 
 # ---------------------------------------------------------------------- the layer in the impact subsystem
-def _foam_subsystem(spec: FoamSpec = FoamSpec(), mass: float = 2.0):
+def _foam_subsystem(spec: FoamSpec | None = None, mass: float = 2.0):
     from envs.physics.impact import ImpactSubsystem, TargetDynamics, ToolMount
     from envs.physics.materials import foam_equivalent_contact
 
+    spec = spec or FoamSpec()
     return ImpactSubsystem(
         contact=foam_equivalent_contact(spec),
         target=TargetDynamics(),

@@ -126,10 +126,10 @@ class LearningSetup:
 
     control_dt_s: float = 0.01
     reward: str = "dense"
-    success_reward: float = 2.0
-    progress_reward_per_m: float = 4.0
-    force_penalty_per_kn: float = 0.1
-    time_penalty_per_s: float = 0.1
+    success_reward: float = 10.0
+    progress_reward_per_m: float = 50.0
+    force_penalty_per_kn: float = 1.0
+    time_penalty_per_s: float = 1.0
     reaction: bool = True
 
     def __post_init__(self) -> None:

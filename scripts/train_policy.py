@@ -240,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--learning-rate", type=float, default=1e-3)
     parser.add_argument("--gamma", type=float, default=0.99)
     parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--ent-coef", default="auto_0.1", help="SAC: entropy coefficient (default auto_0.1)")
     parser.add_argument("--learning-starts", type=int, default=1000, help="SAC: random steps first")
     parser.add_argument("--n-steps", type=int, default=512, help="PPO: steps per worker per update")
     parser.add_argument("--checkpoint-every", type=int, default=10_000, help="agent steps between checkpoints")
@@ -295,7 +296,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         common = {"policy_kwargs": {"net_arch": net_arch}, "learning_rate": args.learning_rate, "gamma": args.gamma}
         if args.algo == "sac":
-            extra = {"batch_size": args.batch_size, "learning_starts": args.learning_starts, "buffer_size": 300_000}
+            extra = {
+                "batch_size": args.batch_size,
+                "learning_starts": args.learning_starts,
+                "buffer_size": 300_000,
+                "ent_coef": args.ent_coef,
+            }
         else:
             extra = {"batch_size": args.batch_size, "n_steps": args.n_steps}
         model = algo(
@@ -337,6 +343,7 @@ def main(argv: list[str] | None = None) -> int:
             "batch_size": args.batch_size,
             "learning_starts": args.learning_starts,
             "n_steps": args.n_steps,
+            "ent_coef": args.ent_coef,
         },
     }
     (out / "run.json").write_text(json.dumps(run, indent=2))

@@ -1,0 +1,83 @@
+"""The compiled rigid-body terms against Pinocchio, on random states of every robot."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from envs.model.dynamics import RobotDynamics
+from envs.model.kinematics import SerialChain
+from envs.model.rigid_body import RigidBodyChain
+from envs.model.robots import ROBOTS, urdf_path
+from envs.world.sensing import SENSED_FRAMES
+
+TOL = 1e-9
+
+
+@pytest.fixture(scope="module", params=sorted(ROBOTS))
+def robot(request):
+    spec = ROBOTS[request.param]
+    text, _ = urdf_path(spec)
+    dyn = RobotDynamics(text, spec.joint_names, ("tool_sphere", "imu_link"))
+    return spec, dyn, RigidBodyChain(dyn.model), SerialChain(text, spec.joint_names, SENSED_FRAMES)
+
+
+def _states(dyn, count=25, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        q = rng.uniform(dyn.lower, dyn.upper)
+        yield q, rng.uniform(-2.0, 2.0, dyn.nv), rng.uniform(-10.0, 10.0, dyn.nv)
+
+
+def _close(a, b, what):
+    scale = max(1.0, float(np.abs(b).max()))
+    assert np.abs(a - b).max() <= TOL * scale, (what, np.abs(a - b).max(), scale)
+
+
+def test_rnea_matches_pinocchio(robot):
+    _, dyn, rb, _ = robot
+    for q, dq, ddq in _states(dyn):
+        _close(rb.rnea(q, dq, ddq), pin.rnea(dyn.model, dyn.data, q, dq, ddq), "rnea")
+        _close(rb.nonlinear_effects(q, dq), dyn.nonlinear_effects(q, dq), "nle")
+
+
+def test_gravity_alone_matches_pinocchio(robot):
+    _, dyn, rb, _ = robot
+    for q, _, _ in _states(dyn, seed=1):
+        zero = np.zeros(dyn.nv)
+        _close(rb.rnea(q, zero, zero), dyn.gravity(q), "gravity")
+
+
+def test_mass_matrix_matches_crba(robot):
+    _, dyn, rb, _ = robot
+    for q, _, _ in _states(dyn, seed=2):
+        m = rb.mass_matrix(q)
+        _close(m, dyn.mass_matrix(q), "crba")
+        assert np.array_equal(m, m.T)
+
+
+def test_free_acceleration_matches_aba(robot):
+    _, dyn, rb, _ = robot
+    for q, dq, tau in _states(dyn, seed=3):
+        tau = tau * 5.0
+        _close(rb.free_acceleration(q, dq, tau), dyn.free_acceleration(q, dq, tau), "aba")
+
+
+def test_compiled_jacobians_match_pinocchio(robot):
+    """The forward kinematics' Jacobians (the hot loop's) against Pinocchio's, both frames."""
+    _, dyn, _, chain = robot
+    for q, _, _ in _states(dyn, seed=4):
+        pos, rot, jac = chain.compute(q)
+        for k, frame in enumerate(SENSED_FRAMES):
+            _close(jac[k], dyn.jacobian(q, frame), f"jacobian {frame}")
+            p, r = dyn.placement(q, frame)
+            _close(pos[k], p, f"position {frame}")
+            _close(rot[k], r, f"rotation {frame}")
+
+
+def test_a_non_revolute_chain_is_refused():
+    model = pin.Model()
+    model.addJoint(0, pin.JointModelPX(), pin.SE3.Identity(), "slide")
+    with pytest.raises(ValueError, match="only revolute"):
+        RigidBodyChain(model)

@@ -169,7 +169,7 @@ def test_ground_truth_keeps_the_first_onset_and_the_peak() -> None:
 @pytest.mark.parametrize("env_id", envs.ENV_IDS)
 def test_every_env_has_its_robot_name_and_closes_twice(env_id: str) -> None:
     env = gym.make(env_id)
-    assert isinstance(env.unwrapped, ImpactGymEnv) and env.unwrapped.robot_name == "panda"
+    assert isinstance(env.unwrapped, ImpactGymEnv) and env.unwrapped.robot_name == env.unwrapped.task.robot.name
     env.reset(seed=0)
     obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
     assert env.observation_space.contains(obs) and isinstance(reward, float)
@@ -178,4 +178,4 @@ def test_every_env_has_its_robot_name_and_closes_twice(env_id: str) -> None:
     env.close()
     env.close()
     with pytest.raises(KwargError, match="did you mean"):
-        gym.make(env_id, flaten_imu=True)
+        gym.make(env_id, rendr_mode=None)  # every env takes render_mode (not every env observes the IMU)

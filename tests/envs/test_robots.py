@@ -15,7 +15,7 @@ def test_compiled_kinematics_equal_pinocchio(name: str) -> None:
     spec = ROBOTS[name]
     text, _ = urdf_path(spec)
     # The flange frames, and a mid-arm link (where the modal paper puts an accelerometer near joint 2).
-    mid = "panda_link3" if name == "panda" else "lbr_iiwa_link_3"
+    mid = {"panda": "panda_link3", "iiwa": "lbr_iiwa_link_3", "xarm6": "link3"}[name]
     frames = ("imu_link", "tool_sphere", mid)
     dyn = RobotDynamics(text, spec.joint_names, frames)
     chain = SerialChain(text, spec.joint_names, frames)

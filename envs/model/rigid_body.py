@@ -9,8 +9,7 @@ every robot.
 * :class:`RigidBodyModel`: the constants, as the kernels take them (``RigidBodyChain.args``).
 * :func:`rnea`: inverse dynamics ``M(q) ddq + C(q, dq) dq + g(q)`` (Featherstone's recursive
   Newton-Euler, in the joints' own frames as Pinocchio's ``rnea``).
-* :func:`mass_matrix`: ``M(q)``, column by column from RNEA at unit accelerations without velocity
-  or gravity (``n`` passes; for 6-7 joints as cheap as the composite-rigid-body recursion).
+* :func:`mass_matrix`: ``M(q)`` by the composite-rigid-body algorithm (CRBA).
 * :func:`free_acceleration`: ``M(q)^-1 (tau - C dq - g)`` by a Cholesky factorisation (what
   Pinocchio's ABA computes).
 
@@ -42,6 +41,10 @@ class RigidBodyModel(NamedTuple):
         com: (n, 3) its centre of mass in the joint frame, m.
         inertia: (n, 3, 3) its rotational inertia about the centre of mass, kg m^2.
         gravity: (3,) gravity, base frame, m/s^2.
+        work_rot: (n, 3, 3) scratch of the kernels (the joints' rotations of the latest pass).
+        work_force: (n, 6) scratch of the kernels (the bodies' spatial forces of the latest pass).
+
+    The scratch makes a model's kernels allocation-free and not reentrant: one thread per model.
     """
 
     rot: NDArray[np.float64]
@@ -51,6 +54,8 @@ class RigidBodyModel(NamedTuple):
     com: NDArray[np.float64]
     inertia: NDArray[np.float64]
     gravity: NDArray[np.float64]
+    work_rot: NDArray[np.float64]
+    work_force: NDArray[np.float64]
 
 
 class RigidBodyChain:
@@ -84,7 +89,9 @@ class RigidBodyChain:
             rot[i], trans[i], axis[i] = placement.rotation, placement.translation, a / np.linalg.norm(a)
             mass[i], com[i], inertia[i] = body.mass, body.lever, body.inertia
         self.dof = n
-        self.model = RigidBodyModel(rot, trans, axis, mass, com, inertia, np.asarray(model.gravity.linear, float))
+        gravity = np.asarray(model.gravity.linear, float)
+        work = (np.zeros((n, 3, 3)), np.zeros((n, 6)))
+        self.model = RigidBodyModel(rot, trans, axis, mass, com, inertia, gravity, *work)
         self.args = tuple(self.model)  # what the kernels take
 
     def rnea(self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -124,17 +131,15 @@ def rnea(q, dq, ddq, model, with_gravity, out):  # pragma: no cover - compiled
     ``v_i = X_i^-1 v_p + S dq_i``, ``a_i = X_i^-1 a_p + S ddq_i + v_i x S dq_i`` from ``a_0 = -g``;
     ``f_i = I_i a_i + v_i x* I_i v_i``. Backward pass: ``tau_i = S . f_i``, ``f_p += X_i f_i``.
     """
-    rot, trans, axis, mass, com, inertia, gravity = model
+    rot, trans, axis, mass, com, inertia, gravity, r_all, f_all = model
     n = q.size
-    # Per joint: base-free local transforms (R_i, p_i) from joint frame to parent frame.
-    r_all = np.empty((n, 3, 3))
-    v = np.zeros(6)  # (linear, angular) of the parent
-    a = np.zeros(6)
+    # The parent's velocity (l: linear, o: angular) and acceleration (b, e), in its frame.
+    l0, l1, l2, o0, o1, o2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    b0, b1, b2, e0, e1, e2 = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     if with_gravity:
-        a[0], a[1], a[2] = -gravity[0], -gravity[1], -gravity[2]
-    f_all = np.empty((n, 6))
+        b0, b1, b2 = -gravity[0], -gravity[1], -gravity[2]
     for i in range(n):
-        # R = rot_i @ Rot(axis_i, q_i) (Rodrigues)
+        # R = rot_i @ Rot(axis_i, q_i) (Rodrigues): the joint frame's rotation in the parent's.
         x, y, z = axis[i, 0], axis[i, 1], axis[i, 2]
         c, s = np.cos(q[i]), np.sin(q[i])
         t = 1.0 - c
@@ -147,52 +152,44 @@ def rnea(q, dq, ddq, model, with_gravity, out):  # pragma: no cover - compiled
             ri[r, 0] = p0 * m00 + p1 * m10 + p2 * m20
             ri[r, 1] = p0 * m01 + p1 * m11 + p2 * m21
             ri[r, 2] = p0 * m02 + p1 * m12 + p2 * m22
-        pt = trans[i]
+        px, py, pz = trans[i, 0], trans[i, 1], trans[i, 2]
         # actInv: w' = R^T w; v' = R^T (v - p x w)
-        wx, wy, wz = v[3], v[4], v[5]
-        ux = v[0] - (pt[1] * wz - pt[2] * wy)
-        uy = v[1] - (pt[2] * wx - pt[0] * wz)
-        uz = v[2] - (pt[0] * wy - pt[1] * wx)
-        awx, awy, awz = a[3], a[4], a[5]
-        bx = a[0] - (pt[1] * awz - pt[2] * awy)
-        by = a[1] - (pt[2] * awx - pt[0] * awz)
-        bz = a[2] - (pt[0] * awy - pt[1] * awx)
-        vn = np.empty(6)
-        an = np.empty(6)
-        for k in range(3):
-            vn[k] = ri[0, k] * ux + ri[1, k] * uy + ri[2, k] * uz
-            vn[3 + k] = ri[0, k] * wx + ri[1, k] * wy + ri[2, k] * wz
-            an[k] = ri[0, k] * bx + ri[1, k] * by + ri[2, k] * bz
-            an[3 + k] = ri[0, k] * awx + ri[1, k] * awy + ri[2, k] * awz
-        # joint motion S dq (angular only) and S ddq
-        sx, sy, sz = x * dq[i], y * dq[i], z * dq[i]
-        vn[3] += sx
-        vn[4] += sy
-        vn[5] += sz
-        an[3] += x * ddq[i]
-        an[4] += y * ddq[i]
-        an[5] += z * ddq[i]
-        # a += v x (S dq): (v, w) x (0, s) = (v x s, w x s)
-        lx, ly, lz, ox, oy, oz = vn[0], vn[1], vn[2], vn[3], vn[4], vn[5]
-        an[0] += ly * sz - lz * sy
-        an[1] += lz * sx - lx * sz
-        an[2] += lx * sy - ly * sx
-        an[3] += oy * sz - oz * sy
-        an[4] += oz * sx - ox * sz
-        an[5] += ox * sy - oy * sx
-        # f = I a + v x* (I v)
+        ux = l0 - (py * o2 - pz * o1)
+        uy = l1 - (pz * o0 - px * o2)
+        uz = l2 - (px * o1 - py * o0)
+        gx = b0 - (py * e2 - pz * e1)
+        gy = b1 - (pz * e0 - px * e2)
+        gz = b2 - (px * e1 - py * e0)
+        r00, r01, r02 = ri[0, 0], ri[0, 1], ri[0, 2]
+        r10, r11, r12 = ri[1, 0], ri[1, 1], ri[1, 2]
+        r20, r21, r22 = ri[2, 0], ri[2, 1], ri[2, 2]
+        vl0 = r00 * ux + r10 * uy + r20 * uz
+        vl1 = r01 * ux + r11 * uy + r21 * uz
+        vl2 = r02 * ux + r12 * uy + r22 * uz
+        sx, sy, sz = x * dq[i], y * dq[i], z * dq[i]  # the joint's motion S dq (angular)
+        vo0 = r00 * o0 + r10 * o1 + r20 * o2 + sx
+        vo1 = r01 * o0 + r11 * o1 + r21 * o2 + sy
+        vo2 = r02 * o0 + r12 * o1 + r22 * o2 + sz
+        # a = X^-1 a_p + S ddq + v x (S dq), with (v, w) x (0, s) = (v x s, w x s)
+        al0 = r00 * gx + r10 * gy + r20 * gz + (vl1 * sz - vl2 * sy)
+        al1 = r01 * gx + r11 * gy + r21 * gz + (vl2 * sx - vl0 * sz)
+        al2 = r02 * gx + r12 * gy + r22 * gz + (vl0 * sy - vl1 * sx)
+        ao0 = r00 * e0 + r10 * e1 + r20 * e2 + x * ddq[i] + (vo1 * sz - vo2 * sy)
+        ao1 = r01 * e0 + r11 * e1 + r21 * e2 + y * ddq[i] + (vo2 * sx - vo0 * sz)
+        ao2 = r02 * e0 + r12 * e1 + r22 * e2 + z * ddq[i] + (vo0 * sy - vo1 * sx)
+        # f = I a + v x* (I v), with (v, w) x* (f, n) = (w x f, w x n + v x f)
         m, cx, cy, cz, ic = mass[i], com[i, 0], com[i, 1], com[i, 2], inertia[i]
-        hl0, hl1, hl2, ha0, ha1, ha2 = _inertia_times(m, cx, cy, cz, ic, vn)
-        fl0, fl1, fl2, fa0, fa1, fa2 = _inertia_times(m, cx, cy, cz, ic, an)
-        # (v, w) x* (f, n) = (w x f, w x n + v x f)
+        hl0, hl1, hl2, ha0, ha1, ha2 = _inertia_times(m, cx, cy, cz, ic, vl0, vl1, vl2, vo0, vo1, vo2)
+        fl0, fl1, fl2, fa0, fa1, fa2 = _inertia_times(m, cx, cy, cz, ic, al0, al1, al2, ao0, ao1, ao2)
         f = f_all[i]
-        f[0] = fl0 + (oy * hl2 - oz * hl1)
-        f[1] = fl1 + (oz * hl0 - ox * hl2)
-        f[2] = fl2 + (ox * hl1 - oy * hl0)
-        f[3] = fa0 + (oy * ha2 - oz * ha1) + (ly * hl2 - lz * hl1)
-        f[4] = fa1 + (oz * ha0 - ox * ha2) + (lz * hl0 - lx * hl2)
-        f[5] = fa2 + (ox * ha1 - oy * ha0) + (lx * hl1 - ly * hl0)
-        v, a = vn, an
+        f[0] = fl0 + (vo1 * hl2 - vo2 * hl1)
+        f[1] = fl1 + (vo2 * hl0 - vo0 * hl2)
+        f[2] = fl2 + (vo0 * hl1 - vo1 * hl0)
+        f[3] = fa0 + (vo1 * ha2 - vo2 * ha1) + (vl1 * hl2 - vl2 * hl1)
+        f[4] = fa1 + (vo2 * ha0 - vo0 * ha2) + (vl2 * hl0 - vl0 * hl2)
+        f[5] = fa2 + (vo0 * ha1 - vo1 * ha0) + (vl0 * hl1 - vl1 * hl0)
+        l0, l1, l2, o0, o1, o2 = vl0, vl1, vl2, vo0, vo1, vo2
+        b0, b1, b2, e0, e1, e2 = al0, al1, al2, ao0, ao1, ao2
     for i in range(n - 1, -1, -1):
         f = f_all[i]
         out[i] = axis[i, 0] * f[3] + axis[i, 1] * f[4] + axis[i, 2] * f[5]
@@ -211,12 +208,11 @@ def rnea(q, dq, ddq, model, with_gravity, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _inertia_times(m, cx, cy, cz, ic, mv):  # pragma: no cover - compiled
-    """Spatial inertia (mass ``m``, centre ``c``, rotational inertia ``ic`` about it) times motion ``mv``.
+def _inertia_times(m, cx, cy, cz, ic, vx, vy, vz, wx, wy, wz):  # pragma: no cover - compiled
+    """Spatial inertia (mass ``m``, centre ``c``, rotational inertia ``ic`` about it) times motion ``(v, w)``.
 
     ``f = m (v - c x w)``, ``n = Ic w + c x f`` (Pinocchio's ``Inertia * Motion``).
     """
-    vx, vy, vz, wx, wy, wz = mv[0], mv[1], mv[2], mv[3], mv[4], mv[5]
     f0 = m * (vx - (cy * wz - cz * wy))
     f1 = m * (vy - (cz * wx - cx * wz))
     f2 = m * (vz - (cx * wy - cy * wx))
@@ -228,22 +224,99 @@ def _inertia_times(m, cx, cy, cz, ic, mv):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def mass_matrix(q, model, out):  # pragma: no cover - compiled
-    """``M(q)`` into ``out`` (n, n): column ``j`` is RNEA at ``ddq = e_j``, no velocity, no gravity."""
+    """``M(q)`` into ``out`` (n, n) by the composite-rigid-body algorithm (Featherstone's CRBA).
+
+    With ``X_i`` the motion transform from joint ``i - 1``'s frame to joint ``i``'s, the composite
+    inertia ``Ic_i = I_i + X_{i+1}^T Ic_{i+1} X_{i+1}``; ``F = Ic_i S_i`` gives ``M_ii = S_i . F``,
+    and carried down the chain (``F <- X_j^T F``) ``M_ij = S_j . F`` for ``j < i``.
+    """
+    rot, trans, axis, mass, com, inertia, _, r_all, _ = model
     n = q.size
-    zero = np.zeros(n)
-    unit = np.zeros(n)
-    col = np.empty(n)
-    for j in range(n):
-        unit[j] = 1.0
-        rnea(q, zero, unit, model, False, col)
-        unit[j] = 0.0
-        for i in range(n):
-            out[i, j] = col[i]
-    for i in range(n):  # symmetric to the last bit: the mean of the two triangles
-        for j in range(i):
-            s = 0.5 * (out[i, j] + out[j, i])
-            out[i, j] = s
-            out[j, i] = s
+    _rotations(q, rot, axis, r_all)
+    ic = np.zeros((6, 6))
+    xt = np.empty((6, 6))
+    tmp = np.empty((6, 6))
+    force = np.empty(6)
+    for i in range(n - 1, -1, -1):
+        if i < n - 1:  # ic holds Ic_{i+1} in frame i+1: bring it to frame i
+            _motion_transform(r_all[i + 1], trans[i + 1], xt)
+            for r in range(6):  # tmp = Ic X
+                for c in range(6):
+                    acc = 0.0
+                    for k in range(6):
+                        acc += ic[r, k] * xt[k, c]
+                    tmp[r, c] = acc
+            for r in range(6):  # ic = X^T tmp
+                for c in range(6):
+                    acc = 0.0
+                    for k in range(6):
+                        acc += xt[k, r] * tmp[k, c]
+                    ic[r, c] = acc
+        _add_body_inertia(mass[i], com[i], inertia[i], ic)
+        for r in range(6):  # F = Ic S (S = [0; axis])
+            force[r] = ic[r, 3] * axis[i, 0] + ic[r, 4] * axis[i, 1] + ic[r, 5] * axis[i, 2]
+        out[i, i] = axis[i, 0] * force[3] + axis[i, 1] * force[4] + axis[i, 2] * force[5]
+        for j in range(i, 0, -1):  # F to frame j - 1: f' = R f, n' = R n + p x f'
+            rj, pj = r_all[j], trans[j]
+            g0 = rj[0, 0] * force[0] + rj[0, 1] * force[1] + rj[0, 2] * force[2]
+            g1 = rj[1, 0] * force[0] + rj[1, 1] * force[1] + rj[1, 2] * force[2]
+            g2 = rj[2, 0] * force[0] + rj[2, 1] * force[1] + rj[2, 2] * force[2]
+            h0 = rj[0, 0] * force[3] + rj[0, 1] * force[4] + rj[0, 2] * force[5] + (pj[1] * g2 - pj[2] * g1)
+            h1 = rj[1, 0] * force[3] + rj[1, 1] * force[4] + rj[1, 2] * force[5] + (pj[2] * g0 - pj[0] * g2)
+            h2 = rj[2, 0] * force[3] + rj[2, 1] * force[4] + rj[2, 2] * force[5] + (pj[0] * g1 - pj[1] * g0)
+            force[0], force[1], force[2], force[3], force[4], force[5] = g0, g1, g2, h0, h1, h2
+            v = axis[j - 1, 0] * h0 + axis[j - 1, 1] * h1 + axis[j - 1, 2] * h2
+            out[i, j - 1] = v
+            out[j - 1, i] = v
+
+
+@njit(cache=True, inline="always")
+def _rotations(q, rot, axis, r_all):  # pragma: no cover - compiled
+    """Each joint frame's rotation in its parent's, ``rot_i @ Rot(axis_i, q_i)``, into ``r_all``."""
+    for i in range(q.size):
+        x, y, z = axis[i, 0], axis[i, 1], axis[i, 2]
+        c, s = np.cos(q[i]), np.sin(q[i])
+        t = 1.0 - c
+        m00, m01, m02 = c + x * x * t, x * y * t - z * s, x * z * t + y * s
+        m10, m11, m12 = y * x * t + z * s, c + y * y * t, y * z * t - x * s
+        m20, m21, m22 = z * x * t - y * s, z * y * t + x * s, c + z * z * t
+        for r in range(3):
+            p0, p1, p2 = rot[i, r, 0], rot[i, r, 1], rot[i, r, 2]
+            r_all[i, r, 0] = p0 * m00 + p1 * m10 + p2 * m20
+            r_all[i, r, 1] = p0 * m01 + p1 * m11 + p2 * m21
+            r_all[i, r, 2] = p0 * m02 + p1 * m12 + p2 * m22
+
+
+@njit(cache=True, inline="always")
+def _motion_transform(r, p, x):  # pragma: no cover - compiled
+    """The 6 x 6 motion transform parent -> child of a child frame at ``(r, p)`` in its parent:
+    ``[[R^T, -R^T [p]x], [0, R^T]]`` (linear over angular)."""
+    for a in range(3):
+        for b in range(3):
+            x[a, b] = r[b, a]
+            x[3 + a, 3 + b] = r[b, a]
+            x[3 + a, b] = 0.0
+    for a in range(3):  # -R^T [p]x: row a is -(R^T)_a . [p]x
+        ra0, ra1, ra2 = r[0, a], r[1, a], r[2, a]
+        x[a, 3] = -(ra1 * p[2] - ra2 * p[1])
+        x[a, 4] = -(ra2 * p[0] - ra0 * p[2])
+        x[a, 5] = -(ra0 * p[1] - ra1 * p[0])
+
+
+@njit(cache=True, inline="always")
+def _add_body_inertia(m, c, icom, ic):  # pragma: no cover - compiled
+    """``ic += [[m I, -m [c]x], [m [c]x, Icom - m [c]x [c]x]]`` (a body's spatial inertia)."""
+    cx, cy, cz = c[0], c[1], c[2]
+    cross = ((0.0, -cz, cy), (cz, 0.0, -cx), (-cy, cx, 0.0))
+    for a in range(3):
+        ic[a, a] += m
+        for b in range(3):
+            ic[a, 3 + b] -= m * cross[a][b]
+            ic[3 + a, b] += m * cross[a][b]
+            cc = 0.0
+            for k in range(3):
+                cc += cross[a][k] * cross[k][b]
+            ic[3 + a, 3 + b] += icom[a, b] - m * cc
 
 
 @njit(cache=True)

@@ -2,8 +2,10 @@
 
 The commanded tool twist is resolved to joint velocities by damped least squares (with a posture
 task in the null space), integrated into a joint reference, and tracked by a joint impedance
-``tau = K (q_ref - q) + D (dq_ref - dq) + C(q, dq) dq + g(q)``; Coriolis and gravity come from
-Pinocchio on the same URDF, like a torque-controlled cobot's own compensation. The reference may
+``tau = K (q_ref - q) + D (dq_ref - dq) + C(q, dq) dq + g(q)``; Coriolis and gravity come from the
+same URDF's model, like a torque-controlled cobot's own compensation: in the 1 kHz loop from the
+compiled RNEA (``envs.model.rigid_body``, tested against Pinocchio to 1e-9), fused with the
+impedance law in one compiled call; with ``compiled_dynamics=False`` from Pinocchio. The reference may
 lead the measured configuration only by a bounded error, so a blocked arm pushes with a bounded
 force instead of winding up.
 """
@@ -17,6 +19,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from envs.model.dynamics import RobotDynamics
+from envs.model.rigid_body import RigidBodyChain, rnea
 from envs.validate import check_non_negative, check_number, check_positive
 
 __all__ = ["CartesianVelocityController", "ControllerSpec"]
@@ -63,10 +66,24 @@ class CartesianVelocityController:
         spec: gains and limits.
         frame: the controlled frame (the sphere centre).
         dt_s: control period, s.
+        compiled_dynamics: Coriolis and gravity from the compiled RNEA in the same call as the law
+            (default); False: from Pinocchio (the reference; the two agree to about 1e-12 Nm).
     """
 
-    def __init__(self, dynamics: RobotDynamics, spec: ControllerSpec, *, frame: str, dt_s: float) -> None:
+    def __init__(
+        self,
+        dynamics: RobotDynamics,
+        spec: ControllerSpec,
+        *,
+        frame: str,
+        dt_s: float,
+        compiled_dynamics: bool = True,
+    ) -> None:
         self.dyn = dynamics
+        self.compiled_dynamics = bool(compiled_dynamics)
+        self._rigid = RigidBodyChain(dynamics.model).args
+        self._nle = np.zeros(dynamics.nv)
+        self._no_acc = np.zeros(dynamics.nv)
         self.spec = spec
         self.frame = frame
         self.dt_s = dt_s
@@ -113,6 +130,27 @@ class CartesianVelocityController:
         """
         jac = self.dyn.jacobian(q, self.frame) if jacobian is None else jacobian
         tau = np.empty_like(q)
+        if self.compiled_dynamics:
+            _impedance_rnea(
+                jac,
+                twist,
+                q,
+                dq,
+                self._rigid,
+                self._no_acc,
+                self._nle,
+                self.posture,
+                self.q_ref,
+                self.k,
+                self.d,
+                self.max_error,
+                self.effort,
+                self.spec.dls_damping**2,
+                self.spec.posture_gain_per_s,
+                self.dt_s,
+                tau,
+            )
+            return tau
         _impedance(
             jac,
             twist,
@@ -131,6 +169,15 @@ class CartesianVelocityController:
             tau,
         )
         return tau
+
+
+@njit(cache=True)
+def _impedance_rnea(
+    jac, twist, q, dq, rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, lam2, gain, dt, tau
+):  # pragma: no cover - compiled
+    """:func:`_impedance` with ``C(q, dq) dq + g(q)`` from the compiled RNEA into ``nle``, in one call."""
+    rnea(q, dq, no_acc, rigid, True, nle)
+    _impedance(jac, twist, q, dq, nle, posture, q_ref, k, d, max_error, effort, lam2, gain, dt, tau)
 
 
 @njit(cache=True)

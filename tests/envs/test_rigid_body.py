@@ -81,3 +81,35 @@ def test_a_non_revolute_chain_is_refused():
     model.addJoint(0, pin.JointModelPX(), pin.SE3.Identity(), "slide")
     with pytest.raises(ValueError, match="only revolute"):
         RigidBodyChain(model)
+
+
+def _episode(compiled: bool, steps: int = 1200):
+    """The first ``steps`` of a foam protocol episode (the first contact at about 0.8 s)."""
+    import gymnasium as gym
+
+    import envs
+
+    with gym.make("ImpactGym/ImpactProtocol-v0", robot="panda") as env:
+        obs, info = env.reset(seed=2, options={"material": "foam", "location": "C2"})
+        env.unwrapped.world.controller.compiled_dynamics = compiled
+        ctrl = envs.ProtocolController(env)
+        out, touched = [], False
+        for _ in range(steps):
+            obs, _, _, _, info = env.step(ctrl.act(obs, info))
+            out.append(np.concatenate([obs[k].ravel().astype(np.float64) for k in sorted(obs)]))
+            touched |= bool(info["in_contact"])
+    return np.array(out), touched
+
+
+def test_compiled_controller_dynamics_agree_with_pinocchio_over_an_episode():
+    """The controller's compiled RNEA against Pinocchio's nonLinearEffects, through a foam contact.
+
+    Their Coriolis and gravity torques differ in the last bits (floating-point order), which moves
+    a float32 observation by an ulp now and then: measured at most 2.2e-9 of a channel's range on
+    check_determinism's foam and metal episodes. The bound here is 1e-6 of each channel's range.
+    """
+    new, touched = _episode(True)
+    old, _ = _episode(False)
+    assert touched
+    scale = np.maximum(np.abs(old).max(axis=0), 1e-3)
+    assert (np.abs(new - old) / scale).max() < 1e-6

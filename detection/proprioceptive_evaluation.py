@@ -104,6 +104,7 @@ class EvaluationSettings:
             percentages).
         observer_gain_per_s: the observers' gain ``K_O``, 1/s.
         fuzzy_epochs: the hybrid training's epochs (at most; it stops earlier when it stalls).
+        ar_order: a fixed ``(na, pa)`` of the AR model; None: chosen by BIC (the paper's).
         windows_per_material: ImpactProtocol impacts per material for the torque windows.
         window_before_s, window_after_s: the torque window around the onset, s.
         folds: the cross-validation's folds.
@@ -114,10 +115,11 @@ class EvaluationSettings:
     free_eval_s: float = 60.0
     speeds_radps: tuple[float, ...] = (0.5, 1.0)
     model_error: ModelMismatch = field(
-        default_factory=lambda: ModelMismatch(mass_pct=30.0, inertia_pct=30.0, friction_pct=-30.0)
+        default_factory=lambda: ModelMismatch(mass_pct=25.0, inertia_pct=25.0, friction_pct=-30.0)
     )
     observer_gain_per_s: float = 25.0
     fuzzy_epochs: int = 30
+    ar_order: tuple[int, int] | None = None
     windows_per_material: int = 15
     window_before_s: float = 0.02
     window_after_s: float = 0.1
@@ -312,8 +314,9 @@ def train_detectors(
         times["fuzzy"] = time.perf_counter() - t0
         say(f"fuzzy: threshold {fuzzy.threshold_nm:.3f} Nm ({times['fuzzy']:.1f} s)")
         t0 = time.perf_counter()
+        na, pa = (None, None) if settings.ar_order is None else settings.ar_order
         ar = ARDetector.train(
-            free.joint_pos[:, 0], free.joint_torque[:, 0], joint=0, sample_rate_hz=free.sample_rate_hz
+            free.joint_pos[:, 0], free.joint_torque[:, 0], joint=0, sample_rate_hz=free.sample_rate_hz, na=na, pa=pa
         )
         times["time_series"] = time.perf_counter() - t0
         say(f"time series: AR({ar.model.na}){ar.model.pa}, threshold {ar.threshold_nm:.3f} Nm")

@@ -39,6 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--inertia-error-pct", type=float, default=25.0)
     p.add_argument("--friction-error-pct", type=float, default=-30.0)
     p.add_argument("--fuzzy-epochs", type=int, default=30)
+    p.add_argument(
+        "--ar-order", type=int, nargs=2, default=None, metavar=("NA", "PA"), help="fixed AR orders (default: BIC)"
+    )
     p.add_argument("--windows-per-material", type=int, default=15, help="ImpactProtocol impacts per material (0: skip)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
@@ -56,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
                 mass_pct=args.mass_error_pct, inertia_pct=args.inertia_error_pct, friction_pct=args.friction_error_pct
             ),
             fuzzy_epochs=args.fuzzy_epochs,
+            ar_order=None if args.ar_order is None else tuple(args.ar_order),
             windows_per_material=args.windows_per_material,
         )
     except ValueError as err:

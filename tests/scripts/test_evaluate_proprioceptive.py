@@ -22,6 +22,9 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
             "2",
             "--fuzzy-epochs",
             "2",
+            "--ar-order",
+            "4",
+            "2",
             "--windows-per-material",
             "0",
         ]
@@ -35,7 +38,7 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
         assert set(row["detection_time_ms"]) == {"0.5", "1.0"}
         assert set(out["false_alarms_per_min"][method]["per_speed"]) == {"0.5", "1.0"}
     assert set(out["peak_false_torque_accel_nm"]) >= {"model_based", "model_based_exact", "fuzzy"}
-    assert out["model_error_pct"] == {"mass": 30.0, "inertia": 30.0, "friction": -30.0}
+    assert out["model_error_pct"] == {"mass": 25.0, "inertia": 25.0, "friction": -30.0}
     assert out["torque_window_classifier"] == {"skipped": True}
     assert {p.split("/")[-1] for p in out["plots"]} == {
         "fig7_ar_training.png",

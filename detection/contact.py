@@ -33,7 +33,7 @@ from detection.decision import DecisionSettings, EvidenceRule
 from detection.events import ENDED, STARTED, ContactEvents, ContactEventSettings
 from detection.fused import FusedClassifier, load_fused_model
 from detection.model import ModelError
-from detection.observer import MomentumObserver
+from detection.observer import MomentumObserver, default_observer
 from envs.contract import Detection
 from envs.model.robots import check_robot
 
@@ -103,7 +103,8 @@ class ContactDetector:
         events: contact-event thresholds (default :class:`ContactEventSettings`: 2 Nm start, half of
             it to end, 50 ms gap).
         decision: the threshold table (default :class:`DecisionSettings`).
-        observer: the momentum observer (default: ``MomentumObserver(robot)``, gain 50 /s). Its own
+        observer: the momentum observer (default: :func:`detection.observer.default_observer`, gain 50 /s,
+            with the robot's link-side joint friction). Its own
             threshold is not used; the events' are.
 
     ``update`` returns the rule's report: a material or "collision" during a contact (``onset_s``
@@ -123,7 +124,7 @@ class ContactDetector:
         spec = check_robot(robot)
         self.robot = spec.name
         self.classifier = classifier
-        self.observer = observer if observer is not None else MomentumObserver(spec.name)
+        self.observer = observer if observer is not None else default_observer(spec.name)
         if getattr(self.observer, "robot", spec.name) != spec.name:
             raise ValueError(f"the observer models the {self.observer.robot}; the detector is for the {spec.name}")
         self.events = ContactEvents(events, dof=spec.dof)

@@ -34,7 +34,7 @@ from detection.fused import FusedModel, FusedSettings, residual_features
 from detection.gravity import GravityCompensation
 from detection.labelling import label_by_contact, label_by_onset
 from detection.model import CLASSES, TrainingSettings, train_classifier
-from detection.observer import MomentumObserver
+from detection.observer import MomentumObserver, default_observer
 from detection.training import SPLITS, TrainingSet, experiment_features, split_of
 from envs.validate import check_choice, check_int
 
@@ -92,7 +92,7 @@ def _label_one(args: tuple[str, str, FusedSettings, int, tuple[int, int, int], s
         _STATE.update(
             robot=robot,
             compensation=GravityCompensation(robot),
-            observer=MomentumObserver(robot, gain_per_s=settings.observer_gain_per_s),
+            observer=default_observer(robot, gain_per_s=settings.observer_gain_per_s),
         )
     if _STATE.get("path") != path:
         if _STATE.get("dataset") is not None:

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from detection.base import COLLISION, Detection, Detector
 from envs.model.robots import check_robot, urdf_path
 
-__all__ = ["ContactGate", "JointFriction", "ModelMismatch", "MomentumObserver"]
+__all__ = ["ContactGate", "JointFriction", "ModelMismatch", "MomentumObserver", "default_observer"]
 
 
 def _floats(raw: Any) -> NDArray[np.float64]:
@@ -486,3 +486,17 @@ class ContactGate:
         if name in ("classifier", "observer", "fallback"):
             raise AttributeError(name)
         return getattr(self.classifier, name)
+
+
+def default_observer(robot: str, *, gain_per_s: float = 50.0) -> MomentumObserver:
+    """The default detector stack's observer: the simulated robot's model with its link-side joint friction.
+
+    The simulated Panda and iiwa carry link-side friction (docs/physics.md section 7.2); an observer
+    without it sees ``r = -tau_f(dq)`` in free motion, up to 1.9 Nm on the iiwa's joint 2 at the
+    protocol's 0.25 m/s, next to the contact events' 2 Nm start. A robot without a friction model
+    (the xArm6) gets none.
+    """
+    from envs.physics.friction import FRICTION
+
+    friction = FRICTION.get(check_robot(robot).name)
+    return MomentumObserver(robot, gain_per_s=gain_per_s, friction=None if friction is None else friction.torque)

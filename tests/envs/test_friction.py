@@ -169,3 +169,12 @@ def test_the_implicit_step_is_gazs_torque_in_steady_motion_and_stable_on_a_light
     v1 = v + dt * applied / inertia
     assert c * dt / inertia > 2.0  # the explicit step would diverge
     assert v1 == pytest.approx(v / (1.0 + c * dt / inertia), rel=1e-3)
+
+
+def test_the_default_detector_observer_models_the_simulated_friction() -> None:
+    from detection.observer import default_observer
+
+    dq = np.full(7, 0.3)
+    for robot in ("panda", "iiwa"):
+        np.testing.assert_array_equal(default_observer(robot).friction(dq), FRICTION[robot].torque(dq))
+    assert default_observer("xarm6").friction is None

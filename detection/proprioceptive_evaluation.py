@@ -86,6 +86,15 @@ MATERIAL_CLASSES = {
     "lower_arm": "body",
     "upper_arm": "body",
 }
+# The IMU spectrum classifier's measured figures beside which the torque-window accuracy is read (README,
+# "Measured on this machine": evaluate_spectrum on the 1944-run training grid's test repetitions, 9 classes).
+IMU_CLASSIFIER_REFERENCE = {
+    "lowest_test_precision_pct": 57.0,
+    "lowest_class": "foam",
+    "other_classes_test_precision_pct": "92.2-99.8",
+    "classes": 9,
+    "source": "README.md, Measured on this machine (scripts.evaluate_spectrum)",
+}
 DETECTION_WINDOW_S = 0.3  # a crossing this long after the onset still detects the collision; after it, a miss
 
 
@@ -549,6 +558,7 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
         "training_samples": int(free.time_s.size + touched.time_s.size),
         "free_eval_minutes": float(sum(r.duration_s for r in free_runs) / 60.0),
         "torque_window_classifier": windows,
+        "imu_classifier_reference": IMU_CLASSIFIER_REFERENCE,
         "wall_time_s": wall | {"training_per_method": detectors.train_s},
     }
     result["_runs"] = {"free": free, "touched": touched, "collision": collision_runs, "free_eval": free_runs}

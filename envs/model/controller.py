@@ -81,7 +81,7 @@ class CartesianVelocityController:
     ) -> None:
         self.dyn = dynamics
         self.compiled_dynamics = bool(compiled_dynamics)
-        self._rigid = RigidBodyChain(dynamics.model).args
+        self.rigid_args = RigidBodyChain(dynamics.model).args  # the compiled RNEA's model (its scratch shared)
         self._nle = np.zeros(dynamics.nv)
         self._no_acc = np.zeros(dynamics.nv)
         self.spec = spec
@@ -136,7 +136,7 @@ class CartesianVelocityController:
                 twist,
                 q,
                 dq,
-                self._rigid,
+                self.rigid_args,
                 self._no_acc,
                 self._nle,
                 self.posture,

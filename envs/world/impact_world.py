@@ -40,7 +40,7 @@ from envs.world.drive import JointDrive
 from envs.world.sensing import EE_SPEED_RANGE_MPS, SENSED_FRAMES, Sensing, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
-from envs.world.step import new_step_kernel, set_step_structure, step_kernel_call
+from envs.world.step import link_side_torque, new_step_kernel, set_step_structure, step_kernel_call
 from envs.world.structure import Structure, StructureSpec
 from envs.world.timing import BIN_DT_S, BINS_PER_STEP, WORLD_DT_S
 
@@ -105,6 +105,7 @@ class ImpactWorld:
         )
         self.tool_mass_kg = robot.tool.sphere_mass_kg + robot.tool.imu_mass_kg
         self.friction = FRICTION.get(robot.name)  # link-side joint friction (docs/physics.md section 7.2); None: none
+        self._friction_args = None if self.friction is None else self.friction.arrays
         self.sensing = Sensing(
             robot, self.chain, world_steps=self.n_world, imu=self.imu_spec, joint_sensors=self.joint_sensor_spec
         )
@@ -335,6 +336,15 @@ class ImpactWorld:
         """
         coupling = self.coupling
         drive = tau
+        if self.controller.compiled_dynamics:  # the same, in one compiled call (envs.world.step.link_side_torque)
+            out = np.empty_like(tau)  # a fresh array: the caller hands it on as this step's torque
+            phi1, phi2, phi3 = self._friction_args
+            normal_force = coupling.last_normal_n
+            rigid = self.controller.rigid_args
+            link_side_torque(
+                q, dq, tau, jac_tool, coupling.state.normal, normal_force, rigid, phi1, phi2, phi3, WORLD_DT_S, out
+            )
+            return out
         if coupling.last_normal_n > 0.0:
             drive = tau + jac_tool.T @ (coupling.state.normal * coupling.last_normal_n)
         free = self.dyn.free_acceleration(q, dq, drive)

@@ -14,10 +14,18 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
+from envs.model.rigid_body import mass_matrix, rnea
 from envs.world.sensing import add_axis_motion, read_block, sense_rigid
 from envs.world.structure import structure_step
 
-__all__ = ["StepKernel", "new_step_kernel", "sense_world_step", "set_step_structure", "step_kernel_call"]
+__all__ = [
+    "StepKernel",
+    "link_side_torque",
+    "new_step_kernel",
+    "sense_world_step",
+    "set_step_structure",
+    "step_kernel_call",
+]
 
 
 @structref.register
@@ -117,3 +125,86 @@ def sense_world_step(
         frames[0][1],  # the sphere centre
         rigid[2],  # its velocity
     )
+
+
+@njit(cache=True)
+def link_side_torque(
+    q, dq, tau, jac_tool, normal, normal_force, rigid, phi1, phi2, phi3, dt, out
+):  # pragma: no cover - compiled
+    """``tau`` less the link-side joint friction over one world step, linearly implicit, into ``out``.
+
+    The compiled form of :meth:`envs.physics.friction.GazFriction.implicit_link_torque` fed as
+    :meth:`envs.world.impact_world.ImpactWorld` feeds it (tested against it): with the friction
+    ``tau_f(dq) = phi1 (s(phi2 (dq + phi3)) - s(phi2 phi3))`` (``s`` the logistic function), its
+    slope ``C`` times ``dt``, the joints' free acceleration ``a = M^-1 (tau + J^T n F - C dq - g)``
+    (the latest step's normal contact force ``F``) and ``b = tau_f(dq) + dt C a``:
+    ``tau_f = b - dt C (M + dt C)^-1 b``.
+
+    Args:
+        q, dq: the joint state, rad and rad/s.
+        tau: the drive torques, Nm.
+        jac_tool: (3, n) the sphere centre's linear Jacobian.
+        normal: (3,) the instrumented surface's normal; normal_force: the latest step's mean normal force, N.
+        rigid: the :class:`~envs.model.rigid_body.RigidBodyModel` (its scratch is used).
+        phi1, phi2, phi3: the friction's parameters per joint (``GazFriction.arrays``).
+        dt: the world step, s.
+        out: (n,) the link-side torque, Nm.
+    """
+    n = q.size
+    m = np.empty((n, n))
+    mass_matrix(q, rigid, m)
+    nle = np.empty(n)
+    zero = np.zeros(n)
+    rnea(q, dq, zero, rigid, True, nle)
+    rhs = np.empty(n)
+    for j in range(n):
+        push = 0.0
+        if normal_force > 0.0:
+            for i in range(3):
+                push += jac_tool[i, j] * (normal[i] * normal_force)
+        rhs[j] = tau[j] + push - nle[j]
+    chol = m.copy()
+    _cholesky_solve(chol, rhs)  # rhs <- the free acceleration
+    c_dt = np.empty(n)
+    b = np.empty(n)
+    for j in range(n):
+        x0 = phi2[j] * phi3[j]
+        x = phi2[j] * (dq[j] + phi3[j])
+        s = _logistic(x)
+        c_dt[j] = phi1[j] * phi2[j] * s * (1.0 - s) * dt
+        b[j] = phi1[j] * (s - _logistic(x0)) + c_dt[j] * rhs[j]
+    for j in range(n):
+        m[j, j] += c_dt[j]
+    y = b.copy()
+    _cholesky_solve(m, y)  # y <- (M + dt C)^-1 b
+    for j in range(n):
+        out[j] = tau[j] - (b[j] - c_dt[j] * y[j])
+
+
+@njit(cache=True, inline="always")
+def _logistic(x):  # pragma: no cover - compiled
+    """``1 / (1 + exp(-x))`` without overflow (as ``envs.physics.friction``'s)."""
+    e = np.exp(-abs(x))
+    return 1.0 / (1.0 + e) if x >= 0.0 else e / (1.0 + e)
+
+
+@njit(cache=True, inline="always")
+def _cholesky_solve(a, b):  # pragma: no cover - compiled
+    """Solve ``a x = b`` for symmetric positive definite ``a`` (factorised in place), ``x`` into ``b``."""
+    n = b.size
+    for r in range(n):
+        for c in range(r + 1):
+            v = a[r, c]
+            for k in range(c):
+                v -= a[r, k] * a[c, k]
+            a[r, c] = np.sqrt(v) if r == c else v / a[c, c]
+    for r in range(n):
+        v = b[r]
+        for k in range(r):
+            v -= a[r, k] * b[k]
+        b[r] = v / a[r, r]
+    for r in range(n - 1, -1, -1):
+        v = b[r]
+        for k in range(r + 1, n):
+            v -= a[k, r] * b[k]
+        b[r] = v / a[r, r]

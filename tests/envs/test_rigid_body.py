@@ -102,7 +102,7 @@ def _episode(compiled: bool, steps: int = 1200):
 
 
 def test_compiled_controller_dynamics_agree_with_pinocchio_over_an_episode():
-    """The controller's compiled RNEA against Pinocchio's nonLinearEffects, through a foam contact.
+    """The compiled controller dynamics and link-side friction against Pinocchio's, through a foam contact.
 
     Their Coriolis and gravity torques differ in the last bits (floating-point order), which moves
     a float32 observation by an ulp now and then: measured at most 2.2e-9 of a channel's range on
@@ -113,3 +113,26 @@ def test_compiled_controller_dynamics_agree_with_pinocchio_over_an_episode():
     assert touched
     scale = np.maximum(np.abs(old).max(axis=0), 1e-3)
     assert (np.abs(new - old) / scale).max() < 1e-6
+
+
+def test_compiled_link_side_torque_matches_the_friction_model(robot):
+    """envs.world.step.link_side_torque against GazFriction.implicit_link_torque on Pinocchio's terms."""
+    from envs.physics.friction import FRICTION
+    from envs.world.step import link_side_torque
+
+    spec, dyn, rb, chain = robot
+    friction = FRICTION.get(spec.name)
+    if friction is None:
+        pytest.skip(f"{spec.name} has no joint friction model")
+    phi1, phi2, phi3 = friction.arrays
+    rng = np.random.default_rng(6)
+    normal = np.array([0.0, 0.0, 1.0])
+    for (q, dq, tau), force in zip(_states(dyn, seed=6), rng.uniform(-5.0, 20.0, 25), strict=True):
+        dq = dq * rng.choice([1e-3, 1.0])  # near rest (the stiff, implicit regime) and moving
+        jac = chain.compute(q)[2][1][:3]
+        drive = tau + (jac.T @ (normal * force) if force > 0.0 else 0.0)
+        free = dyn.free_acceleration(q, dq, drive)
+        expected = friction.implicit_link_torque(tau, dq, free, dyn.mass_matrix(q), 1e-3)
+        out = np.empty(dyn.nv)
+        link_side_torque(q, dq, tau, np.ascontiguousarray(jac), normal, force, rb.args, phi1, phi2, phi3, 1e-3, out)
+        _close(out, expected, "link-side torque")

@@ -120,6 +120,7 @@ class LearningSetup:
         progress_reward_per_m: the dense reward's pay per metre of way covered.
         force_penalty_per_kn: per step, times the step's peak instrumented contact force, kN.
         time_penalty_per_s: per second.
+        hold_penalty: when a strategy's hold ends the episode (:class:`envs.agents.learning.SkipOverridden`).
         reaction: the detection and reaction wrappers (False: the bare env under the same agent
             interface, to show what the reaction prevents).
     """
@@ -130,12 +131,19 @@ class LearningSetup:
     progress_reward_per_m: float = 50.0
     force_penalty_per_kn: float = 1.0
     time_penalty_per_s: float = 1.0
+    hold_penalty: float = 10.0
     reaction: bool = True
 
     def __post_init__(self) -> None:
         check_number("control_dt_s", self.control_dt_s, lo=0.001, hi=0.1, unit="s")
         check_choice("reward", self.reward, ("sparse", "dense"))
-        for name in ("success_reward", "progress_reward_per_m", "force_penalty_per_kn", "time_penalty_per_s"):
+        for name in (
+            "success_reward",
+            "progress_reward_per_m",
+            "force_penalty_per_kn",
+            "time_penalty_per_s",
+            "hold_penalty",
+        ):
             check_non_negative(name, getattr(self, name))
         if not isinstance(self.reaction, bool):
             raise ValueError(f"reaction must be a bool, got {self.reaction!r}")
@@ -188,7 +196,7 @@ def make_learning_env(
     base = gym.make(ENV_ID, **setup.make_kwargs(), render_mode=render_mode)
     env = SceneSchedule(_reaction_stack(base, setup, detector), weights, {**EPISODE_S, **(episode_s or {})})
     if setup.reaction:
-        env = SkipOverridden(env)
+        env = SkipOverridden(env, hold_penalty=setup.hold_penalty)
     return PolicyObservation(LinearVelocityAction(env))
 
 

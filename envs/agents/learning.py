@@ -178,14 +178,19 @@ class SkipOverridden(gym.Wrapper):
     for the way it covers, and a Retract's or the lid opening's way back is not charged to it);
     ``info`` is the last step's, with ``skipped_steps`` (how many steps the agent did not see). A
     strategy that reaches a state of :data:`HOLDING_STATES` holds the arm for good: the episode ends
-    there, terminated (nothing the agent does changes anything after it).
+    there, terminated (nothing the agent does changes anything after it), and ``hold_penalty`` is
+    subtracted (in the human scene a hold is the expected end, a constant; elsewhere it is a failure:
+    a tool driven into the box floor is read as a contact and stopped, and without the penalty that
+    crash cost nothing against a careful stop at the place point).
 
     Args:
         env: a ``reaction.ReactionWrapper`` (or above one that passes its ``info["reaction"]`` up).
+        hold_penalty: subtracted from the reward when a hold ends the episode.
     """
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env, *, hold_penalty: float = 0.0) -> None:
         super().__init__(env)
+        self.hold_penalty = check_non_negative("hold_penalty", hold_penalty)
         self._zero = np.zeros(env.action_space.shape, dtype=np.float32)
 
     def reset(self, **kwargs: Any):
@@ -204,6 +209,7 @@ class SkipOverridden(gym.Wrapper):
                 break
             if report["state"] in HOLDING_STATES:
                 terminated = True
+                total -= self.hold_penalty
                 break
             if skipped >= _MAX_SKIPPED_STEPS:
                 raise RuntimeError(f"a reaction strategy overrode {skipped} steps without ending: {report}")

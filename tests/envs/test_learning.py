@@ -82,6 +82,9 @@ def test_skip_overridden_ends_the_episode_on_a_hold() -> None:
     env.reset(seed=0)
     _, r, term, trunc, info = env.step(np.zeros(6, np.float32))
     assert term and not trunc and info["skipped_steps"] == 2 and r == 1.0 + 1.75 + 2.75
+    penalised = SkipOverridden(StubEnv([("stop", "braking"), ("stop", "holding")]), hold_penalty=10.0)
+    penalised.reset(seed=0)
+    assert penalised.step(np.zeros(6, np.float32))[1] == 1.0 + 1.75 - 10.0
 
 
 def test_skip_overridden_needs_a_reaction_report() -> None:

@@ -2,11 +2,10 @@
 
 ``gym.make_vec("ImpactGym/ImpactProtocol-v0", num_envs=N, vectorization_mode="vector_entry_point")``
 returns :class:`ImpactVectorEnv`. Each scene is one base env (:class:`envs.core.ImpactGymEnv`) with
-its own PyBullet client: N arms in one PyBullet world would share one constraint solver and one
-broadphase, and a scene's trajectory would then depend on its neighbours' (PyBullet's sequential
-impulse solver visits every body's constraints in one island order), so a scene would not reproduce
-the single env bit for bit. With one client per scene it does: scene ``i`` of a vector env reset
-with ``seed=s`` gives the observations of the single env reset with ``seed=s + i``, step for step.
+its own PyBullet client, so scene ``i`` of a vector env reset with ``seed=s`` gives the observations
+of the single env reset with ``seed=s + i``, step for step (tested). N arms in one PyBullet world
+(filtered from each other) were not tried: they would share one constraint solver and broadphase,
+and bit-for-bit equality with the single env would then have to be shown, not assumed.
 
 What it saves against :class:`gymnasium.vector.SyncVectorEnv` over ``gym.make`` envs: the per-env
 ``PassiveEnvChecker`` and ``OrderEnforcing`` wrappers and the per-env deep copies; the scenes' worlds

@@ -36,6 +36,8 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from detection.base import COLLISION, Detection, Detector
+from detection.observer_kernels import observe_block
+from envs.model.rigid_body import RigidBodyChain
 from envs.model.robots import check_robot, urdf_path
 
 __all__ = ["ContactGate", "JointFriction", "ModelMismatch", "MomentumObserver", "default_observer"]
@@ -157,6 +159,11 @@ class MomentumObserver:
         sample_rate_hz: the joint streams' sample rate, Hz, needed only for observations that carry
             a block of K samples per step (arrays of shape (K, dof), the newest last, ending at
             ``info["time_s"]``); None: one sample per step, timed by ``info["time_s"]``.
+        backend: ``"compiled"`` (default): the model terms and the residual's update in one compiled
+            call per step over the step's samples (:mod:`detection.observer_kernels`, on the constants of
+            the same Pinocchio model); ``"pinocchio"``: Pinocchio's ``crba``, ``computeCoriolisMatrix``
+            and ``computeGeneralizedGravity`` per sample from Python, the reference (the two agree to
+            1e-9 of the residual's range, ``tests/detection/test_observer_compiled.py``).
 
     Observation keys: ``joint_pos`` (rad), ``joint_vel`` (rad/s), ``joint_torque`` (link-side, Nm);
     info: ``time_s``.
@@ -170,9 +177,11 @@ class MomentumObserver:
     detection inside a block.
 
     Raises:
-        ValueError: a bad gain, threshold, friction, model error or sample rate, or joint streams of
-            the wrong size or not finite.
+        ValueError: a bad gain, threshold, friction, model error, sample rate or backend, or joint
+            streams of the wrong size or not finite.
     """
+
+    BACKENDS = ("compiled", "pinocchio")
 
     def __init__(
         self,
@@ -184,8 +193,11 @@ class MomentumObserver:
         model_error: ModelMismatch | None = None,
         joints: Collection[int] | None = None,
         sample_rate_hz: float | None = None,
+        backend: str = "compiled",
     ) -> None:
         spec = check_robot(robot)
+        if backend not in self.BACKENDS:
+            raise ValueError(f"backend must be one of {self.BACKENDS}, got {backend!r}")
         if not (isinstance(gain_per_s, int | float) and math.isfinite(gain_per_s) and gain_per_s > 0.0):
             raise ValueError(f"gain_per_s must be a positive number, got {gain_per_s!r}")
         thr = np.broadcast_to(np.asarray(threshold_nm, dtype=np.float64), (spec.dof,)).copy()
@@ -225,17 +237,25 @@ class MomentumObserver:
             model_error.apply(self.model)
             self._friction_scale = 1.0 + model_error.friction_pct / 100.0
         self.data = self.model.createData()
+        self.backend = backend
+        if backend == "compiled":  # the constants of the (possibly perturbed) model, once
+            self._chain_args = RigidBodyChain(self.model).args
+            self._scratch = np.zeros((2, self.dof, 6))
+            self._no_friction = np.zeros((1, self.dof))
         self.reset()
 
     def reset(self) -> None:
         """Forget the episode: the next update starts the integral."""
-        self.residual = np.zeros(self.dof)
         self.level = 0.0
         self.first_exceed_s: float | None = None
         self._p0: NDArray[np.float64] | None = None
-        self._integral = np.zeros(self.dof)
         self._last_t: float | None = None
-        self._last_rate = np.zeros(self.dof)
+        # The compiled path's state: [p0, integral, last rate, residual, p, C^T dq, g], [has p0, last t, first exceed].
+        self._vectors = np.zeros((7, self.dof))
+        self._state = np.array([0.0, np.nan, np.nan])
+        self.residual = self._vectors[3].copy()
+        self._integral = self._vectors[1]
+        self._last_rate = self._vectors[2]
 
     def _momentum_and_rate(
         self, q: NDArray[np.float64], dq: NDArray[np.float64], tau: NDArray[np.float64]
@@ -255,6 +275,13 @@ class MomentumObserver:
         self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The step's joint samples as one (K, 3, dof) array, and their times (K,)."""
+        q, dq, tau, times = self._streams(obs, info)
+        return np.stack((q, dq, tau), axis=1), times
+
+    def _streams(
+        self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The step's joint positions, velocities and torques as contiguous (K, dof) arrays, and their times (K,)."""
         arrays = []
         for name in ("joint_pos", "joint_vel", "joint_torque"):
             if name not in obs:
@@ -267,20 +294,74 @@ class MomentumObserver:
             if not (x.shape == (self.dof,) or (block and x.shape[1] == self.dof and x.shape[0] > 0)):
                 allowed = f"({self.dof},)" + ("" if self.sample_rate_hz is None else f" or (K, {self.dof})")
                 raise ValueError(f"{name} must have shape {allowed} for {self.robot}, got {x.shape}")
-            if not np.all(np.isfinite(x)):
+            if not np.isfinite(x).all():
                 raise ValueError(f"{name} must be finite, got {x.tolist()}")
-            arrays.append(np.atleast_2d(x))
-        if len({a.shape[0] for a in arrays}) != 1:
+            arrays.append(np.ascontiguousarray(x.reshape(-1, self.dof)))
+        if not arrays[0].shape[0] == arrays[1].shape[0] == arrays[2].shape[0]:
             raise ValueError(f"the joint streams must have equal lengths, got {[a.shape[0] for a in arrays]}")
         if "time_s" not in info:
             raise ValueError(f"the observer needs info['time_s'] (s), got info keys {sorted(info)}")
         t = float(info["time_s"])
         k = arrays[0].shape[0]
         times = t - (k - 1 - np.arange(k)) / self.sample_rate_hz if k > 1 else np.array([t])
-        return np.stack(arrays, axis=1), times
+        return arrays[0], arrays[1], arrays[2], times
 
     def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
         """Advance the residual to this step's measurements; a Detection while it exceeds the threshold."""
+        if self.backend == "pinocchio":
+            level = self._update_pinocchio(obs, info)
+        else:
+            level = self._update_compiled(obs, info)
+        self.level = level
+        if level <= 1.0:
+            return None
+        return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * level))
+
+    def _update_compiled(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> float:
+        """The step's samples through :func:`detection.observer_kernels.observe_block`; the block's level."""
+        q, dq, tau, times = self._streams(obs, info)
+        if self.friction is None:
+            friction = self._no_friction if q.shape[0] == 1 else np.zeros_like(dq)
+        else:
+            friction = self._friction_scale * self._block_friction(dq)
+        v, st = self._vectors, self._state
+        level, bad = observe_block(
+            q,
+            dq,
+            tau,
+            friction,
+            times,
+            self.gain_per_s,
+            self.threshold_nm,
+            self._watched,
+            self._chain_args,
+            st,
+            v,
+            self._scratch,
+        )
+        self.residual = v[3].copy()
+        self._last_t = None if math.isnan(st[1]) else float(st[1])
+        self._p0 = v[0].copy() if st[0] else None
+        self.first_exceed_s = None if math.isnan(st[2]) else float(st[2])
+        if bad >= 0:
+            raise ValueError(f"time_s must increase between updates, got {self._last_t} then {float(times[bad])}")
+        return float(level)
+
+    def _block_friction(self, dq: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The friction model at each sample of ``dq`` (K, dof), Nm: one vectorised call, else one per sample."""
+        f = self.friction
+        try:
+            out = np.asarray(f(dq), dtype=np.float64)
+        except (TypeError, ValueError):
+            out = None
+        if out is None or out.shape != dq.shape:
+            out = np.stack([np.broadcast_to(np.asarray(f(row), dtype=np.float64), (self.dof,)) for row in dq])
+        if not np.all(np.isfinite(out)):
+            raise ValueError(f"the friction model returned torques that are not finite: {out.tolist()}")
+        return np.ascontiguousarray(out)
+
+    def _update_pinocchio(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> float:
+        """The reference: Pinocchio's terms one sample at a time; the block's level."""
         samples, times = self._samples(obs, info)
         level = 0.0
         for (q, dq, tau), t in zip(samples, times, strict=True):  # Pinocchio works one configuration at a time
@@ -302,10 +383,7 @@ class MomentumObserver:
             elif sample_level <= 1.0:
                 self.first_exceed_s = None
             level = max(level, sample_level)
-        self.level = level
-        if level <= 1.0:
-            return None
-        return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * level))
+        return level
 
     def check_env(self, env: Any) -> None:
         """Refuse an env with another robot (its joint streams would not fit the model).

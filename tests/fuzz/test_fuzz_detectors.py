@@ -165,6 +165,8 @@ def test_a_bad_observation_is_refused_by_name_or_handled(detector, mutations, st
     mutated = []
     for i, how in mutations.items():
         key = keys[i % len(keys)]
+        if key in mutated:  # one change per key
+            continue
         mutated.append(key)
         if how == "missing":
             obs.pop(key, None)

@@ -35,10 +35,11 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from detection import observer_kernels as kernels
 from detection.base import COLLISION, Detection, Detector
-from detection.observer_kernels import observe_block
 from envs.model.rigid_body import RigidBodyChain
 from envs.model.robots import check_robot, urdf_path
+from envs.physics.friction import GazFriction
 
 __all__ = ["ContactGate", "JointFriction", "ModelMismatch", "MomentumObserver", "default_observer"]
 
@@ -239,9 +240,9 @@ class MomentumObserver:
         self.data = self.model.createData()
         self.backend = backend
         if backend == "compiled":  # the constants of the (possibly perturbed) model, once
-            self._chain_args = RigidBodyChain(self.model).args
-            self._scratch = np.zeros((2, self.dof, 6))
-            self._no_friction = np.zeros((1, self.dof))
+            self._friction_kind, params = self._compiled_friction(friction)
+            self._consts = kernels.pack_constants(RigidBodyChain(self.model).args, thr, self._watched, params)
+            self._no_values = np.zeros((1, self.dof))
         self.reset()
 
     def reset(self) -> None:
@@ -250,9 +251,13 @@ class MomentumObserver:
         self.first_exceed_s: float | None = None
         self._p0: NDArray[np.float64] | None = None
         self._last_t: float | None = None
-        # The compiled path's state: [p0, integral, last rate, residual, p, C^T dq, g], [has p0, last t, first exceed].
-        self._vectors = np.zeros((7, self.dof))
-        self._state = np.array([0.0, np.nan, np.nan])
+        # The compiled path's state: [p0, integral, last rate, residual, p, C^T dq, g, tau_f], [has p0, last t,
+        # first exceed].
+        self._work = kernels.work_buffer(self.dof)
+        self._vectors = kernels.vectors(self._work, self.dof)
+        fs = 1.0 if self.sample_rate_hz is None else self.sample_rate_hz
+        kind = float(getattr(self, "_friction_kind", 0))
+        self._state = np.array([0.0, np.nan, np.nan, 0.0, fs, self.gain_per_s, self._friction_scale, kind])
         self.residual = self._vectors[3].copy()
         self._integral = self._vectors[1]
         self._last_rate = self._vectors[2]
@@ -317,38 +322,59 @@ class MomentumObserver:
             return None
         return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * level))
 
+    def _compiled_friction(self, friction: Any) -> tuple[int, NDArray[np.float64]]:
+        """The kernel's friction kind and parameters: the known models inside it, any other callable per block."""
+        params = np.zeros((3, self.dof))
+        if friction is None:
+            return kernels.FRICTION_NONE, params
+        gaz = getattr(friction, "__self__", None)
+        if (
+            type(gaz) is GazFriction
+            and getattr(friction, "__func__", None) is GazFriction.torque
+            and gaz.dof == self.dof
+        ):
+            params[:] = gaz.arrays
+            return kernels.FRICTION_GAZ, params
+        if type(friction) is JointFriction and len(friction.coulomb_nm) == self.dof:
+            params[0], params[1], params[2] = (
+                friction.coulomb_nm,
+                friction.viscous_nm_s_per_rad,
+                friction.smoothing_rad_per_s,
+            )
+            return kernels.FRICTION_COULOMB_VISCOUS, params
+        return kernels.FRICTION_GIVEN, params
+
     def _update_compiled(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> float:
-        """The step's samples through :func:`detection.observer_kernels.observe_block`; the block's level."""
-        q, dq, tau, times = self._streams(obs, info)
-        if self.friction is None:
-            friction = self._no_friction if q.shape[0] == 1 else np.zeros_like(dq)
-        else:
-            friction = self._friction_scale * self._block_friction(dq)
+        """The step's samples through :func:`detection.observer_kernels.observe_block`; the block's level.
+
+        The common step (three float arrays of shape (dof,) or, with a sample rate, (K, dof), and a
+        known friction model) goes to the kernel as it is; anything else through :meth:`_streams`'s checks.
+        """
+        kind, values = self._friction_kind, self._no_values
+        streams = _plain_streams(obs, self.dof, self.sample_rate_hz is not None)
+        t = info.get("time_s") if isinstance(info, Mapping) else None
+        if streams is None or kind == kernels.FRICTION_GIVEN or not isinstance(t, float | int | np.floating):
+            q, dq, tau, times = self._streams(obs, info)  # raises on bad input
+            streams, t = (q, dq, tau), float(times[-1])
+            if kind == kernels.FRICTION_GIVEN:
+                values = self._block_friction(dq)
+        q, dq, tau = streams
         v, st = self._vectors, self._state
-        level, bad = observe_block(
-            q,
-            dq,
-            tau,
-            friction,
-            times,
-            self.gain_per_s,
-            self.threshold_nm,
-            self._watched,
-            self._chain_args,
-            st,
-            v,
-            self._scratch,
-        )
+        st[3] = t
+        level, code = kernels.observe_block(q, dq, tau, self._consts, self._work, st, values)
+        if code == -2:
+            self._streams(obs, info)  # raises: a stream that is not finite
         self.residual = v[3].copy()
-        self._last_t = None if math.isnan(st[1]) else float(st[1])
-        self._p0 = v[0].copy() if st[0] else None
         self.first_exceed_s = None if math.isnan(st[2]) else float(st[2])
-        if bad >= 0:
-            raise ValueError(f"time_s must increase between updates, got {self._last_t} then {float(times[bad])}")
+        if code >= 0:
+            k = q.shape[0]
+            bad = float(t) - (k - 1 - code) / st[4] if k > 1 else float(t)
+            last = None if math.isnan(st[1]) else float(st[1])
+            raise ValueError(f"time_s must increase between updates, got {last} then {bad}")
         return float(level)
 
     def _block_friction(self, dq: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The friction model at each sample of ``dq`` (K, dof), Nm: one vectorised call, else one per sample."""
+        """A friction callable at each sample of ``dq`` (K, dof), Nm: one vectorised call, else one per sample."""
         f = self.friction
         try:
             out = np.asarray(f(dq), dtype=np.float64)
@@ -402,6 +428,30 @@ class MomentumObserver:
             n = int(space["joint_pos"].shape[-1]) if space["joint_pos"].shape else 1
             if n != self.dof:
                 raise ValueError(f"the observer models the {self.robot} ({self.dof} joints); this env has {n}")
+
+
+def _plain_streams(
+    obs: Mapping[str, Any], dof: int, blocks: bool
+) -> tuple[NDArray[np.floating], NDArray[np.floating], NDArray[np.floating]] | None:
+    """The joint streams as (K, dof) float views where they are float arrays of one shape that fits; else None."""
+    try:
+        arrays = (obs["joint_pos"], obs["joint_vel"], obs["joint_torque"])
+    except (KeyError, TypeError):
+        return None
+    shape = getattr(arrays[0], "shape", None)
+    out = []
+    for x in arrays:
+        if type(x) is not np.ndarray or (x.dtype is not _F64 and x.dtype is not _F32) or x.shape != shape:
+            return None
+        out.append(x)
+    if shape == (dof,):
+        return arrays[0].reshape(1, dof), arrays[1].reshape(1, dof), arrays[2].reshape(1, dof)
+    if blocks and len(shape) == 2 and shape[1] == dof and shape[0] > 0:
+        return out[0], out[1], out[2]
+    return None
+
+
+_F64, _F32 = np.dtype(np.float64), np.dtype(np.float32)
 
 
 class ContactGate:

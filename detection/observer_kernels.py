@@ -30,8 +30,22 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import NDArray
 
-__all__ = ["momentum_terms", "observe_block"]
+from envs.physics.friction import gaz_friction_torque
+
+__all__ = [
+    "FRICTION_COULOMB_VISCOUS",
+    "FRICTION_GAZ",
+    "FRICTION_GIVEN",
+    "FRICTION_NONE",
+    "STATE_SIZE",
+    "momentum_terms",
+    "observe_block",
+    "pack_constants",
+    "vectors",
+    "work_buffer",
+]
 
 
 @njit(cache=True)
@@ -124,60 +138,136 @@ def _force_to_parent(ri, pt, f, fp, o):  # pragma: no cover - compiled
     fp[o + 5] += ri[2, 0] * f[o + 3] + ri[2, 1] * f[o + 4] + ri[2, 2] * f[o + 5] + (pt[0] * g1 - pt[1] * g0)
 
 
+FRICTION_NONE, FRICTION_GAZ, FRICTION_COULOMB_VISCOUS, FRICTION_GIVEN = 0, 1, 2, 3
+"""``observe_block``'s friction kinds: none; Gaz et al.'s sigmoid (``envs.physics.friction.GazFriction``,
+``params`` rows phi1, phi2, phi3); Coulomb and viscous (``detection.observer.JointFriction``, rows
+coulomb, viscous, smoothing); given per sample (``values``)."""
+
+# One call's arguments are few flat arrays (numba's dispatch costs about a microsecond per array):
+# the constants (chain, thresholds, friction parameters), the work buffer (the model's scratch and the
+# observer's vectors), the state and the samples.
+STATE_SIZE = 8
+"""``state``: ``[has_p0, last_t, first_exceed_s, t_end, sample_rate_hz, gain, friction_scale, friction_kind]``."""
+
+
+def pack_constants(
+    chain_args: tuple[NDArray[np.float64], ...],
+    threshold: NDArray[np.float64],
+    watched: NDArray[np.int64],
+    params: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """The kernel's constants as one flat array: the chain (``RigidBodyChain.args`` less its scratch), the
+    per-joint thresholds (Nm), the watched-joint mask and the (3, n) friction parameters."""
+    rot, trans, axis, mass, com, inertia, gravity = chain_args[:7]
+    n = mass.size
+    mask = np.zeros(n)
+    mask[np.asarray(watched, dtype=np.int64)] = 1.0
+    parts = (rot, trans, axis, mass, com, inertia, gravity, threshold, mask, params)
+    return np.concatenate([np.ascontiguousarray(x, dtype=np.float64).ravel() for x in parts])
+
+
+def work_buffer(n: int) -> NDArray[np.float64]:
+    """A zeroed work buffer for an ``n``-joint chain; :func:`vectors` views the observer's part."""
+    return np.zeros(42 * n)
+
+
+def vectors(work: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The (8, n) view ``[p0, integral, last_rate, residual, p, C^T dq, g, tau_f]`` of a work buffer."""
+    return work[27 * n : 35 * n].reshape(8, n)
+
+
+@njit(cache=True, inline="always")
+def _unpack(consts, work, n):  # pragma: no cover - compiled
+    o = 0
+    rot = consts[o : o + 9 * n].reshape((n, 3, 3))
+    o += 9 * n
+    trans = consts[o : o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    axis = consts[o : o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    mass = consts[o : o + n]
+    o += n
+    com = consts[o : o + 3 * n].reshape((n, 3))
+    o += 3 * n
+    inertia = consts[o : o + 9 * n].reshape((n, 3, 3))
+    o += 9 * n
+    gravity = consts[o : o + 3]
+    o += 3
+    threshold = consts[o : o + n]
+    mask = consts[o + n : o + 2 * n]
+    params = consts[o + 2 * n : o + 5 * n].reshape((3, n))
+    r_all = work[0 : 9 * n].reshape((n, 3, 3))
+    h_all = work[9 * n : 15 * n].reshape((n, 6))
+    vel = work[15 * n : 21 * n].reshape((n, 6))
+    acc = work[21 * n : 27 * n].reshape((n, 6))
+    vec = work[27 * n : 35 * n].reshape((8, n))
+    qk = work[35 * n : 36 * n]
+    dqk = work[36 * n : 37 * n]
+    model = (rot, trans, axis, mass, com, inertia, gravity, r_all, h_all)
+    return model, threshold, mask, params, vel, acc, vec, qk, dqk
+
+
 @njit(cache=True)
-def observe_block(
-    q, dq, tau, friction, times, gain, threshold, watched, model, state, vectors, scratch
-):  # pragma: no cover - compiled
-    """Advance the observer over a block of K samples, the oldest first; returns ``(level, bad)``.
+def observe_block(q, dq, tau, consts, work, state, values):  # pragma: no cover - compiled
+    """Advance the observer over a block of K samples, the oldest first; returns ``(level, code)``.
 
     Args:
-        q, dq, tau: (K, n) joint positions (rad), velocities (rad/s) and link-side torques (Nm).
-        friction: (K, n) the model's friction torque at each sample (scaled), Nm (zeros without one).
-        times: (K,) the samples' times, s.
-        gain: the observer gain ``K_O``, 1/s.
-        threshold: (n,) per-joint thresholds, Nm.
-        watched: (J,) the watched joints.
-        model: ``RigidBodyChain.args``.
-        state: (3,) ``[has_p0, last_t, first_exceed_s]`` (``last_t`` and ``first_exceed_s`` NaN for none),
-            updated in place.
-        vectors: (7, n) ``[p0, integral, last_rate, residual]``, updated in place, then the latest
-            sample's ``[p, C^T dq, g]``.
-        scratch: (2, n, 6) the kernel's scratch.
+        q, dq, tau: (K, n) joint positions (rad), velocities (rad/s) and link-side torques (Nm), any
+            float type.
+        consts: :func:`pack_constants`.
+        work: :func:`work_buffer`; its :func:`vectors` ``[p0, integral, last_rate, residual]`` are
+            updated in place, then hold the latest sample's ``[p, C^T dq, g, tau_f]``.
+        state: (STATE_SIZE,) ``[has_p0, last_t, first_exceed_s]`` (``last_t`` and ``first_exceed_s``
+            NaN for none), updated in place; then the call's ``t_end`` (the newest sample's time, s;
+            sample ``k`` is at ``t_end - (K - 1 - k) / sample_rate_hz``), ``sample_rate_hz`` (Hz,
+            unused for K = 1), the gain ``K_O`` (1/s), the factor on the friction model (a model
+            error's ``1 + friction_pct / 100``) and the ``FRICTION_*`` kind.
+        values: (K, n) the friction torque per sample for ``FRICTION_GIVEN``, Nm (unscaled).
 
     Returns:
-        The block's largest ``max_j |r_j| / threshold_j`` over the watched joints, and the index of
-        a sample whose time does not increase on the previous one (-1 for none; the block stops
-        there, with the samples before it applied).
+        The block's largest ``max_j |r_j| / threshold_j`` over the watched joints, and a code: -1 for
+        success; -2 for a joint stream that is not finite (nothing applied); ``k >= 0`` for a sample
+        whose time does not increase on the previous one (the block stops there, the samples before
+        it applied).
     """
     k_n, n = q.shape
-    p0, integral, last_rate, residual = vectors[0], vectors[1], vectors[2], vectors[3]
-    p, ctdq, g = vectors[4], vectors[5], vectors[6]
-    vel, acc = scratch[0], scratch[1]
+    for k in range(k_n):
+        for j in range(n):
+            if not (np.isfinite(q[k, j]) and np.isfinite(dq[k, j]) and np.isfinite(tau[k, j])):
+                return 0.0, -2
+    model, threshold, mask, params, vel, acc, vec, qk, dqk = _unpack(consts, work, n)
+    p0, integral, last_rate, residual = vec[0], vec[1], vec[2], vec[3]
+    p, ctdq, g, fr = vec[4], vec[5], vec[6], vec[7]
+    t_end, sample_rate_hz, gain, friction_scale = state[3], state[4], state[5], state[6]
+    friction_kind = int(state[7])
     level = 0.0
     for k in range(k_n):
-        momentum_terms(q[k], dq[k], model, vel, acc, p, ctdq, g)
-        t = times[k]
+        for j in range(n):
+            qk[j], dqk[j] = q[k, j], dq[k, j]
+        momentum_terms(qk, dqk, model, vel, acc, p, ctdq, g)
+        _friction(dqk, friction_kind, params, values, k, fr)
+        t = t_end - (k_n - 1 - k) / sample_rate_hz if k_n > 1 else t_end
         last_t = state[1]
-        if state[0] == 0.0 or np.isnan(last_t):
-            for j in range(n):
+        first = state[0] == 0.0
+        if not first and not t - last_t > 0.0:
+            return level, k
+        for j in range(n):
+            rate = float(tau[k, j]) + ctdq[j] - g[j]
+            if friction_kind != FRICTION_NONE:
+                rate = rate - friction_scale * fr[j]
+            if first:
                 p0[j] = p[j]
-            state[0] = 1.0
-            for j in range(n):
-                last_rate[j] = tau[k, j] + ctdq[j] - g[j] - friction[k, j]
-        else:
-            dt = t - last_t
-            if not dt > 0.0:
-                return level, k
-            for j in range(n):
-                rate = tau[k, j] + ctdq[j] - g[j] - friction[k, j]
+            else:
                 # Trapezoidal integral of the model part; r enters at its last value.
+                dt = t - last_t
                 integral[j] += 0.5 * (rate + last_rate[j]) * dt + residual[j] * dt
                 residual[j] = gain * (p[j] - p0[j] - integral[j])
-                last_rate[j] = rate
-        state[1] = t
+            last_rate[j] = rate
+        state[0], state[1] = 1.0, t
         sample_level = 0.0
-        for w in watched:
-            sample_level = max(sample_level, abs(residual[w]) / threshold[w])
+        for j in range(n):
+            if mask[j] != 0.0:
+                sample_level = max(sample_level, abs(residual[j]) / threshold[j])
         if sample_level > 1.0:
             if np.isnan(state[2]):
                 state[2] = t
@@ -185,3 +275,16 @@ def observe_block(
             state[2] = np.nan
         level = max(level, sample_level)
     return level, -1
+
+
+@njit(cache=True, inline="always")
+def _friction(dq, kind, params, values, k, out):  # pragma: no cover - compiled
+    """The friction model's torque at ``dq`` into ``out`` (n,), Nm."""
+    if kind == FRICTION_GAZ:
+        gaz_friction_torque(dq, params[0], params[1], params[2], out)
+    elif kind == FRICTION_COULOMB_VISCOUS:
+        for j in range(dq.size):
+            out[j] = params[0, j] * np.tanh(dq[j] / params[2, j]) + params[1, j] * dq[j]
+    elif kind == FRICTION_GIVEN:
+        for j in range(dq.size):
+            out[j] = values[k, j]

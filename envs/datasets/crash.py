@@ -151,6 +151,8 @@ class CrashReport:
         equal_to_reference: every experiment's streams and attributes are bit-identical to the
             uninterrupted run's; differing: the names that are not.
         complete: the file's header says the grid is complete.
+        resume_error: why a resumed run failed (the tail of its log), or None; a file a run
+            refuses to resume is not checked further.
         reference_wall_s, crash_wall_s: wall time of the uninterrupted run and of the killed runs, s.
         kill_horizon_s: the kills' moments are uniform over this time from a run's start, s.
     """
@@ -169,6 +171,7 @@ class CrashReport:
     equal_to_reference: bool
     differing: list[str]
     complete: bool
+    resume_error: str | None
     reference_wall_s: float
     crash_wall_s: float
     kill_horizon_s: float
@@ -176,7 +179,8 @@ class CrashReport:
     @property
     def ok(self) -> bool:
         """Whether the resumed file is what an uninterrupted run makes."""
-        return self.present_once and self.readable and self.equal_to_reference and self.complete
+        ok = self.present_once and self.readable and self.equal_to_reference and self.complete
+        return ok and self.resume_error is None
 
     def to_dict(self) -> dict[str, Any]:
         """The fields and ``ok``."""
@@ -219,7 +223,7 @@ def crash_test(
         timeout_s: the longest a single run may take, s.
 
     Raises:
-        RuntimeError: the reference run failed, or a resumed run exited with an error.
+        RuntimeError: the reference run failed.
     """
     check_int("kills", kills, lo=0)
     check_int("workers", workers, lo=1)
@@ -238,8 +242,9 @@ def crash_test(
     rng = np.random.default_rng(seed)
     log = workdir / "crashed.log"
     sent = group_kills = during = restarts = left_behind = 0
+    resume_error = None
     t0 = time.monotonic()
-    while True:
+    while resume_error is None:
         proc = _start(grid, crashed, workers, log)
         if sent < kills:
             delay = float(rng.uniform(0.0, horizon_s))
@@ -247,6 +252,9 @@ def crash_test(
                 code = proc.wait(timeout=delay)
             except subprocess.TimeoutExpired:
                 code = None
+            if code not in (None, 0):  # the run refused to resume (or failed): nothing left to kill
+                resume_error = f"exit {code}: {log.read_text(errors='replace')[-1500:]}"
+                break
             if code is None:
                 during += 1
                 whole = sent % 2 == 0
@@ -269,9 +277,33 @@ def crash_test(
         finally:
             _kill_group(proc)
         if code != 0:
-            raise RuntimeError(f"the resumed run exited {code}: {log.read_text(errors='replace')[-2000:]}")
+            resume_error = f"exit {code}: {log.read_text(errors='replace')[-1500:]}"
         break
     crash_wall = time.monotonic() - t0
+    common = {
+        "experiments": len(build_tasks(grid)),
+        "kills": sent,
+        "kills_group": group_kills,
+        "kills_parent": during - group_kills,
+        "kills_during_run": during,
+        "restarts": restarts,
+        "workers_left_behind": left_behind,
+        "resume_error": resume_error,
+        "reference_wall_s": round(ref_wall, 2),
+        "crash_wall_s": round(crash_wall, 2),
+        "kill_horizon_s": round(horizon_s, 2),
+    }
+    if resume_error is not None:
+        return CrashReport(
+            **common,
+            present_once=False,
+            missing=[],
+            extra=[],
+            readable=False,
+            equal_to_reference=False,
+            differing=[],
+            complete=False,
+        )
 
     names = {t.name for t in build_tasks(grid)}
     with h5py.File(crashed, "r") as f:
@@ -290,13 +322,7 @@ def crash_test(
     ref, got = _contents(reference), _contents(crashed)
     differing = sorted(n for n in ref if got.get(n) != ref[n])
     return CrashReport(
-        experiments=len(names),
-        kills=sent,
-        kills_group=group_kills,
-        kills_parent=during - group_kills,
-        kills_during_run=during,
-        restarts=restarts,
-        workers_left_behind=left_behind,
+        **common,
         present_once=once,
         missing=missing,
         extra=extra,
@@ -304,7 +330,4 @@ def crash_test(
         equal_to_reference=not differing and set(got) == set(ref),
         differing=differing,
         complete=complete,
-        reference_wall_s=round(ref_wall, 2),
-        crash_wall_s=round(crash_wall, 2),
-        kill_horizon_s=round(horizon_s, 2),
     )

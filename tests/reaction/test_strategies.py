@@ -298,10 +298,17 @@ def test_strategies_read_what_they_need() -> None:
         s.start(DET, {"ee_pos": np.zeros(3)}, {"time_s": 0.0})
 
 
+# The episode runners and their scoring (run_episode, evaluation, learning) drive the envs they
+# evaluate; the reaction core (strategies, policy, arbiter, wrapper) knows only the contract.
+INTEGRATION_MODULES = ("episode.py", "evaluation.py", "learning.py")
+
+
 def test_reaction_imports_neither_envs_nor_pybullet() -> None:
-    """Of envs, only the contract and the validation module (no PyBullet, no simulation)."""
+    """Of envs, the reaction core imports only the contract and the validation module (no PyBullet, no simulation)."""
     root = Path(__file__).resolve().parents[2] / "reaction"
-    for path in root.glob("*.py"):
+    core = [path for path in root.glob("*.py") if path.name not in INTEGRATION_MODULES]
+    assert {"arbiter.py", "policy.py", "strategies.py", "wrapper.py"} <= {path.name for path in core}
+    for path in core:
         for node in ast.walk(ast.parse(path.read_text())):
             names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
             if isinstance(node, ast.ImportFrom):

@@ -12,9 +12,11 @@ from detection.model import load_model
 from detection.training import TrainingSet, build_training_set
 from scripts import evaluate_spectrum, generate_dataset, train_spectrum
 
-# 2 materials x 5 repetitions split 3 / 1 / 1, and one collision-free run.
+# 2 materials x 5 repetitions split 3 / 1 / 1, and one collision-free run. Wood and metal: with
+# foam as a cellular solid (docs/physics.md section 7.1) a foam press is gentler than the robot's own
+# motion on the flange IMU, and the paper's K-means labelling falls on motion windows before it.
 GRID = [
-    "--materials", "foam,metal", "--locations", "C2", "--directions", "90", "--speeds", "0.2",
+    "--materials", "wood,metal", "--locations", "C2", "--directions", "90", "--speeds", "0.2",
     "--repetitions", "5", "--no-collision-repetitions", "1", "--workers", "1", "--no-progress",
 ]  # fmt: skip
 
@@ -36,7 +38,7 @@ def test_training_writes_a_loadable_model_and_labels(trained, capsys):
     assert m.metadata["n_experiments"] == 11 and m.metadata["training"]["n_train"] > 0
     labels = TrainingSet.load(model.with_suffix(".labels.npz"))
     counts = m.metadata["windows_per_class"]
-    assert counts["foam"] > 0 and counts["metal"] > 0 and counts["no_collision"] > counts["foam"]
+    assert counts["wood"] > 0 and counts["metal"] > 0 and counts["no_collision"] > counts["wood"]
     assert set(np.unique(labels.split)) == {0, 1, 2}
     # Repetitions 0-2 train, 3 validation, 4 test: every window of an experiment is in one split.
     for e in np.unique(labels.experiment):

@@ -229,22 +229,12 @@ def load_fused_model(path: str | os.PathLike[str]) -> FusedModel:
         detection.model.ModelError: not a readable fused model (missing, corrupt, pickled objects,
             another format or version, shapes that disagree with the settings).
     """
-    from detection.model import ModelError
+    from detection.model import ModelError, read_payload
 
     path = Path(path)
-    if not path.is_file():
-        raise ModelError(f"no model file at {path}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... on bad files
-        raise ModelError(f"{path} is not a loadable weights-only model file: {exc}") from exc
-    if not isinstance(payload, dict) or payload.get("format") != FUSED_MODEL_FORMAT:
-        raise ModelError(f"{path} is not an impactgym fused model (format {FUSED_MODEL_FORMAT!r} expected)")
-    if payload.get("format_version") != FUSED_MODEL_FORMAT_VERSION:
-        raise ModelError(
-            f"{path} has fused model format version {payload.get('format_version')!r}; this impactgym reads "
-            f"version {FUSED_MODEL_FORMAT_VERSION}"
-        )
+    payload = read_payload(
+        path, FUSED_MODEL_FORMAT, FUSED_MODEL_FORMAT_VERSION, kind="fused model", version_of="fused model"
+    )
     try:
         settings = FusedSettings.from_dict(dict(payload["settings"]))
         classes = tuple(str(c) for c in payload["classes"])

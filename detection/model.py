@@ -293,6 +293,35 @@ def save_model(model: SpectrumModel, path: str | os.PathLike[str]) -> Path:
     return path
 
 
+def read_payload(path: Path, fmt: str, version: int, *, kind: str, version_of: str) -> dict[str, Any]:
+    """The weights-only payload of a model file, checked for its format and version.
+
+    Args:
+        path: the file.
+        fmt, version: the format name and version the caller reads.
+        kind: what the file should hold, for the messages ("spectrum model").
+        version_of: the version's name in the messages ("model", "fused model").
+
+    Raises:
+        ModelError: missing, not loadable with ``weights_only=True`` (corrupt, pickled objects), another
+            format or another version.
+    """
+    if not path.is_file():
+        raise ModelError(f"no model file at {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... on bad files
+        raise ModelError(f"{path} is not a loadable weights-only model file: {exc}") from exc
+    if not isinstance(payload, dict) or payload.get("format") != fmt:
+        raise ModelError(f"{path} is not an impactgym {kind} (format {fmt!r} expected)")
+    if payload.get("format_version") != version:
+        raise ModelError(
+            f"{path} has {version_of} format version {payload.get('format_version')!r}; this impactgym reads "
+            f"version {version}"
+        )
+    return payload
+
+
 def load_model(path: str | os.PathLike[str]) -> SpectrumModel:
     """Read a model written by :func:`save_model`, with ``torch.load(weights_only=True)``.
 
@@ -301,19 +330,7 @@ def load_model(path: str | os.PathLike[str]) -> SpectrumModel:
             version, shapes that disagree with the settings).
     """
     path = Path(path)
-    if not path.is_file():
-        raise ModelError(f"no model file at {path}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... on bad files
-        raise ModelError(f"{path} is not a loadable weights-only model file: {exc}") from exc
-    if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
-        raise ModelError(f"{path} is not an impactgym spectrum model (format {MODEL_FORMAT!r} expected)")
-    if payload.get("format_version") != MODEL_FORMAT_VERSION:
-        raise ModelError(
-            f"{path} has model format version {payload.get('format_version')!r}; this impactgym reads "
-            f"version {MODEL_FORMAT_VERSION}"
-        )
+    payload = read_payload(path, MODEL_FORMAT, MODEL_FORMAT_VERSION, kind="spectrum model", version_of="model")
     try:
         settings = SpectrumSettings.from_dict(dict(payload["settings"]))
         classes = tuple(str(c) for c in payload["classes"])

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -15,5 +16,8 @@ settings.register_profile(
     deadline=None,
     max_examples=25,
     suppress_health_check=(HealthCheck.function_scoped_fixture, HealthCheck.too_slow),
+    # Under CI the examples are drawn from a fixed seed, so a run is reproducible; locally each run
+    # draws new ones (and hypothesis's database replays the failures it has found).
+    derandomize=bool(os.environ.get("CI")),
 )
 settings.load_profile("fuzz")

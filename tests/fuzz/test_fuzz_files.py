@@ -26,6 +26,12 @@ from detection import BPNetwork, BPNetworkError, DatasetError, ImpactDataset, Mo
 from detection.modal_detector import DETECTION_CLASSES
 from envs.datasets.format import FORMAT_VERSION, STREAMS, ExperimentRecord, create_dataset_file, write_experiment
 
+
+def h5_text(*, max_size: int) -> st.SearchStrategy[str]:
+    """Texts an HDF5 attribute can hold (its variable-length strings cannot hold NUL)."""
+    return st.text(st.characters(exclude_characters="\x00"), max_size=max_size)
+
+
 K, DOF, STEPS = 10, 7, 40
 MODEL = Path(__file__).resolve().parents[2] / "detection" / "weights" / "spectrum_panda.pt"
 
@@ -119,7 +125,7 @@ def test_random_bytes_are_a_dataset_error(tmp_path, data):
 @given(
     attrs=st.dictionaries(
         st.sampled_from(["format", "format_version", "title", "settings", "complete"]),
-        st.one_of(st.integers(-5, 5), st.text(max_size=12), st.floats(allow_nan=True)),
+        st.one_of(st.integers(-5, 5), h5_text(max_size=12), st.floats(allow_nan=True)),
         max_size=4,
     ),
     groups=st.lists(st.sampled_from(["experiments", "data", "_incomplete", "x"]), max_size=3, unique=True),
@@ -135,7 +141,7 @@ def test_a_foreign_hdf5_file_is_a_dataset_error(tmp_path, attrs, groups):
         _read_all(path)
 
 
-@given(version=st.one_of(st.integers(-(2**31), 2**31 - 1), st.text(max_size=6), st.floats(allow_nan=True)))
+@given(version=st.one_of(st.integers(-(2**31), 2**31 - 1), h5_text(max_size=6), st.floats(allow_nan=True)))
 def test_another_format_version_is_a_dataset_error_naming_it(good_dataset, tmp_path, version):
     if isinstance(version, int) and version == FORMAT_VERSION:
         return
@@ -151,7 +157,7 @@ ATTR_VALUES = st.one_of(
     st.none(),  # delete it
     st.integers(-(2**40), 2**40),
     st.floats(allow_nan=True, allow_infinity=True),
-    st.text(max_size=10),
+    h5_text(max_size=10),
     st.just(np.zeros(3)),
 )
 ROOT_ATTRS = ("settings", "imu_rate_hz", "joint_rate_hz", "imu_t0_s", "joint_t0_s", "fingerprint", "complete")
@@ -235,7 +241,7 @@ def test_a_pickled_payload_is_refused_without_running_it(tmp_path, capsys, how):
 
 @given(
     change=st.sampled_from(["format", "format_version", "hidden", "classes", "settings", "state", "drop_state_key"]),
-    value=st.one_of(st.integers(-3, 1000), st.text(max_size=8), st.lists(st.text(max_size=3), max_size=3)),
+    value=st.one_of(st.integers(-3, 1000), h5_text(max_size=8), st.lists(h5_text(max_size=3), max_size=3)),
 )
 def test_a_model_with_other_contents_is_a_model_error(tmp_path, change, value):
     payload = torch.load(MODEL, weights_only=True)
@@ -300,7 +306,7 @@ def test_a_pickled_npz_is_refused(tmp_path, capsys, kind):
 @given(
     kind=st.sampled_from(["net", "models"]),
     key=st.sampled_from(["format", "version", "architecture", "classes", "networks", "settings"]),
-    value=st.one_of(st.none(), st.integers(-3, 99), st.text(max_size=10), st.lists(st.integers(0, 5), max_size=3)),
+    value=st.one_of(st.none(), st.integers(-3, 99), h5_text(max_size=10), st.lists(st.integers(0, 5), max_size=3)),
     drop_array=st.booleans(),
 )
 def test_a_network_file_with_other_contents_is_a_bp_network_error(bp_files, tmp_path, kind, key, value, drop_array):

@@ -5,7 +5,7 @@
 
 The env is ``reaction.learning.make_learning_env``: PackItem at a 10 ms control step with the dense
 reward, under the demo's detector stack and the ReactionWrapper; the agent commands the tool's
-linear velocity ((3,) in [-1, 1], 0.5 m/s per unit) from a (6,) observation (the offset to
+linear velocity ((3,) in [-1, 1], 0.25 m/s per unit) from a (6,) observation (the offset to
 ``goal_pos`` and ``ee_vel``), and one agent step covers each reaction strategy's whole run. Rollouts
 run in ``SubprocVecEnv`` workers (``--n-envs``), each episode in an SB3 ``Monitor`` with the info
 keywords ``is_success``, ``scene``, ``peak_force_n``, ``body_peak_force_n``, ``strategies`` and

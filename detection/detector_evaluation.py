@@ -1,4 +1,4 @@
-"""Scoring a streaming detector on protocol impacts off the training grid (issue 15's targets).
+"""Scoring a streaming detector on protocol impacts off the training grid (docs/contact_detection.md).
 
 Scenes are ImpactProtocol-v0 episodes (location, direction, speed, the path's azimuth and an
 offset of the impact point, the paper's direction extrapolation of Fig. 11 among them; seeds that

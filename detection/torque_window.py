@@ -1,6 +1,6 @@
 """``TorqueWindowClassifier``: what a contact was, from a window of link-side joint torques alone.
 
-The torque-only baseline beside the IMU classifier (issue 16): a scikit-learn classifier whose
+The torque-only baseline beside the IMU classifier: a scikit-learn classifier whose
 samples are windows of joint torques, ``X`` of shape ``(n_windows, n_samples, n_joints)`` (a 2-D
 ``X`` is one joint), ``y`` any labels (hard, soft, body part; materials).
 

@@ -1,4 +1,4 @@
-"""Score a streaming detector on protocol impacts off the training grid (issue 15's targets).
+"""Score a streaming detector on protocol impacts off the training grid (docs/contact_detection.md).
 
 A command line over :mod:`detection.detector_evaluation`: first_detection_accuracy,
 majority_accuracy, false detections in collision-free runs, the delay per material, the paper's

@@ -124,7 +124,7 @@ class FoamSpec:
     """A foam block under the tool.
 
     Attributes:
-        thickness_m: layer thickness ``h`` (docs/physics.md section 6: the 50 mm block; issue 15: 30-60 mm).
+        thickness_m: layer thickness ``h`` (docs/physics.md section 6: the 50 mm block; section 7.1: 30-60 mm).
         modulus_pa: Young's modulus ``E*`` of the foam (linear-elastic regime).
         density_kg_per_m3: foam density ``rho*``.
         plateau_to_modulus: plateau stress over modulus, ``A / E``.
@@ -221,9 +221,9 @@ class FoamSpec:
 
 FOAM_NOMINAL = FoamSpec()
 
-# Spreads of a drawn specimen (docs/physics.md section 7.1 and issue 15); the modulus is drawn log-uniformly.
+# Spreads of a drawn specimen (docs/physics.md section 7.1); the modulus is drawn log-uniformly.
 FOAM_RANGES: dict[str, tuple[float, float]] = {
-    "thickness_m": (0.03, 0.06),  # issue 15: 30-60 mm specimens
+    "thickness_m": (0.03, 0.06),  # docs/physics.md section 7.1: 30-60 mm specimens
     "modulus_pa": (20e3, 200e3),  # docs/physics.md sections 2.1 and 7.1
     "density_kg_per_m3": (20.0, 50.0),  # docs/physics.md section 7.1
     "densification_strain": (0.6, 0.8),  # docs/physics.md section 7.1

@@ -102,7 +102,7 @@ DETECTORS = {
 
 MUTATIONS = ("missing", "empty", "wrong_shape", "nan", "inf", "string", "scalar", "huge", "int")
 
-# Known bugs, in files other helpers are changing now (each has a strict xfail test below):
+# Known bugs, not fixed yet (each has a strict xfail test below):
 # detection.streams.joint_samples (ARDetector, FuzzyDetector) indexes obs[key] and info["time_s"]
 # bare (a KeyError), and SpectrumDetector (and so ContactGate) converts a non-numeric imu_acc with
 # np.asarray (numpy's "could not convert string to float", naming no key).

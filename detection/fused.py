@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,7 +36,7 @@ from numpy.typing import NDArray
 
 from detection.features import FASTMATH, SlidingSpectrum, SpectrumSettings, slide
 from detection.gravity import compensated_magnitudes, resting_reading
-from detection.model import SpectrumNet, _json_simple, _umask
+from detection.model import SpectrumNet
 from envs.contract import NO_COLLISION
 from envs.model.kinematics import SerialChain
 from envs.model.robots import check_robot, urdf_path
@@ -199,27 +198,9 @@ class FusedModel:
 
 def save_fused_model(model: FusedModel, path: str | os.PathLike[str]) -> Path:
     """Write ``model`` atomically (tensors, strings and numbers only)."""
-    path = Path(path)
-    payload = {
-        "format": FUSED_MODEL_FORMAT,
-        "format_version": FUSED_MODEL_FORMAT_VERSION,
-        "settings": _json_simple(model.settings.to_dict(), "settings"),
-        "classes": list(model.classes),
-        "hidden": int(model.net.hidden.out_features),
-        "state": {k: v.detach().cpu().clone() for k, v in model.net.state_dict().items()},
-        "metadata": _json_simple(model.metadata, "metadata"),
-    }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    from detection.model import write_payload
+
+    return write_payload(model, path, FUSED_MODEL_FORMAT, FUSED_MODEL_FORMAT_VERSION)
 
 
 def load_fused_model(path: str | os.PathLike[str]) -> FusedModel:

@@ -270,10 +270,19 @@ def _json_simple(value: Any, where: str) -> Any:
 
 def save_model(model: SpectrumModel, path: str | os.PathLike[str]) -> Path:
     """Write ``model`` to ``path`` atomically (a temporary file renamed over it)."""
+    return write_payload(model, path, MODEL_FORMAT, MODEL_FORMAT_VERSION)
+
+
+def write_payload(model: Any, path: str | os.PathLike[str], fmt: str, version: int) -> Path:
+    """Write a model (``settings`` with ``to_dict()``, ``classes``, ``net``, ``metadata``) atomically.
+
+    Only tensors, strings and numbers go into the file, so ``torch.load(weights_only=True)`` reads it
+    back (see :func:`read_payload`).
+    """
     path = Path(path)
     payload = {
-        "format": MODEL_FORMAT,
-        "format_version": MODEL_FORMAT_VERSION,
+        "format": fmt,
+        "format_version": version,
         "settings": _json_simple(model.settings.to_dict(), "settings"),
         "classes": list(model.classes),
         "hidden": int(model.net.hidden.out_features),

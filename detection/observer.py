@@ -313,14 +313,22 @@ class MomentumObserver:
 
     def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
         """Advance the residual to this step's measurements; a Detection while it exceeds the threshold."""
+        level = self.advance(obs, info)
+        if level <= 1.0:
+            return None
+        return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * level))
+
+    def advance(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> float:
+        """:meth:`update` without its Detection: advance :attr:`residual` and return (and set) :attr:`level`.
+
+        For a caller that reads the residual only (:class:`detection.contact.ContactDetector`).
+        """
         if self.backend == "pinocchio":
             level = self._update_pinocchio(obs, info)
         else:
             level = self._update_compiled(obs, info)
         self.level = level
-        if level <= 1.0:
-            return None
-        return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * level))
+        return level
 
     def _compiled_friction(self, friction: Any) -> tuple[int, NDArray[np.float64]]:
         """The kernel's friction kind and parameters: the known models inside it, any other callable per block."""
@@ -435,23 +443,27 @@ def _plain_streams(
 ) -> tuple[NDArray[np.floating], NDArray[np.floating], NDArray[np.floating]] | None:
     """The joint streams as (K, dof) float views where they are float arrays of one shape that fits; else None."""
     try:
-        arrays = (obs["joint_pos"], obs["joint_vel"], obs["joint_torque"])
+        q, dq, tau = obs["joint_pos"], obs["joint_vel"], obs["joint_torque"]
     except (KeyError, TypeError):
         return None
-    shape = getattr(arrays[0], "shape", None)
-    out = []
-    for x in arrays:
-        if type(x) is not np.ndarray or (x.dtype is not _F64 and x.dtype is not _F32) or x.shape != shape:
+    if type(q) is not np.ndarray or type(dq) is not np.ndarray or type(tau) is not np.ndarray:
+        return None
+    shape = q.shape
+    if dq.shape != shape or tau.shape != shape:
+        return None
+    # The dtype's scalar type, not the dtype object: equal dtypes need not be one object (an env's
+    # float32 arrays carry their own), and an identity test would send every such step the slow way.
+    for x in (q, dq, tau):
+        if x.dtype.type not in _FLOATS or not x.dtype.isnative:
             return None
-        out.append(x)
     if shape == (dof,):
-        return arrays[0].reshape(1, dof), arrays[1].reshape(1, dof), arrays[2].reshape(1, dof)
+        return q.reshape(1, dof), dq.reshape(1, dof), tau.reshape(1, dof)
     if blocks and len(shape) == 2 and shape[1] == dof and shape[0] > 0:
-        return out[0], out[1], out[2]
+        return q, dq, tau
     return None
 
 
-_F64, _F32 = np.dtype(np.float64), np.dtype(np.float32)
+_FLOATS = (np.float64, np.float32)  # the scalar types the kernel takes as they are
 
 
 class ContactGate:

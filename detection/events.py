@@ -12,7 +12,8 @@ residual stream into contacts with two thresholds (hysteresis) and a minimum gap
   a hit, a bounce), so one physical contact is one event.
 
 The object is a small streaming state machine fed one residual sample (or one step's block of
-samples) at a time; it imports no simulator and allocates nothing per sample.
+samples) at a time; it imports no simulator, and one compiled call per update (:func:`walk`) checks
+the samples and advances the state, which lives in one preallocated array.
 
 Example:
     >>> ev = ContactEvents(ContactEventSettings(start_nm=2.0), dof=1)
@@ -27,13 +28,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from envs.validate import check_number
 
-__all__ = ["ACTIVE", "ENDED", "IDLE", "STARTED", "Contact", "ContactEventSettings", "ContactEvents"]
+__all__ = ["ACTIVE", "ENDED", "IDLE", "STARTED", "Contact", "ContactEventSettings", "ContactEvents", "walk"]
 
 IDLE, STARTED, ACTIVE, ENDED = "idle", "started", "active", "ended"  # what ContactEvents.update says
+_SAID = (IDLE, STARTED, ACTIVE, ENDED)  # by :func:`walk`'s return code
+
+# :func:`walk`'s state array, by slot: the phase (no contact, one lasts, one just ended), contacts
+# begun, the current contact's index, start, end (NaN while it lasts) and peak, the last sample above
+# the end threshold, the last sample's time, the latest level, and a counter bumped whenever the
+# contact (what :attr:`ContactEvents.contact` shows) changes.
+_PHASE, _COUNT, _INDEX, _START_S, _END_S, _PEAK_NM, _LAST_ABOVE_S, _LAST_T, _LEVEL, _VERSION = range(10)
+_STATE_SIZE = 10
+_NONE, _LASTS, _JUST_ENDED = 0.0, 1.0, 2.0  # phases
+_NOT_FINITE, _NOT_INCREASING = -1, -2  # walk's error codes (nothing changed)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -125,21 +137,55 @@ class ContactEvents:
         self._watched = np.asarray(watched)
         self._start = self.settings.thresholds(dof)[self._watched]
         self._end = self._start * self.settings.end_fraction
+        # walk's constants: per joint the start and end thresholds (Nm) and whether it is watched
+        self._consts = np.zeros((3, dof))
+        self._consts[0, self._watched] = self._start
+        self._consts[1, self._watched] = self._end
+        self._consts[2, self._watched] = 1.0
+        self._gap_s = float(self.settings.min_gap_s)
+        self._state = np.zeros(_STATE_SIZE)
+        self._one_time = np.zeros(1)  # a single sample's time, as walk takes it
+        self._sample_shape = (dof,)
         self.reset()
 
     def reset(self) -> None:
         """Forget the episode: no contact, none counted."""
-        self.contact: Contact | None = None
-        self.level = 0.0
-        self.count = 0
-        self._last_above_s = -np.inf  # the last sample above the end threshold in the current contact
-        self._last_t = -np.inf
-        self._ended = False
+        st = self._state
+        st[:] = 0.0
+        st[_END_S] = np.nan
+        st[_LAST_ABOVE_S] = -np.inf  # the last sample above the end threshold in the current contact
+        st[_LAST_T] = -np.inf
+        self._contact: Contact | None = None
+        self._contact_version = 0.0
+
+    @property
+    def contact(self) -> Contact | None:
+        """The current contact (see the class docstring); a new :class:`Contact` only when it changed."""
+        st = self._state
+        if st[_PHASE] == _NONE:
+            return None
+        if self._contact is None or self._contact_version != st[_VERSION]:
+            end = None if st[_PHASE] == _LASTS else float(st[_END_S])
+            self._contact = Contact(
+                index=int(st[_INDEX]), start_s=float(st[_START_S]), end_s=end, peak_nm=float(st[_PEAK_NM])
+            )
+            self._contact_version = float(st[_VERSION])
+        return self._contact
+
+    @property
+    def level(self) -> float:
+        """The latest sample's ``max_j |r_j| / start_j`` over the watched joints (0 after a reset)."""
+        return float(self._state[_LEVEL])
+
+    @property
+    def count(self) -> int:
+        """Contacts begun since the reset."""
+        return int(self._state[_COUNT])
 
     @property
     def active(self) -> bool:
         """Whether a contact lasts (started and not ended)."""
-        return self.contact is not None and self.contact.end_s is None
+        return bool(self._state[_PHASE] == _LASTS)
 
     def update(self, time_s: float | ArrayLike, residual: ArrayLike) -> str:
         """Take one sample (``residual`` (dof,) at ``time_s``) or a block ((K, dof) at times (K,)).
@@ -152,49 +198,101 @@ class ContactEvents:
         Raises:
             ValueError: a residual of the wrong shape or not finite, or times that do not increase.
         """
-        r = np.asarray(residual, dtype=np.float64)
-        t = np.atleast_1d(np.asarray(time_s, dtype=np.float64))
-        if r.ndim == 1:
-            r = r[None, :]
-        if r.ndim != 2 or r.shape[1] != self.dof or t.shape != (r.shape[0],):
-            raise ValueError(
-                f"residual must be ({self.dof},) or (K, {self.dof}) with K times, got {r.shape} and {t.shape}"
-            )
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
+        if (
+            type(residual) is np.ndarray
+            and residual.dtype.type is np.float64
+            and residual.dtype.isnative
+            and residual.shape == self._sample_shape
+            and isinstance(time_s, float)
+        ):  # the common step: one float sample at a float time, as the detector gives it
+            t = self._one_time
+            t[0] = time_s
+            r = residual.reshape(1, self.dof)
+        else:
+            r = np.asarray(residual, dtype=np.float64)
+            t = np.atleast_1d(np.asarray(time_s, dtype=np.float64))
+            if r.ndim == 1:
+                r = r[None, :]
+            if r.ndim != 2 or r.shape[0] < 1 or r.shape[1] != self.dof or t.shape != (r.shape[0],):
+                raise ValueError(
+                    f"residual must be ({self.dof},) or (K, {self.dof}) with K >= 1 times, got {r.shape} and {t.shape}"
+                )
+        code = walk(t, r, self._consts, self._gap_s, self._state)
+        if code == _NOT_FINITE:
             raise ValueError(f"residual and time_s must be finite, got {r.tolist()} at {t.tolist()}")
-        if t[0] <= self._last_t or np.any(np.diff(t) <= 0.0):
-            raise ValueError(f"time_s must increase, got {t.tolist()} after {self._last_t}")
-        mag = np.abs(r[:, self._watched])
-        above_start = np.any(mag > self._start, axis=1)
-        above_end = np.any(mag > self._end, axis=1)
-        peaks = mag.max(axis=1)
-        self.level = float(np.max(mag / self._start, axis=1)[-1])
-        if self._ended:  # the contact that ended is reported once
-            self.contact, self._ended = None, False
-        said = IDLE
-        gap = self.settings.min_gap_s
-        # Few samples per update (one per control step): the state machine walks them.
-        for i in range(t.size):
-            ti = float(t[i])
-            c = self.contact
-            if c is None or c.end_s is not None:
-                if above_start[i]:
-                    self.contact = Contact(index=self.count, start_s=ti, peak_nm=float(peaks[i]))
-                    self.count += 1
-                    self._last_above_s = ti
-                    self._ended = False
-                    said = STARTED
-                continue
-            if above_end[i]:
-                self._last_above_s = ti
-            if peaks[i] > c.peak_nm:
-                self.contact = c = Contact(index=c.index, start_s=c.start_s, peak_nm=float(peaks[i]))
-            if ti - self._last_above_s >= gap - 1e-12 and not above_end[i]:
-                self.contact = Contact(index=c.index, start_s=c.start_s, end_s=self._last_above_s, peak_nm=c.peak_nm)
-                self._ended = True
-                if said != STARTED:
-                    said = ENDED
-            elif said == IDLE:
-                said = ACTIVE
-        self._last_t = float(t[-1])
-        return said
+        if code == _NOT_INCREASING:
+            raise ValueError(f"time_s must increase, got {t.tolist()} after {float(self._state[_LAST_T])}")
+        return _SAID[code]
+
+
+@njit(cache=True)
+def walk(t, r, consts, gap_s, state):  # pragma: no cover - compiled
+    """Advance :class:`ContactEvents`' state machine over the samples ``r`` (K, dof) at times ``t`` (K,).
+
+    Args:
+        t: the samples' times, s.
+        r: the residual samples, Nm.
+        consts: (3, dof): per joint the start and end thresholds (Nm) and 1 where it is watched.
+        gap_s: ``min_gap_s``, s.
+        state: the state array (the module's slots), updated in place.
+
+    Returns:
+        The index in ``(IDLE, STARTED, ACTIVE, ENDED)`` of what the update says, or -1 (a sample or
+        time not finite) or -2 (times that do not increase), with nothing changed.
+    """
+    k_n, dof = r.shape
+    for k in range(k_n):
+        if not np.isfinite(t[k]):
+            return _NOT_FINITE
+        for j in range(dof):
+            if not np.isfinite(r[k, j]):
+                return _NOT_FINITE
+    previous = state[_LAST_T]
+    for k in range(k_n):
+        if t[k] <= previous:
+            return _NOT_INCREASING
+        previous = t[k]
+    start, end, watched = consts[0], consts[1], consts[2]
+    level = 0.0
+    for j in range(dof):
+        if watched[j] != 0.0:
+            level = max(level, abs(r[k_n - 1, j]) / start[j])
+    state[_LEVEL] = level
+    if state[_PHASE] == _JUST_ENDED:  # the contact that ended is reported once
+        state[_PHASE] = _NONE
+        state[_VERSION] += 1.0
+    said = 0  # IDLE
+    for k in range(k_n):
+        ti = t[k]
+        above_start, above_end, peak = False, False, 0.0
+        for j in range(dof):
+            if watched[j] != 0.0:
+                m = abs(r[k, j])
+                above_start = above_start or m > start[j]
+                above_end = above_end or m > end[j]
+                peak = max(peak, m)
+        if state[_PHASE] != _LASTS:
+            if above_start:
+                state[_INDEX] = state[_COUNT]
+                state[_COUNT] += 1.0
+                state[_START_S], state[_END_S], state[_PEAK_NM] = ti, np.nan, peak
+                state[_LAST_ABOVE_S] = ti
+                state[_PHASE] = _LASTS
+                state[_VERSION] += 1.0
+                said = 1  # STARTED
+            continue
+        if above_end:
+            state[_LAST_ABOVE_S] = ti
+        if peak > state[_PEAK_NM]:
+            state[_PEAK_NM] = peak
+            state[_VERSION] += 1.0
+        if ti - state[_LAST_ABOVE_S] >= gap_s - 1e-12 and not above_end:
+            state[_END_S] = state[_LAST_ABOVE_S]
+            state[_PHASE] = _JUST_ENDED
+            state[_VERSION] += 1.0
+            if said != 1:
+                said = 3  # ENDED
+        elif said == 0:
+            said = 2  # ACTIVE
+    state[_LAST_T] = t[k_n - 1]
+    return said

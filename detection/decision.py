@@ -17,8 +17,8 @@ that no material has won ``unknown_after_s`` after its start is reported as ``"c
 lead by its own margin replaces the report (one new :class:`Detection`); the report is held
 ``hold_s`` after the contact's end is seen.
 
-Everything here is arithmetic on arrays the caller owns; the rule knows no classifier and no
-simulator.
+Everything here is arithmetic on arrays the caller owns (two small compiled loops per step,
+:func:`add_given_collision` and :func:`best_and_lead`); the rule knows no classifier and no simulator.
 
 Example:
     >>> rule = EvidenceRule(DecisionSettings(), classes=("no_collision", "foam", "metal"))
@@ -34,12 +34,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from envs.contract import COLLISION, NO_COLLISION, Detection
 from envs.validate import check_number
 
-__all__ = ["DEFAULT_MARGIN_NATS", "DecisionSettings", "EvidenceRule"]
+__all__ = ["DEFAULT_MARGIN_NATS", "DecisionSettings", "EvidenceRule", "add_given_collision", "best_and_lead"]
 
 # Lead (nats) a material needs over the next one (10 nats: a likelihood ratio of 2.2e4). On the
 # small development grid (48 off-grid impacts, scripts/train_fused.py's model on 200 runs) 4.6 nats
@@ -138,7 +139,8 @@ class EvidenceRule:
         self.settings = settings
         self.classes = classes
         self.materials = classes[1:]
-        self._margins = np.array([settings.margin(c) for c in self.materials])
+        self._margins = tuple(settings.margin(c) for c in self.materials)
+        self._n_classes = (len(classes),)  # the shape of one cycle's log-probabilities
         self._floor = math.log(settings.min_probability)
         n_back = max(1, round(settings.lookback_s * 1000.0) + 1)  # cycles kept (one per 1 ms step)
         self._back = np.zeros((n_back, len(self.materials)))
@@ -161,14 +163,28 @@ class EvidenceRule:
         self._winner = -1
 
     def given_collision(self, log_probs: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``log(p_c / (1 - p_0))`` of each material from the classes' log-probabilities."""
-        lp = np.maximum(np.asarray(log_probs, dtype=np.float64), self._floor)
-        p0 = min(math.exp(float(lp[0])), 1.0 - 1e-12)
-        return np.maximum(lp[1:] - math.log1p(-p0), self._floor)
+        """``log(p_c / (1 - p_0))`` of each material from the classes' log-probabilities.
+
+        Raises:
+            ValueError: not one log-probability per class.
+        """
+        out = np.empty(len(self.materials))
+        add_given_collision(self._checked(log_probs), self._floor, out, False)
+        return out
+
+    def _checked(self, log_probs: NDArray[np.floating]) -> NDArray[np.float64]:
+        """``log_probs`` as a float64 array of one value per class."""
+        lp = log_probs
+        if type(lp) is np.ndarray and lp.dtype.type is np.float64 and lp.shape == self._n_classes:
+            return lp  # the classifier's own array: no copy
+        lp = np.asarray(lp, dtype=np.float64)
+        if lp.shape != self._n_classes:
+            raise ValueError(f"log_probs must hold one value per class ({len(self.classes)}), got shape {lp.shape}")
+        return lp
 
     def observe(self, time_s: float, log_probs: NDArray[np.float64]) -> None:
         """A classifier cycle outside a contact (kept ``lookback_s`` for the next start)."""
-        self._back[self._back_pos] = self.given_collision(log_probs)
+        add_given_collision(self._checked(log_probs), self._floor, self._back[self._back_pos], False)
         self._back_t[self._back_pos] = time_s
         self._back_pos = (self._back_pos + 1) % self._back_t.size
 
@@ -191,18 +207,13 @@ class EvidenceRule:
             self.observe(time_s, log_probs)
         if self.in_contact:
             if log_probs is not None:
-                self.evidence += self.given_collision(log_probs)
+                add_given_collision(self._checked(log_probs), self._floor, self.evidence, True)
                 self.cycles += 1
             self._decide(time_s)
         return self.report(time_s)
 
     def _decide(self, time_s: float) -> None:
-        e = self.evidence
-        best = int(np.argmax(e))
-        if e.size > 1:
-            lead = e[best] - np.max(np.delete(e, best))
-        else:
-            lead = math.inf
+        best, lead = best_and_lead(self.evidence)
         if best != self._winner and lead >= self._margins[best]:
             self._winner = best
             confidence = 1.0 / (1.0 + math.exp(-min(lead, 700.0)))  # the pairwise posterior of the lead
@@ -224,3 +235,59 @@ class EvidenceRule:
             self._detection = None
             return None
         return self._detection
+
+
+@njit(cache=True)
+def add_given_collision(log_probs, floor, out, accumulate):  # pragma: no cover - compiled
+    """``out (+)= max(log(p_c / (1 - p_0)), floor)`` per material ``c`` (``out`` one shorter than ``log_probs``).
+
+    Each log-probability is first floored at ``floor`` (``log(min_probability)``), ``p_0`` is capped
+    below 1 (``1 - 1e-12``). NaN passes through the floors as it does through ``np.maximum``.
+
+    Args:
+        log_probs: the classes' log-probabilities, ``"no_collision"`` first.
+        floor: the floor, nats.
+        out: the materials' values, written (``accumulate`` False) or added to (True).
+        accumulate: whether to add to ``out``.
+    """
+    l0 = log_probs[0]
+    if not (l0 >= floor or l0 != l0):
+        l0 = floor
+    p0 = math.exp(l0)
+    if 1.0 - 1e-12 < p0:
+        p0 = 1.0 - 1e-12
+    given = math.log1p(-p0)
+    for c in range(out.size):
+        lc = log_probs[c + 1]
+        if not (lc >= floor or lc != lc):
+            lc = floor
+        v = lc - given
+        if not (v >= floor or v != v):
+            v = floor
+        if accumulate:
+            out[c] += v
+        else:
+            out[c] = v
+
+
+@njit(cache=True)
+def best_and_lead(evidence):  # pragma: no cover - compiled
+    """The leading material's index and its lead over the next, nats (``inf`` for a single material).
+
+    The first of equal maxima leads (``np.argmax``); evidence with a NaN: the first NaN, lead NaN.
+    """
+    n = evidence.size
+    for c in range(n):
+        if evidence[c] != evidence[c]:
+            return c, np.nan
+    best = 0
+    for c in range(1, n):
+        if evidence[c] > evidence[best]:
+            best = c
+    if n == 1:
+        return best, np.inf
+    other = -np.inf
+    for c in range(n):
+        if c != best and evidence[c] > other:
+            other = evidence[c]
+    return best, evidence[best] - other

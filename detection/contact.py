@@ -142,18 +142,20 @@ class ContactDetector:
     def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
         """One control step (observation keys: imu_acc, joint_pos, joint_vel, joint_torque; info: time_s)."""
         t = float(info["time_s"])
-        self.observer.update(obs, info)
-        residual = self.observer.residual
-        said = self.events.update(t, residual)
+        observer, events, rule, classifier = self.observer, self.events, self.rule, self.classifier
+        observer.advance(obs, info)  # its residual only: no Detection of its own
+        residual = observer.residual
+        said = events.update(t, residual)
         if said == STARTED:
-            if self.rule.in_contact:  # the previous contact ended inside this step
-                self.rule.end(t, t)
-            self.rule.start(t, self.events.contact.start_s)
-        new = self.classifier.step(obs, residual)
-        self.rule.update(t, self.classifier.log_probabilities if new else None)
+            if rule.in_contact:  # the previous contact ended inside this step
+                rule.end(t, t)
+            rule.start(t, events.contact.start_s)
+        new = classifier.step(obs, residual)
+        report = rule.update(t, classifier.log_probabilities if new else None)
         if said == ENDED:
-            self.rule.end(t, self.events.contact.end_s)
-        return self.rule.report(t)
+            rule.end(t, events.contact.end_s)
+            report = rule.report(t)
+        return report
 
     def check_env(self, env: Any) -> None:
         """The observer's and the classifier's checks (robot, IMU rate)."""

@@ -248,6 +248,7 @@ class FusedClassifier:
         text, _ = urdf_path(spec)
         self._chain = SerialChain(text, spec.joint_names, (frame,)).args
         self.dof = spec.dof
+        self._joint_shape = (spec.dof,)
         self.classes = model.classes
         w1, b1, w2, b2 = model.folded_weights()
         if w1.shape[1] != s.n_features:
@@ -310,13 +311,8 @@ class FusedClassifier:
         acc = np.asarray(acc, dtype=np.float64)
         q = np.asarray(q, dtype=np.float64)
         r = np.asarray(residual, dtype=np.float64)
-        if acc.ndim == 1 and acc.size % 3 == 0:
-            acc = acc.reshape(-1, 3)
-        if acc.ndim != 2 or acc.shape[1] != 3 or q.shape != (self.dof,) or r.shape != (self.dof,):
-            raise ValueError(
-                f"imu_acc must be (K, 3), joint_pos and the residual ({self.dof},); "
-                f"got {acc.shape}, {q.shape}, {r.shape}"
-            )
+        if not (acc.ndim == 2 and acc.shape[1] == 3 and q.shape == self._joint_shape and r.shape == self._joint_shape):
+            acc = self._checked_shapes(acc, q, r)  # the common step passes as it is
         if self._mags.size != acc.shape[0]:
             self._mags = np.zeros(acc.shape[0])
         got = _fused_cycle(acc, q, r, *self._args, self._mags)
@@ -326,6 +322,19 @@ class FusedClassifier:
             )
         self.spectrum.refresh_if_due()
         return got >= 0
+
+    def _checked_shapes(
+        self, acc: NDArray[np.float64], q: NDArray[np.float64], r: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """``acc`` as (K, 3) (a flat (3 K,) reading is reshaped); a ValueError for any other shape."""
+        if acc.ndim == 1 and acc.size % 3 == 0:
+            acc = acc.reshape(-1, 3)
+        if acc.ndim != 2 or acc.shape[1] != 3 or q.shape != (self.dof,) or r.shape != (self.dof,):
+            raise ValueError(
+                f"imu_acc must be (K, 3), joint_pos and the residual ({self.dof},); "
+                f"got {acc.shape}, {q.shape}, {r.shape}"
+            )
+        return acc
 
 
 @njit(cache=True, fastmath=FASTMATH)

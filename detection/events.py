@@ -196,7 +196,8 @@ class ContactEvents:
             says "started".)
 
         Raises:
-            ValueError: a residual of the wrong shape or not finite, or times that do not increase.
+            ValueError: a residual of the wrong shape (or an empty block) or not finite, or times that do
+                not increase.
         """
         if (
             type(residual) is np.ndarray
@@ -213,10 +214,12 @@ class ContactEvents:
             t = np.atleast_1d(np.asarray(time_s, dtype=np.float64))
             if r.ndim == 1:
                 r = r[None, :]
-            if r.ndim != 2 or r.shape[0] < 1 or r.shape[1] != self.dof or t.shape != (r.shape[0],):
+            if r.ndim != 2 or r.shape[1] != self.dof or t.shape != (r.shape[0],):
                 raise ValueError(
-                    f"residual must be ({self.dof},) or (K, {self.dof}) with K >= 1 times, got {r.shape} and {t.shape}"
+                    f"residual must be ({self.dof},) or (K, {self.dof}) with K times, got {r.shape} and {t.shape}"
                 )
+            if r.shape[0] == 0:
+                raise ValueError(f"a block must hold at least one sample (K >= 1), got shape {r.shape}")
         code = walk(t, r, self._consts, self._gap_s, self._state)
         if code == _NOT_FINITE:
             raise ValueError(f"residual and time_s must be finite, got {r.tolist()} at {t.tolist()}")

@@ -27,9 +27,14 @@ Readings of the paper's text (stated here because the text does not fix them):
 - ``Δ`` and ``δ`` are fractions of the channel's highest power in the band by default
   (``tolerance_relative=True``), so one setting serves every sensor and force level; set it False
   for absolute values in (m/s^2)^2.
-- The Hann taper (default) keeps a damped mode's leakage from making spurious local maxima; the
-  amplitude is corrected for its coherent gain (a sine of amplitude ``A`` reads ``A``).
-  ``taper="rect"`` is the untapered FFT.
+- The FFT of each window is untapered (``taper="rect"``, the default): Sec. 3.1 takes the plain FFT
+  of the 320 samples. A collision window holds the touch in its first half (the first window with
+  a hop after the onset), where a Hann taper (``taper="hann"``) would weigh down the touch and the
+  fast-dying high modes that carry the contact position (Sec. 2.2); on a development set (not the
+  evaluation's seeds) the plain FFT scored higher on all three tasks (docs/modal_detection.md).
+  The Hann taper keeps a damped mode's leakage from making spurious local maxima. Either way the
+  amplitude is corrected for the taper's coherent gain (a sine of amplitude ``A`` on a bin reads
+  ``A``).
 - ``Φ̂[k, i]`` is the largest amplitude within ``peak_search_bins`` bins (default 1, ±10 Hz) of
   the bin nearest ``ω̂_i``: ``ω̂_i`` is a group mean and may fall a bin beside a channel's own peak.
 
@@ -101,7 +106,7 @@ TASKS = ("detection", "isolation", "direction")  # BP1, BP2, BP3 (Sec. 3.2)
 PART_LINKS: dict[str, tuple[str, ...]] = {"link3": ("link3",), "link4-6": ("link4", "link5", "link6")}
 ISOLATION_CLASSES = tuple(PART_LINKS)  # BP2's classes: part 1, part 2
 DIRECTIONS = ("x", "y", "z")  # BP3's classes: the contact direction's dominant axis in the world frame
-TAPERS = ("hann", "rect")
+TAPERS = ("rect", "hann")
 RELATIVE_FORMS = ("ratio", "log_ratio")
 
 
@@ -128,7 +133,7 @@ class ModalSettings:
             band power when ``tolerance_relative``, else (m/s^2)^2).
         tolerance_step: ``δ``, by which ``Δ`` is lowered in step 5 (same unit).
         tolerance_relative: whether ``Δ`` and ``δ`` are fractions of the channel's highest power.
-        taper: "hann" or "rect" (no taper).
+        taper: "rect" (no taper: the paper's plain FFT) or "hann".
         peak_search_bins: ``Φ̂[k, i]`` is the largest amplitude within this many bins of ``ω̂_i``.
         sensors: ``(obs key, axes)`` of each accelerometer in channel order: 1 for a uniaxial
             sensor (obs ``(K,)``), 3 for a triaxial one (obs ``(K, 3)``, axes x, y, z).
@@ -150,7 +155,7 @@ class ModalSettings:
     tolerance: float = 1.0
     tolerance_step: float = 0.01
     tolerance_relative: bool = True
-    taper: str = "hann"
+    taper: str = "rect"
     peak_search_bins: int = 1
     sensors: tuple[tuple[str, int], ...] = (("acc_j2", 1), ("acc_ee", 3))
     end_effector_sensor: str = "acc_ee"

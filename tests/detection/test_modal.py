@@ -79,13 +79,20 @@ def test_a_sine_on_a_bin_reads_its_amplitude(taper):
     assert stops.tolist() == [320, 480, 640, 800, 960]
 
 
-def test_window_spectra_equal_one_fft_per_window():
+@pytest.mark.parametrize("taper", ["hann", "rect"])
+def test_window_spectra_equal_one_fft_per_window(taper):
+    s = ModalSettings(taper=taper)
     x = np.random.default_rng(3).normal(size=(800, 3))
-    _, a, stops = window_spectra(x, S)
-    taper = 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(320) / 320)
+    _, a, stops = window_spectra(x, s)
+    n = np.arange(320)
+    w_ref = 0.5 - 0.5 * np.cos(2 * np.pi * n / 320) if taper == "hann" else np.ones(320)
     for w, stop in enumerate(stops):
-        ref = 2 * np.abs(np.fft.rfft(x[stop - 320 : stop] * taper[:, None], axis=0)) / taper.sum()
-        assert np.allclose(a[w], ref[S.band_bins].T)
+        ref = 2 * np.abs(np.fft.rfft(x[stop - 320 : stop] * w_ref[:, None], axis=0)) / w_ref.sum()
+        assert np.allclose(a[w], ref[s.band_bins].T)
+
+
+def test_the_default_is_the_papers_plain_fft():
+    assert ModalSettings().taper == "rect"
 
 
 # ---------------------------------------------------------------------- steps 1-6
@@ -190,15 +197,19 @@ def _collision_window(x: np.ndarray, s: ModalSettings = S):
     return f, a, stops, w
 
 
-def test_modes_on_bins_are_found_exactly_and_their_modal_matrix_scales_with_the_amplitudes():
+@pytest.mark.parametrize("taper", ["hann", "rect"])
+def test_modes_on_bins_are_found_exactly_and_their_modal_matrix_scales_with_the_amplitudes(taper):
+    s = ModalSettings(taper=taper)
     x = damped_modes(MODES_HZ, AMPS)
-    f, a, _, w = _collision_window(x)
-    est = estimate_modes(a, f, S)
+    f, a, _, w = _collision_window(x, s)
+    est = estimate_modes(a, f, s)
     assert est.frequencies_hz[w].tolist() == MODES_HZ.tolist()
     phi = est.modal[w]  # (4 channels, 5 modes)
     # Every channel shares the modes' envelopes, so Φ̂ is proportional to the amplitudes per mode.
-    assert np.allclose(phi / phi[0], AMPS / AMPS[0], rtol=0.03)
-    assert np.all(np.sort(est.peak_freqs_hz[w], axis=1) == MODES_HZ)
+    # Untapered, the other modes' side lobes (-13 dB) leak into each bin: a looser proportion.
+    assert np.allclose(phi / phi[0], AMPS / AMPS[0], rtol=0.03 if taper == "hann" else 0.12)
+    if taper == "hann":  # untapered, a strong damped mode's side lobe can outrank a channel's weakest mode
+        assert np.all(np.sort(est.peak_freqs_hz[w], axis=1) == MODES_HZ)
 
 
 def test_off_bin_modes_are_found_within_a_bin_and_noise_windows_do_not_see_them():
@@ -277,7 +288,7 @@ def test_direction_features_refuse_a_part_without_a_direction_sensor():
         ({"window_samples": 4}, "window_samples must be an integer >= 8, got 4"),
         ({"hop_samples": 400}, "hop_samples must be an integer in \\[1, 320\\], got 400"),
         ({"f_end_hz": 2000.0}, "f_end_hz must be in \\(50, 1600\\] Hz, got 2000.0"),
-        ({"taper": "kaiser"}, "unknown taper 'kaiser'; allowed: hann, rect"),
+        ({"taper": "kaiser"}, "unknown taper 'kaiser'; allowed: rect, hann"),
         ({"tolerance_step": 2.0}, "tolerance_step must be in"),
         ({"sensors": (("acc_j2", 2),)}, "sensors must be"),
         ({"end_effector_sensor": "acc_x"}, "end_effector_sensor 'acc_x' is not a sensor"),

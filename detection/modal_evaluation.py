@@ -50,6 +50,7 @@ __all__ = [
     "TABLE_ARCHITECTURES",
     "ModalSamples",
     "collect_samples",
+    "contact_table",
     "format_tables",
     "phenomena",
     "record_episode",
@@ -343,9 +344,9 @@ def run_protocol(
             for a, net in nets["detection"].items()
         }
         x = features("isolation", sm.joint_pos[h], _sub(est, h), s)
-        out["isolation"] = {
-            a: confusion_table(sm.part[h], net.predict(x), ISOLATION_CLASSES) for a, net in nets["isolation"].items()
-        }
+        pred = {a: net.predict(x) for a, net in nets["isolation"].items()}
+        out["isolation"] = {a: confusion_table(sm.part[h], p, ISOLATION_CLASSES) for a, p in pred.items()}
+        out["isolation_by_contact"] = {a: contact_table(sm.contact[h], p) for a, p in pred.items()}
         rows = h & (sm.part == part2)
         x = direction_x(sm, est, rows)
         out["direction"] = {
@@ -362,6 +363,30 @@ def run_protocol(
     result["train_wall_s"] = train_wall
     result["networks"] = nets
     return result
+
+
+def contact_table(contact: NDArray[np.str_], predicted: NDArray[np.integer]) -> dict[str, dict[str, Any]]:
+    """Per contact point (sorted by name), its samples, its true part and BP2's predictions per part.
+
+    >>> contact_table(np.array(["P1", "P1", "P7"]), np.array([0, 1, 1]))["P1"]
+    {'samples': 2, 'part': 'link3', 'predicted': {'link3': 1, 'link4-6': 1}, 'accuracy': 0.5}
+    """
+    from envs.physics.link_modes import XARM6_CONTACTS
+
+    link = {c.name: c.link for c in XARM6_CONTACTS}
+    c, p = np.asarray(contact).reshape(-1), np.asarray(predicted).reshape(-1)
+    if c.shape != p.shape:
+        raise ValueError(f"contact and predicted must have equal lengths, got {c.size} and {p.size}")
+    out: dict[str, dict[str, Any]] = {}
+    for name in sorted(set(c.tolist())):
+        if name not in link:
+            raise ValueError(f"unknown contact point {name!r}; allowed: {sorted(link)}")
+        rows = c == name
+        part = isolation_class(link[name])
+        counts = {k: int((p[rows] == j).sum()) for j, k in enumerate(ISOLATION_CLASSES)}
+        out[name] = {"samples": int(rows.sum()), "part": part, "predicted": counts,
+                     "accuracy": counts[part] / int(rows.sum())}  # fmt: skip
+    return out
 
 
 def format_tables(tables: Mapping[str, Any], title: str) -> str:
@@ -382,6 +407,11 @@ def format_tables(tables: Mapping[str, Any], title: str) -> str:
                     "    " + f"{a:<16}{c:<14}{row['samples']:>8}"
                     + "".join(f"{row['predicted'][p]:>12}" for p in classes) + f"{acc:>10}"
                 )  # fmt: skip
+        if task == "isolation" and "isolation_by_contact" in tables:
+            lines.append("  Table 6 by contact point (BP2's predictions per part)")
+            for a, by in tables["isolation_by_contact"].items():
+                row = ", ".join(f"{n} ({r['part']}) {r['predicted'][r['part']]}/{r['samples']}" for n, r in by.items())
+                lines.append(f"    {a:<16}{row}")
     return "\n".join(lines)
 
 

@@ -12,7 +12,8 @@ Usage::
 
 The JSON object: ``detection``, ``isolation``, ``direction`` (the paper's split: per architecture,
 per actual class ``samples``, ``predicted`` and ``accuracy``), ``unseen`` (the same three on the
-unseen set), ``tables`` (the text form), ``phenomena`` (Sec. 2.2's checks and measures),
+unseen set), ``isolation_by_contact`` (BP2's predictions per contact point), ``settings`` (the modal settings),
+``tables`` (the text form), ``phenomena`` (Sec. 2.2's checks and measures),
 ``wall_time_s`` (simulation, training, total).
 """
 
@@ -64,7 +65,7 @@ def _figure(ph: dict[str, Any], path: Path) -> None:
 
 
 def _strip(result: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in result.items() if k in ("detection", "isolation", "direction")}
+    return {k: v for k, v in result.items() if k in ("detection", "isolation", "isolation_by_contact", "direction")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -85,12 +86,18 @@ def main(argv: list[str] | None = None) -> int:
         default="ratio",
         help="the relative modal features: the paper's ratio (default) or its log10 (ModalSettings.relative)",
     )
+    p.add_argument(
+        "--taper",
+        choices=("rect", "hann"),
+        default="rect",
+        help="the window before the FFT: none, the paper's plain FFT (default), or Hann (ModalSettings.taper)",
+    )
     args = p.parse_args(argv)
     if args.samples < 8:
         p.error(f"--samples must be at least 8, got {args.samples}")
     t0 = time.perf_counter()
     settings, env_kwargs, arch = with_joint3_sensor() if args.joint3_sensor else (ModalSettings(), None, None)
-    settings = dataclasses.replace(settings, relative=args.relative)
+    settings = dataclasses.replace(settings, relative=args.relative, taper=args.taper)
     kw = {"settings": settings, "env_kwargs": env_kwargs}
     paper = collect_samples(args.samples, seed=args.seed, poses="paper", **kw)
     unseen = collect_samples(args.samples, seed=args.seed + 1000, poses="unseen", **kw)
@@ -111,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         "samples": args.samples,
         "seed": args.seed,
         "split": result["split"],
+        "settings": settings.to_dict(),
         **_strip(result),
         "unseen": _strip(result["unseen"]),
         "overall_accuracy": overall,

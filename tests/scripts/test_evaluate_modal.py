@@ -6,6 +6,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -28,6 +29,14 @@ def test_tiny_protocol_json_and_figure(tmp_path, capsys):
         for table in part["detection"].values():
             assert set(table) == {"no_collision", "collision"}
             assert all(set(row) == {"samples", "predicted", "accuracy"} for row in table.values())
+        for by in part["isolation_by_contact"].values():  # every collision sample once, on its contact point
+            assert sum(r["samples"] for r in by.values()) == sum(
+                r["samples"] for r in part["isolation"]["27-10-1"].values()
+            )
+            assert all(
+                r["part"] in ("link3", "link4-6") and set(r["predicted"]) == {"link3", "link4-6"} for r in by.values()
+            )
+    assert out["settings"]["taper"] == "rect" and out["settings"]["relative"] == "ratio"
     unseen_rows = sum(r["samples"] for r in out["unseen"]["detection"]["27-6-4-1"].values())
     assert unseen_rows == 16
     assert "Table 5" in out["tables"] and "Table 7" in out["tables"]
@@ -39,3 +48,17 @@ def test_tiny_protocol_json_and_figure(tmp_path, capsys):
 def test_bad_samples_are_refused():
     with pytest.raises(SystemExit):
         _main()(["--samples", "2"])
+
+
+def test_contact_table_counts_each_point_against_its_part():
+    from detection.modal_evaluation import contact_table
+
+    by = contact_table(np.array(["P4", "P1", "P4", "P4"]), np.array([0, 0, 1, 1]))
+    assert list(by) == ["P1", "P4"]
+    assert by["P1"] == {"samples": 1, "part": "link3", "predicted": {"link3": 1, "link4-6": 0}, "accuracy": 1.0}
+    assert by["P4"]["part"] == "link4-6" and by["P4"]["predicted"] == {"link3": 1, "link4-6": 2}
+    assert by["P4"]["accuracy"] == pytest.approx(2 / 3)
+    with pytest.raises(ValueError, match="unknown contact point 'P9'"):
+        contact_table(np.array(["P9"]), np.array([0]))
+    with pytest.raises(ValueError, match="equal lengths, got 2 and 1"):
+        contact_table(np.array(["P1", "P2"]), np.array([0]))

@@ -117,6 +117,26 @@ class CartesianVelocityController:
         if worst > 0.5 or 2.0 * self.spec.damping_ratio * worst > 1.0:
             raise ValueError(f"joint impedance too stiff for dt {self.dt_s} s: fastest mode has w*dt = {worst:.2f}")
 
+    def compiled_state(self) -> tuple:
+        """What the compiled law reads, in :func:`_impedance_rnea`'s order: ``(rigid, no_acc, nle, posture,
+        q_ref, k, d, max_error, effort, dls_damping**2, posture_gain_per_s, dt_s)``; the arrays are the
+        controller's own (``q_ref`` moves in place each call; :meth:`reset` replaces ``posture``, ``q_ref``
+        and ``d``)."""
+        return (
+            self.rigid_args,
+            self._no_acc,
+            self._nle,
+            self.posture,
+            self.q_ref,
+            self.k,
+            self.d,
+            self.max_error,
+            self.effort,
+            self.spec.dls_damping**2,
+            self.spec.posture_gain_per_s,
+            self.dt_s,
+        )
+
     def torque(
         self,
         q: NDArray[np.float64],

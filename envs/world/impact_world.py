@@ -37,10 +37,18 @@ from envs.physics.materials import Material, Specimen
 from envs.tasks.scenario import ProtocolPlan
 from envs.world.coupling import ContactCoupling, SurfaceFootprint
 from envs.world.drive import JointDrive
+from envs.world.fastcall import BoundKernel
 from envs.world.sensing import EE_SPEED_RANGE_MPS, SENSED_FRAMES, Sensing, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
-from envs.world.step import link_side_torque, new_step_kernel, set_step_structure, step_kernel_call
+from envs.world.step import (
+    drive_torques,
+    link_side_torque,
+    new_drive_kernel,
+    new_step_kernel,
+    set_step_structure,
+    step_kernel_call,
+)
 from envs.world.structure import Structure, StructureSpec
 from envs.world.timing import BIN_DT_S, BINS_PER_STEP, WORLD_DT_S
 
@@ -53,6 +61,18 @@ __all__ = [
     "SurfaceFootprint",
     "WorldStep",
 ]
+
+
+def _as_twist(twist: NDArray[np.floating]) -> NDArray[np.float64]:
+    """The twist as the compiled controller takes it: a contiguous float64 ``(6,)`` array (itself if it is one).
+
+    Raises:
+        ValueError: another shape.
+    """
+    out = np.ascontiguousarray(twist, dtype=np.float64)
+    if out.shape != (6,):
+        raise ValueError(f"the twist must have shape (6,) ([v, w], m/s and rad/s), got shape {out.shape}")
+    return out
 
 
 class ImpactWorld:
@@ -126,6 +146,11 @@ class ImpactWorld:
         # The compiled step's state tuples in one object (one pointer to pass, not fifty arrays).
         self._kernel = new_step_kernel(self.chain.args, self.sensing.args, self.structure.args, self.coupling.args)
         self._kernel_structure = self.structure.args
+        self._step_call = BoundKernel(step_kernel_call)  # past numba's dispatch (envs.world.fastcall)
+        # The controller and the friction in one compiled call (made at each reset: see _drive_kernel).
+        self._drive_call = BoundKernel(drive_torques)
+        self._drive = None
+        self._drive_of: tuple[NDArray[np.float64], ...] = ()
         self.time_s = 0.0
 
     # ------------------------------------------------------------------ set-up
@@ -243,6 +268,7 @@ class ImpactWorld:
         self.structure.draw_spread(rng)
         self.sim.reset_joints("robot", self._joints, q0)
         self.controller.reset(q0)
+        self._drive_kernel()
         self.sensing.reset(rng)
         self.time_s = 0.0
         self._q, self._dq = self.sim.joint_states("robot", self._joints)
@@ -274,9 +300,24 @@ class ImpactWorld:
         wrote = False
         packed = None
         drive = twist if isinstance(twist, JointDrive) else None
+        fused = False  # the controller and the friction in one compiled call (drive_torques)
+        if drive is None:
+            twist = _as_twist(twist)
+            controller = self.controller
+            if controller.compiled_dynamics:
+                fused = True
+                held = self._drive_of
+                if self._drive is None or not (
+                    held[0] is controller.q_ref and held[1] is controller.posture and held[2] is controller.d
+                ):
+                    self._drive_kernel()  # the controller was reset: its arrays are new
+        drive_call, step_call, dof = self._drive_call.call, self._step_call.call, self.robot.dof
         for k in range(self.n_world):
             q, dq = self._q, self._dq
-            if drive is None:
+            if fused:
+                tau, tau_link = np.empty(dof), np.empty(dof)  # fresh: handed on as this step's torques
+                drive_call(self._drive, sensing.jac_tool, twist, q, dq, coupling.last_normal_n, tau, tau_link)
+            elif drive is None:
                 tau = self.controller.torque(q, dq, twist, sensing.jac_tool)
                 # Link-side friction (docs/physics.md 7.2): the link gets tau_J - tau_f(dq), the sensors read tau_J.
                 tau_link = tau if self.friction is None else self._link_torque(q, dq, tau, sensing.jac_tool[:3])
@@ -308,7 +349,7 @@ class ImpactWorld:
             if structure.args is not self._kernel_structure:  # rebuilt at a reset or a contact's start
                 self._kernel_structure = structure.args
                 set_step_structure(self._kernel, structure.args)
-            packed = step_kernel_call(self._kernel, q, dq, tau, k, compiled_read, imu_noise, joint_noise)
+            packed = step_call(self._kernel, q, dq, tau, k, compiled_read, imu_noise, joint_noise)
             sl = slice(k * BINS_PER_STEP, (k + 1) * BINS_PER_STEP)
             if ran:
                 sensing.forces[sl] = contact.force
@@ -325,6 +366,20 @@ class ImpactWorld:
             return sensing.unpack(packed, in_contact, first)
         tau_link = self._tau + structure.ring_torque
         return sensing.read(self._q, self._dq, tau_link, rng, in_contact=in_contact, first_contact_s=first)
+
+    def _drive_kernel(self) -> None:
+        """The :class:`~envs.world.step.DriveKernel` of the controller's current arrays and the friction."""
+        rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, lam2, gain, dt = self.controller.compiled_state()
+        if self._friction_args is None:
+            phi1 = phi2 = phi3 = np.empty(0)
+        else:
+            phi1, phi2, phi3 = self._friction_args
+        gains = np.array([lam2, gain, dt, WORLD_DT_S])
+        normal = self.coupling.state.normal
+        self._drive = new_drive_kernel(
+            rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains
+        )
+        self._drive_of = (q_ref, posture, d)
 
     def _link_torque(
         self, q: NDArray[np.float64], dq: NDArray[np.float64], tau: NDArray[np.float64], jac_tool: NDArray[np.float64]

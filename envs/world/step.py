@@ -6,6 +6,10 @@ kinematics at the new joint state and the IMU's rigid-body input
 (:func:`envs.world.sensing.add_axis_motion`), the structural modes
 (:func:`envs.world.structure.structure_step`) and, on the last world step of a control step whose
 IMU samples on fixed bins, the readings (:func:`envs.world.sensing.read_block`).
+
+Before PyBullet's step, :func:`drive_torques` gives the controller's drive torques and the link
+side's (less the joint friction) in one call on a :class:`DriveKernel`. The world calls both past
+numba's dispatcher (:class:`envs.world.fastcall.BoundKernel`).
 """
 
 from __future__ import annotations
@@ -14,13 +18,17 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
+from envs.model.controller import _impedance
 from envs.model.rigid_body import mass_matrix, rnea
 from envs.world.sensing import add_axis_motion, read_block, sense_rigid
 from envs.world.structure import structure_step
 
 __all__ = [
+    "DriveKernel",
     "StepKernel",
+    "drive_torques",
     "link_side_torque",
+    "new_drive_kernel",
     "new_step_kernel",
     "sense_world_step",
     "set_step_structure",
@@ -66,6 +74,103 @@ def new_step_kernel(chain, sensing, structure, contact):  # pragma: no cover - c
 def set_step_structure(kernel, structure):  # pragma: no cover - compiled
     """Hand ``kernel`` the structure's rebuilt state tuple."""
     kernel.structure = structure
+
+
+@structref.register
+class DriveKernelType(types.StructRef):
+    """numba's type of :class:`DriveKernel`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class DriveKernel(structref.StructRefProxy):
+    """What :func:`drive_torques` reads: the controller's model and state, the friction, the normal.
+
+    The arrays are the owners' own (shared, not copied): the controller's reference ``q_ref`` moves
+    in place, the surface normal is the coupling's. A controller reset replaces the controller's
+    arrays, and the world makes a new kernel then.
+
+    Fields: ``rigid`` (the compiled RNEA's model, its scratch used), ``no_acc`` (zeros), ``nle``
+    (scratch: ``C dq + g``), ``posture``, ``q_ref``, ``k``, ``d``, ``max_error``, ``effort`` (the
+    controller's), ``phi1``, ``phi2``, ``phi3`` (the friction's, ``GazFriction.arrays``; empty: none),
+    ``normal`` (the instrumented surface's), ``gains`` (``dls_damping**2``, the posture gain 1/s, the
+    control period s, the world step s).
+    """
+
+    def __new__(cls, rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains):
+        return structref.StructRefProxy.__new__(
+            cls, rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains
+        )
+
+
+_DRIVE_FIELDS = [
+    "rigid",
+    "no_acc",
+    "nle",
+    "posture",
+    "q_ref",
+    "k",
+    "d",
+    "max_error",
+    "effort",
+    "phi1",
+    "phi2",
+    "phi3",
+    "normal",
+    "gains",
+]
+structref.define_proxy(DriveKernel, DriveKernelType, _DRIVE_FIELDS)
+
+
+@njit(cache=True)
+def new_drive_kernel(
+    rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains
+):  # pragma: no cover - compiled
+    """A :class:`DriveKernel` (compiled and cached, unlike the proxy's constructor)."""
+    return DriveKernel(rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains)
+
+
+@njit(cache=True)
+def drive_torques(kernel, jac, twist, q, dq, normal_force, tau, tau_link):  # pragma: no cover - compiled
+    """The controller's drive torques into ``tau`` and the link side's (less the friction) into ``tau_link``.
+
+    One call for what :meth:`envs.model.controller.CartesianVelocityController.torque` (with its
+    compiled dynamics) and :func:`link_side_torque` compute, bit for bit: the friction's ``C dq + g``
+    is the controller's (the same RNEA at the same state).
+
+    Args:
+        kernel: the :class:`DriveKernel`.
+        jac: (6, n) the sphere centre's Jacobian at ``q``.
+        twist: (6,) the commanded tool twist, m/s and rad/s.
+        q, dq: the joint state, rad and rad/s.
+        normal_force: the latest step's mean normal contact force, N.
+        tau, tau_link: (n,) the outputs, Nm.
+    """
+    rigid, nle, gains = kernel.rigid, kernel.nle, kernel.gains
+    rnea(q, dq, kernel.no_acc, rigid, True, nle)
+    _impedance(
+        jac,
+        twist,
+        q,
+        dq,
+        nle,
+        kernel.posture,
+        kernel.q_ref,
+        kernel.k,
+        kernel.d,
+        kernel.max_error,
+        kernel.effort,
+        gains[0],
+        gains[1],
+        gains[2],
+        tau,
+    )
+    if kernel.phi1.size == 0:  # no friction model: the link gets the drive torques
+        tau_link[:] = tau
+        return
+    phi1, phi2, phi3 = kernel.phi1, kernel.phi2, kernel.phi3
+    _link_side_torque(q, dq, tau, jac, kernel.normal, normal_force, rigid, nle, phi1, phi2, phi3, gains[3], tau_link)
 
 
 @njit(cache=True)
@@ -151,11 +256,20 @@ def link_side_torque(
         out: (n,) the link-side torque, Nm.
     """
     n = q.size
-    m = np.empty((n, n))
-    mass_matrix(q, rigid, m)
     nle = np.empty(n)
     zero = np.zeros(n)
     rnea(q, dq, zero, rigid, True, nle)
+    _link_side_torque(q, dq, tau, jac_tool, normal, normal_force, rigid, nle, phi1, phi2, phi3, dt, out)
+
+
+@njit(cache=True)
+def _link_side_torque(
+    q, dq, tau, jac_tool, normal, normal_force, rigid, nle, phi1, phi2, phi3, dt, out
+):  # pragma: no cover - compiled
+    """:func:`link_side_torque` with ``C(q, dq) dq + g(q)`` given (``nle``); ``jac_tool``'s first 3 rows are read."""
+    n = q.size
+    m = np.empty((n, n))
+    mass_matrix(q, rigid, m)
     rhs = np.empty(n)
     for j in range(n):
         push = 0.0

@@ -23,13 +23,22 @@ moment of the first pass's constant-velocity phase (the paper's one collision pe
 
 The hand (:class:`HandContact`) is the project's ISO/TS 15066 hand surrogate
 (:data:`envs.physics.materials.MATERIALS` ``"hand"``: effective mass 0.6 kg, spring 75 kN/m,
-Annex A Tables A.2/A.3). At a touch it is placed against one of :data:`CONTACT_SITES` on the side
-the arm moves towards, closing at ``hand_speed_mps`` (uniform), and meets the arm through the
+Annex A Tables A.2/A.3). It touches in one of two ways (``touch``):
+
+* ``"push"``, the paper's touches (sections 3-4, Figs. 5 and 8: a person presses the moving link
+  with the hand, the collision torque rising to about 7 Nm and falling again within about half a
+  second): the hand is pressed on one of :data:`CONTACT_SITES` from the side the arm moves towards
+  and moves with the link's surface, its force along the normal a half-sine of a peak drawn from
+  ``push_force_n`` (uniform, at most the hand's 140 N quasi-static limit of ISO/TS 15066 Table A.2)
+  and a duration drawn from ``push_duration_s``; the tissue spring only sets the indentation.
+* ``"impact"`` (the default), a transient contact: the hand is placed against a site on the side
+  the arm moves towards, closing at ``hand_speed_mps`` (uniform), and meets the arm through the
 linear spring: the two-body contact of Annex A, with the arm's reflected mass along the contact
 normal at that point (``1 / (n^T J M^-1 J^T n)``), resolved in closed form within each 1 ms world
 step and handed to PyBullet as the step's mean force at the point, through the sim facade. So the
 peak force is ``v sqrt(mu k)`` and the contact lasts ``pi sqrt(mu / k)`` (``mu`` the reduced mass,
 ``v`` the closing speed), up to what the drive and the held joints add; the hand then leaves.
+  (about 8 ms and, with the arm's own speed, 30-130 Nm on joint 1).
 
 Joint friction: the iiwa model of :data:`envs.physics.friction.IIWA_FRICTION` (Gaz et al.'s
 Panda model scaled by the torque limits, docs/physics.md section 7.2) acts on the **link side** of
@@ -43,6 +52,9 @@ stiffness ladder and a damping designed on ``M(q0)``, with Coriolis and gravity 
 :class:`envs.model.controller.CartesianVelocityController`), tracking joint references: no
 acceleration feed-forward and no friction compensation, so ``q_cmd - q`` carries the link's inertia
 and friction (the paper's Fig. 1: position errors of a few mrad under the sine).
+``feedforward=True`` adds the reference acceleration through the model, ``M(q) ddq_ref`` (a
+computed-torque position controller), so ``q_cmd - q`` carries the friction and the external torque
+but not the link's inertia.
 
 Observation (float32): ``joint_pos`` (7,) rad, ``joint_vel`` (7,) rad/s, ``joint_torque`` (7,) Nm
 (link-side), ``joint_pos_cmd`` and ``joint_vel_cmd`` (7,): the position controller's reference at
@@ -94,6 +106,7 @@ from envs.world.sim import Simulation
 __all__ = [
     "CONTACT_SITES",
     "MOTIONS",
+    "TOUCHES",
     "HandContact",
     "MotionProfile",
     "PositionDrive",
@@ -102,6 +115,7 @@ __all__ = [
 ]
 
 MOTIONS = ("sine", "constant")
+TOUCHES = ("impact", "push")
 # Where the hand may touch: frames of the instrumented iiwa URDF along the arm beyond joint 2 (their
 # distances from joint 1's axis at the start posture: 0.05-0.55 m; the tool sphere is the "link's end").
 CONTACT_SITES = ("lbr_iiwa_link_4", "lbr_iiwa_link_5", "lbr_iiwa_link_6", "lbr_iiwa_link_7", "imu_link", "tool_sphere")
@@ -284,6 +298,8 @@ class HandContact:
         self.reduced_mass_kg = 0.0
         self.peak_force_n = 0.0
         self._s_hand = self._v_hand = 0.0
+        self._push: tuple[float, float] | None = None  # (peak force N, duration s) of a push; None: an impact
+        self._push_s = 0.0
 
     def _site_state(
         self, q: NDArray[np.float64], dq: NDArray[np.float64]
@@ -310,7 +326,29 @@ class HandContact:
         self.speed_mps = float(self.normal @ vel) - self._v_hand
         self.point_m = pos
         self.peak_force_n = 0.0
+        self._push = None
         self.active = True
+
+    def start_push(
+        self,
+        site: str,
+        direction_sign: float,
+        peak_force_n: float,
+        duration_s: float,
+        q: NDArray[np.float64],
+        dq: NDArray[np.float64],
+    ) -> None:
+        """Press the hand against ``site`` from the side joint 1 moves to: a half-sine push (the paper's touches).
+
+        The hand moves with the link's surface while the person presses it on: the force along the
+        normal is ``peak_force_n sin(pi s / duration_s)`` for ``s`` in ``[0, duration_s]``, then the hand
+        leaves. The hand's tissue spring (75 kN/m) only sets the indentation (``F / k``, 0.4 mm at
+        30 N), not the force: a quasi-static contact in ISO/TS 15066's sense.
+        """
+        self.start(site, direction_sign, 0.0, q, dq)
+        self.speed_mps = 0.0
+        self._push = (float(peak_force_n), float(duration_s))
+        self._push_s = 0.0
 
     def step(self, q: NDArray[np.float64], dq: NDArray[np.float64], h_s: float) -> tuple[NDArray[np.float64], float]:
         """Resolve one world step from the arm's state; ``(mean force on the arm (3,), peak force in the step)``.
@@ -323,6 +361,8 @@ class HandContact:
         pos, vel, _ = self._site_state(q, dq)
         self.point_m = pos
         n = self.normal
+        if self._push is not None:
+            return self._push_step(n, h_s)
         s_arm, v_arm = float(n @ (pos - self._origin)), float(n @ vel)
         d0, v0 = s_arm - self._s_hand, v_arm - self._v_hand
         w = math.sqrt(self.k / self.reduced_mass_kg)
@@ -337,6 +377,22 @@ class HandContact:
         if ended:
             self.active = False
         return -self.k * integral / h_s * n, peak_n
+
+    def _push_step(self, n: NDArray[np.float64], h_s: float) -> tuple[NDArray[np.float64], float]:
+        """The push's mean force over ``[s, s + h]`` (the half-sine's integral, closed form) and its peak."""
+        peak_n, span = self._push
+        s0, s1 = self._push_s, min(self._push_s + h_s, span)
+        mean = peak_n * span / (math.pi * h_s) * (math.cos(math.pi * s0 / span) - math.cos(math.pi * s1 / span))
+        top = (
+            peak_n
+            if s0 <= 0.5 * span <= s1
+            else peak_n * max(math.sin(math.pi * s0 / span), math.sin(math.pi * s1 / span))
+        )
+        self._push_s += h_s
+        self.peak_force_n = max(self.peak_force_n, top)
+        if self._push_s >= span - 1e-12:
+            self.active = False
+        return -mean * n, top
 
 
 class PositionDrive(JointDrive):
@@ -362,8 +418,10 @@ class PositionDrive(JointDrive):
         self.q_ref = np.zeros(robot.dof)
         self.dq_ref = np.zeros(robot.dof)
         self._ddq = np.zeros(robot.dof)
+        self.feedforward = False  # the reference acceleration through the model's M(q) (the task sets it)
         self.profile = np.zeros((3, 1))
-        self.touches: list[tuple[float, str, float, float]] = []  # (time, site, direction sign, hand speed)
+        # (time, site, direction sign, hand speed, push (peak force, duration) or None for an impact)
+        self.touches: list[tuple[float, str, float, float, tuple[float, float] | None]] = []
         self.events: list[dict[str, Any]] = []
         self._reset_step()
 
@@ -377,7 +435,7 @@ class PositionDrive(JointDrive):
         self,
         q0: NDArray[np.float64],
         profile: NDArray[np.float64],
-        touches: Sequence[tuple[float, str, float, float]],
+        touches: Sequence[tuple[float, str, float, float, tuple[float, float] | None]],
         damping_ratio: float = 0.8,
     ) -> None:
         """A new episode from rest at ``q0``; ``profile`` (3, n) is joint 1's (q, dq, ddq) per world step."""
@@ -412,14 +470,20 @@ class PositionDrive(JointDrive):
         self.clock_s = time_s + WORLD_DT_S
         self.reference(time_s)
         tau = self.k * (self.q_ref - q) + self.d @ (self.dq_ref - dq) + self.dyn.nonlinear_effects(q, dq)
+        if self.feedforward:
+            tau = tau + self.dyn.mass_matrix(q) @ self._ddq
         return np.minimum(np.maximum(tau, -self.effort), self.effort)
 
     def external(self, time_s: float, q: NDArray[np.float64], dq: NDArray[np.float64]) -> None:
         """The hand: a touch that is due starts; an active one pushes on the arm for this step."""
         hand = self.hand
         if not hand.active and self.touches and time_s >= self.touches[0][0] - 1e-12:
-            _t, site, sign, speed = self.touches.pop(0)
-            hand.start(site, sign if sign != 0.0 else 1.0, speed, q, dq)
+            _t, site, sign, speed, push = self.touches.pop(0)
+            sign = sign if sign != 0.0 else 1.0
+            if push is None:
+                hand.start(site, sign, speed, q, dq)
+            else:
+                hand.start_push(site, sign, push[0], push[1], q, dq)
             self.events.append({"time_s": float(time_s), "site": site})
         if not hand.active:
             self.step_forces.append(0.0)
@@ -473,6 +537,10 @@ class SingleJointTask(Task):
         pause_s: float = 0.5,
         touch_gap_s: Sequence[float] = (1.0, 3.0),
         hand_speed_mps: Sequence[float] = (0.05, 0.3),
+        touch: str = "impact",
+        push_force_n: Sequence[float] = (10.0, 30.0),
+        push_duration_s: Sequence[float] = (0.3, 0.6),
+        feedforward: bool = False,
         action_scale_radps: float = 0.2,
         control_dt_s: float = 0.002,
     ) -> None:
@@ -488,6 +556,11 @@ class SingleJointTask(Task):
         self.pause_s = check_number("pause_s", pause_s, lo=0.0, hi=10.0, unit="s")
         self.touch_gap_s = _check_range("touch_gap_s", touch_gap_s, 0.05, 60.0, "s")
         self.hand_speed_mps = _check_range("hand_speed_mps", hand_speed_mps, 0.0, 1.0, "m/s")
+        self.touch = check_choice("touch", touch, TOUCHES)
+        self.feedforward = check_bool("feedforward", feedforward)
+        # ISO/TS 15066 Table A.2: 140 N, the hand's (palm's) quasi-static limit, bounds a push.
+        self.push_force_n = _check_range("push_force_n", push_force_n, 0.1, 140.0, "N")
+        self.push_duration_s = _check_range("push_duration_s", push_duration_s, 0.01, 5.0, "s")
         self.action_scale_radps = check_number("action_scale_radps", action_scale_radps, lo=0.0, hi=1.0, unit="rad/s")
         dt = check_number("control_dt_s", control_dt_s, lo=0.001, hi=0.1, unit="s")
         if abs(dt * 1000 - round(dt * 1000)) > 1e-9:
@@ -581,7 +654,7 @@ class SingleJointTask(Task):
         n = round(self.profile.duration_s / WORLD_DT_S) + self._steps_per_control + 1
         t = np.arange(n) * WORLD_DT_S
         ref = np.stack(self.profile.at(t))
-        touches: list[tuple[float, str, float, float]] = []
+        touches: list[tuple[float, str, float, float, tuple[float, float] | None]] = []
         if collisions:
             if motion == "constant":
                 _, t1, t2, _ = self.profile.pass_times()[0]
@@ -596,7 +669,11 @@ class SingleJointTask(Task):
                 v = ref[1, i]
                 sign = float(np.sign(v)) if abs(v) > 0.05 else float(rng.choice((-1.0, 1.0)))
                 site = CONTACT_SITES[int(rng.integers(len(CONTACT_SITES)))]
-                touches.append((tt, site, sign, float(rng.uniform(*self.hand_speed_mps))))
+                speed_mps = float(rng.uniform(*self.hand_speed_mps))
+                push = None
+                if self.touch == "push":
+                    push = (float(rng.uniform(*self.push_force_n)), float(rng.uniform(*self.push_duration_s)))
+                touches.append((tt, site, sign, speed_mps, push))
         self._touches = touches
         self._ref = ref
         self._peak, self._onset = 0.0, math.inf
@@ -613,6 +690,7 @@ class SingleJointTask(Task):
         """No bodies: the hand is a force model; the drive is made for this world's sim facade."""
         if self.drive is None or self.drive.sim is not sim:
             self.drive = PositionDrive(self.dyn, self.robot, self.friction, sim, self.hand)
+        self.drive.feedforward = self.feedforward
         self.drive.reset(self.q0, self._ref, self._touches)
         return Target(specimen=None, plan=self._plan)
 
@@ -673,7 +751,11 @@ class SingleJointEnv(ImpactGymEnv):
         travel_rad: the passes' travel, rad (the first is half of it).
         pause_s: the rest between passes, s.
         touch_gap_s: (low, high) of the uniform time between touches in "sine", s.
-        hand_speed_mps: (low, high) of the hand's own closing speed, m/s.
+        hand_speed_mps: (low, high) of the hand's own closing speed, m/s ("impact").
+        touch: "impact" (the ISO/TS 15066 hand surrogate's transient contact: an 8 ms bounce) or
+            "push" (the paper's touches: the hand pressed on the moving link, a half-sine force).
+        push_force_n: (low, high) of a push's uniform peak force, N (at most ISO/TS 15066's 140 N).
+        push_duration_s: (low, high) of a push's uniform duration, s.
         action_scale_radps: the action's full scale (a velocity added to joint 1's profile), rad/s.
         control_dt_s: the control period and the joint streams' sample period (0.002: 500 Hz), s.
         render_mode: None, "human" or "rgb_array".
@@ -696,6 +778,10 @@ class SingleJointEnv(ImpactGymEnv):
         pause_s: float = 0.5,
         touch_gap_s: Sequence[float] = (1.0, 3.0),
         hand_speed_mps: Sequence[float] = (0.05, 0.3),
+        touch: str = "impact",
+        push_force_n: Sequence[float] = (10.0, 30.0),
+        push_duration_s: Sequence[float] = (0.3, 0.6),
+        feedforward: bool = False,
         action_scale_radps: float = 0.2,
         control_dt_s: float = 0.002,
         render_mode: str | None = None,
@@ -710,6 +796,10 @@ class SingleJointEnv(ImpactGymEnv):
             pause_s=pause_s,
             touch_gap_s=touch_gap_s,
             hand_speed_mps=hand_speed_mps,
+            touch=touch,
+            push_force_n=push_force_n,
+            push_duration_s=push_duration_s,
+            feedforward=feedforward,
             action_scale_radps=action_scale_radps,
             control_dt_s=control_dt_s,
         )

@@ -14,7 +14,7 @@ import envs  # noqa: F401
 from detection import ARDetector, DetectionWrapper, FuzzyDetector, MomentumObserver, TakagiSugeno
 from envs.physics.friction import IIWA_FRICTION
 from envs.physics.materials import MATERIALS
-from envs.tasks.single_joint import SINE_F0_HZ, SINE_F1_HZ, MotionProfile, _closed_contact
+from envs.tasks.single_joint import SINE_F0_HZ, SINE_F1_HZ, MotionProfile, SingleJointTask, _closed_contact
 from envs.validate import KwargError
 
 ENV_ID = "ImpactGym/SingleJointSine-v0"
@@ -67,6 +67,11 @@ def test_seeded_replay_and_different_seeds():
         ({"collisions": "yes"}, "collisions"),
         ({"hand_speed_mps": (0.3, 0.1)}, "hand_speed_mps"),
         ({"control_dt_s": 0.0025}, "control_dt_s"),
+        ({"touch": "poke"}, "touch"),
+        ({"push_force_n": (30.0, 10.0)}, "push_force_n"),
+        ({"push_force_n": (10.0, 200.0)}, "push_force_n"),
+        ({"push_duration_s": (0.0, 0.5)}, "push_duration_s"),
+        ({"feedforward": "yes"}, "feedforward"),
     ],
 )
 def test_bad_kwargs_name_the_value(kwargs, match):
@@ -165,6 +170,44 @@ def test_hand_peak_force_and_the_force_sensors_torque():
     peak = max(i["peak_force_n"] for i in infos)
     assert peak == pytest.approx(max(i["touch_peak_force_n"] for i in infos))
     assert infos[-1]["material"] == "hand" and math.isfinite(infos[-1]["onset_time_s"])
+
+
+def test_a_push_is_a_half_sine_force_against_the_motion():
+    peak, span = 20.0, 0.3
+    kw = {"touch": "push", "push_force_n": (peak, peak), "push_duration_s": (span, span)}
+    with gym.make(ENV_ID, motion="constant", speed_radps=0.5, **kw) as e:
+        e.reset(seed=3)
+        rows = _run(e, 5000)
+    infos = [i for _, i in rows]
+    force = np.array([np.linalg.norm(i["hand_force_n"]) for i in infos])
+    on = np.flatnonzero(force > 0.0)
+    assert infos[-1]["touches"] == 1 and infos[-1]["touch_speed_mps"] == 0.0
+    assert on.size == pytest.approx(span / 0.002, abs=1)  # contiguous, the push's duration
+    assert np.all(np.diff(on) == 1)
+    # each step's mean of F sin(pi s / T): the half-sine's impulse 2 F T / pi, its peak F
+    assert force.sum() * 0.002 == pytest.approx(2.0 * peak * span / math.pi, rel=1e-4)
+    assert force.max() == pytest.approx(peak, rel=1e-3) and infos[-1]["touch_peak_force_n"] == pytest.approx(peak)
+    for i in on:
+        info = infos[i]
+        assert abs(info["tau_ext_nm"]) == pytest.approx(force[i] * info["lever_m"], rel=0.02)
+        assert info["tau_ext_nm"] < 0.0  # the first pass turns joint 1 positively: the hand pushes back
+    assert infos[on[-1] + 1]["tau_ext_nm"] == 0.0 and not infos[on[-1] + 1]["in_contact"]
+
+
+def test_the_feedforward_takes_the_inertia_out_of_the_position_error():
+    err = {}
+    for ff in (False, True):
+        with gym.make(ENV_ID, motion="constant", collisions=False, speed_radps=1.0, episode_s=1.0, feedforward=ff) as e:
+            e.reset(seed=2)
+            rows = _run(e, 500)
+        t = np.array([i["time_s"] for _, i in rows])
+        err[ff] = np.array([o["joint_pos_cmd"][0] - o["joint_pos"][0] for o, _ in rows])[np.searchsorted(t, 0.9)]
+    task = SingleJointTask()
+    # at the speed-up's peak acceleration (1.875 v / ramp at 0.4 s into it) the impedance holds M_11 ddq
+    # more without the feed-forward (the friction is the same in both)
+    m11 = task.dyn.mass_matrix(task.q0)[0, 0]
+    assert err[False] - err[True] == pytest.approx(m11 * 1.875 * 1.0 / 0.8 / 800.0, rel=0.2)
+    assert abs(err[True]) < 0.25 * abs(err[False])
 
 
 def test_collision_free_motion_has_no_contact_and_tracks():

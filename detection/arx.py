@@ -15,7 +15,10 @@ contact-free training data (section 4).
 
 - :func:`decimate`: block means, the anti-alias filter and decimation of both training and detection.
 - :class:`ExternallyDependentAR`: one fitted model (``fit``, ``errors``, ``coefficients``).
-- :func:`select_order`: the BIC over a grid of orders, one QR per ``pa`` (:class:`OrderSelection`).
+- :func:`select_order`: the BIC over a grid of orders, one QR per ``pa`` (:class:`OrderSelection`), or
+  the held-out one-step prediction error of blocked cross-validation on the same training series
+  (``criterion="held_out"``: the BIC is an in-sample measure, and on a chirp a high ``pa`` fits
+  the position dependence of one stretch of frequencies that the next stretch does not share).
 - :class:`ARDetector`: the streaming detector (a :class:`detection.base.Detector`).
 """
 
@@ -33,11 +36,14 @@ from detection.base import COLLISION, Detection
 from detection.streams import joint_samples, run_start
 from envs.validate import check_int, check_number, check_positive
 
-__all__ = ["ARDetector", "ExternallyDependentAR", "OrderSelection", "decimate", "select_order"]
+__all__ = ["ORDER_CRITERIA", "ARDetector", "ExternallyDependentAR", "OrderSelection", "decimate", "select_order"]
 
 MODEL_RATE_HZ = 100.0  # the paper's down-sampling of torque and angle for the AR model (section 3.2)
 NA_RANGE = (1, 20)  # the AR orders the paper's BIC searches (section 3.2)
 PA_RANGE = (1, 10)  # the power-series orders it searches
+# How select_order ranks the orders: the paper's BIC, or the one-step prediction error on held-out
+# contiguous blocks of the training series (blocked cross-validation; fitted on the other blocks).
+ORDER_CRITERIA = ("bic", "held_out")
 
 
 def decimate(x: ArrayLike, factor: int) -> NDArray[np.float64]:
@@ -170,7 +176,11 @@ class OrderSelection:
         pa_values: the power-series orders searched.
         bic: the BIC, shape (len(na_values), len(pa_values)): ``N ln(RSS / N) + n_params ln N`` on
             the same N equations (those after the largest ``na``).
-        na: the AR order of the smallest BIC.
+        held_out_rss: None, or (with ``criterion="held_out"``) the summed squared one-step
+            prediction error on each held-out block of the model fitted on the other blocks, same
+            shape as ``bic``, Nm^2.
+        criterion: which table chose ``na`` and ``pa`` (a name of :data:`ORDER_CRITERIA`).
+        na: the AR order of the smallest criterion.
         pa: its power-series order.
     """
 
@@ -179,6 +189,8 @@ class OrderSelection:
     bic: NDArray[np.float64]
     na: int
     pa: int
+    held_out_rss: NDArray[np.float64] | None = None
+    criterion: str = "bic"
 
 
 def select_order(
@@ -188,8 +200,10 @@ def select_order(
     na_range: tuple[int, int] = NA_RANGE,
     pa_range: tuple[int, int] = PA_RANGE,
     q_range_rad: tuple[float, float] | None = None,
+    criterion: str = "bic",
+    folds: int = 2,
 ) -> OrderSelection:
-    """The orders of smallest BIC (Fassois & Sakellariou 2009, as the paper's section 3.2).
+    """The orders of smallest BIC (Fassois & Sakellariou 2009, as the paper's section 3.2), or of held-out error.
 
     One Householder QR of the largest model's regressors and the torque reduces every sub-model to
     a small problem on its triangular factor; there, for each ``pa``, a QR of the columns of that
@@ -201,10 +215,17 @@ def select_order(
         na_range: the smallest and largest AR order, inclusive.
         pa_range: the smallest and largest power-series order, inclusive.
         q_range_rad: the normalisation range; None: the series' min and max.
+        criterion: "bic" (the paper's) or "held_out": the smallest summed one-step prediction error
+            over ``folds`` contiguous blocks of the equations, each predicted by the model fitted on
+            the others (the BIC table is computed either way).
+        folds: the held-out criterion's blocks, >= 2.
 
     Raises:
-        ValueError: bad ranges, or series too short for the largest model.
+        ValueError: bad ranges, criterion or folds, or series too short for the largest model.
     """
+    if criterion not in ORDER_CRITERIA:
+        raise ValueError(f"criterion must be one of {ORDER_CRITERIA}, got {criterion!r}")
+    folds = check_int("folds", folds, lo=2)
     na_lo, na_hi = (check_int("na_range", v, lo=1) for v in na_range)
     pa_lo, pa_hi = (check_int("pa_range", v, lo=0) for v in pa_range)
     if na_lo > na_hi or pa_lo > pa_hi:
@@ -229,8 +250,59 @@ def select_order(
         p = np.asarray(na_values) * (pa + 1)
         rss = np.maximum(tail[p], np.finfo(float).tiny)
         bic[:, j] = n * np.log(rss / n) + p * np.log(n)
-    i, j = np.unravel_index(int(np.argmin(bic)), bic.shape)
-    return OrderSelection(na_values=na_values, pa_values=pa_values, bic=bic, na=na_values[i], pa=pa_values[j])
+    held = None
+    if criterion == "held_out":
+        held = _held_out_rss(_regressors(qn, tau, na_hi, pa_hi, na_hi), y, power, na_values, pa_values, folds)
+    table = bic if held is None else held
+    i, j = np.unravel_index(int(np.argmin(table)), table.shape)
+    return OrderSelection(
+        na_values=na_values,
+        pa_values=pa_values,
+        bic=bic,
+        na=na_values[i],
+        pa=pa_values[j],
+        held_out_rss=held,
+        criterion=criterion,
+    )
+
+
+def _held_out_rss(
+    phi: NDArray[np.float64],
+    y: NDArray[np.float64],
+    power: NDArray[np.int_],
+    na_values: tuple[int, ...],
+    pa_values: tuple[int, ...],
+    folds: int,
+) -> NDArray[np.float64]:
+    """Blocked cross-validation: per (na, pa), the summed squared error on each block of the model fitted on the rest.
+
+    For each ``pa`` and each fold, one reduced QR of the training rows' columns of that ``pa``
+    (lag-major) gives every ``na``'s least squares as a triangular solve on its leading block.
+    """
+    import scipy.linalg
+
+    edges = np.linspace(0, y.size, folds + 1).round().astype(int)
+    if np.diff(edges).min() <= phi.shape[1]:
+        raise ValueError(f"the series are too short for {folds} held-out blocks of the largest model")
+    out = np.zeros((len(na_values), len(pa_values)))
+    for j, pa in enumerate(pa_values):
+        cols = np.flatnonzero(power <= pa)
+        for f in range(folds):
+            test = np.zeros(y.size, bool)
+            test[edges[f] : edges[f + 1]] = True
+            q_mat, r_mat = np.linalg.qr(phi[~test][:, cols])
+            z = q_mat.T @ y[~test]
+            held_phi, held_y = phi[test][:, cols], y[test]
+            for i, na in enumerate(na_values):
+                p = na * (pa + 1)
+                diag = np.abs(np.diag(r_mat[:p, :p]))
+                if diag.min() <= 1e-12 * diag.max():  # rank-deficient: not a usable model
+                    out[i, j] = np.inf
+                    continue
+                theta = scipy.linalg.solve_triangular(r_mat[:p, :p], z[:p], check_finite=False)
+                e = held_y - held_phi[:, :p] @ theta
+                out[i, j] += float(e @ e)
+    return out
 
 
 class ARDetector:
@@ -299,6 +371,7 @@ class ARDetector:
         pa: int | None = None,
         na_range: tuple[int, int] = NA_RANGE,
         pa_range: tuple[int, int] = PA_RANGE,
+        criterion: str = "bic",
     ) -> ARDetector:
         """The paper's training on contact-free motion: decimate, BIC orders, least squares, threshold = max |e|.
 
@@ -312,11 +385,15 @@ class ARDetector:
             pa: a fixed power-series order; None: chosen by BIC.
             na_range: the AR orders searched.
             pa_range: the power-series orders searched.
+            criterion: how the orders are chosen: "bic" (the paper's) or "held_out" (blocked
+                two-fold cross-validation of the one-step prediction error; :func:`select_order`).
 
         The BIC table, when searched, is kept as ``selection``.
         """
         if (na is None) != (pa is None):
             raise ValueError(f"na and pa are given together or not at all, got na={na!r}, pa={pa!r}")
+        if criterion not in ORDER_CRITERIA:
+            raise ValueError(f"criterion must be one of {ORDER_CRITERIA}, got {criterion!r}")
         fs = check_positive("sample_rate_hz", sample_rate_hz, unit="Hz")
         ratio = fs / check_number("model_rate_hz", model_rate_hz, lo=0.0, hi=fs, lo_open=True)
         if abs(ratio - round(ratio)) > 1e-9:
@@ -324,7 +401,7 @@ class ARDetector:
         q, tau = (decimate(x, round(ratio)) for x in _check_series(q_rad, tau_nm, 2))
         selection = None
         if na is None:
-            selection = select_order(q, tau, na_range=na_range, pa_range=pa_range)
+            selection = select_order(q, tau, na_range=na_range, pa_range=pa_range, criterion=criterion)
             na, pa = selection.na, selection.pa
         model = ExternallyDependentAR.fit(q, tau, na=na, pa=pa)
         detector = cls(

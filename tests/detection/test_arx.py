@@ -67,6 +67,33 @@ def test_the_bic_picks_the_true_orders_over_the_papers_grid():
     assert sel.bic[na - 1, pa - 1] == pytest.approx(n * math.log(rss / n) + na * (pa + 1) * math.log(n), abs=5.0)
 
 
+def test_the_held_out_criterion_is_blocked_cross_validation_and_finds_the_true_orders():
+    q, tau = _series(6000, seed=2)
+    sel = select_order(q, tau, na_range=(1, 6), pa_range=(0, 4), criterion="held_out")
+    assert sel.criterion == "held_out" and sel.held_out_rss.shape == sel.bic.shape == (6, 5)
+    assert (sel.na, sel.pa) == (3, 2)  # the true AR(3)2 predicts the held-out half best
+    best = sel.held_out_rss.min()
+    assert sel.held_out_rss[1, 2] > 1.03 * best and sel.held_out_rss[2, 0] > 1.2 * best  # too small: worse
+    assert sel.held_out_rss[5, 4] < 1.02 * best  # too large: only a little worse (no penalty, just variance)
+    # one cell against direct least squares: the equations after the largest na (6), halved; each half
+    # predicted by the fit on the other
+    na, pa, start = 3, 2, 6
+    qn = (q - q.min()) / (q.max() - q.min())
+    powers = np.stack([qn[start:] ** k / math.factorial(k) for k in range(pa + 1)], axis=1)
+    lags = np.stack([tau[start - i : tau.size - i] for i in range(1, na + 1)], axis=1)
+    phi = -(lags[:, :, None] * powers[:, None, :]).reshape(lags.shape[0], -1)
+    y, half = tau[start:], (tau.size - start) // 2
+    rss = 0.0
+    for train, test in ((slice(half, None), slice(0, half)), (slice(0, half), slice(half, None))):
+        theta = np.linalg.lstsq(phi[train], y[train], rcond=None)[0]
+        rss += np.sum((y[test] - phi[test] @ theta) ** 2)
+    assert sel.held_out_rss[na - 1, pa] == pytest.approx(rss, rel=1e-8)
+    # the BIC table is the same as the BIC criterion's
+    np.testing.assert_array_equal(sel.bic, select_order(q, tau, na_range=(1, 6), pa_range=(0, 4)).bic)
+    det = ARDetector.train(*_upsampled(q, tau), na_range=(1, 6), pa_range=(0, 4), criterion="held_out")
+    assert (det.model.na, det.model.pa) == (sel.na, sel.pa) and det.selection.criterion == "held_out"
+
+
 def _upsampled(q: np.ndarray, tau: np.ndarray, factor: int = 5) -> tuple[np.ndarray, np.ndarray]:
     """Each 100 Hz sample held for ``factor`` samples at 500 Hz: block means give the 100 Hz series back."""
     return np.repeat(q, factor), np.repeat(tau, factor)
@@ -181,6 +208,10 @@ def test_bad_inputs_are_refused():
         ARDetector(model, threshold_nm=0.0)
     with pytest.raises(ValueError, match="given together"):
         ARDetector.train(q, tau, na=2)
+    with pytest.raises(ValueError, match=r"criterion must be one of \('bic', 'held_out'\), got 'aic'"):
+        select_order(q, tau, na_range=(1, 2), pa_range=(0, 1), criterion="aic")
+    with pytest.raises(ValueError, match="criterion must be one of"):
+        ARDetector.train(q, tau, criterion="cv")
     det = ARDetector(model, threshold_nm=1.0, joint=8)
     with pytest.raises(ValueError, match=r"joint_pos must have shape \(dof,\) or \(K, dof\) with dof > 8"):
         det.update({"joint_pos": np.zeros(7), "joint_torque": np.zeros(7)}, {"time_s": 0.0})

@@ -7,9 +7,15 @@ The protocol, as the paper's:
    constant-velocity pass with one collision at each of 0.5 and 1.0 rad/s, and ``free_eval_s`` of
    contact-free constant-velocity passes at each speed (the false alarms and the acceleration
    phases). Joint 1's torque is tared on each run's rest at its start (its axis is vertical, so at
-   rest the sensor reads only its bias, drawn per episode by the sensor model).
+   rest the sensor reads only its bias, drawn per episode by the sensor model). The touches are
+   the paper's by default (``touch="push"``: the hand presses the moving link, the torque rising
+   and falling over 0.3-0.6 s, Figs. 5 and 8), and the position controller feeds the reference
+   acceleration forward through the robot's model (``feedforward``); with
+   ``impact_collisions`` the detectors also meet one ISO/TS 15066 transient impact per speed
+   (detection times only).
 2. **Training.** The Takagi-Sugeno system on both training runs (target: the force sensor's
-   torque), the externally-dependent AR model on the contact-free one (orders by BIC), the
+   torque), the externally-dependent AR model on the contact-free one (orders over the paper's
+   grid by the held-out prediction error of the run's two halves, or by the paper's BIC), the
    momentum observer exact and with a stated model error; each threshold is the largest error on
    the contact-free training run (section 3.1: the fuzzy system's estimate, section 3.2: the AR
    prediction error, and for the observers their residual).
@@ -42,12 +48,13 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 import envs
-from detection.arx import ARDetector
+from detection.arx import ORDER_CRITERIA, ARDetector
 from detection.fuzzy import FuzzyDetector, TakagiSugeno
 from detection.observer import ModelMismatch, MomentumObserver
 from detection.torque_window import TorqueWindowClassifier
 from envs.physics.friction import IIWA_FRICTION
-from envs.validate import check_int, check_number, check_seed
+from envs.tasks.single_joint import TOUCHES
+from envs.validate import check_bool, check_choice, check_int, check_number, check_seed
 
 __all__ = [
     "MATERIAL_CLASSES",
@@ -57,6 +64,7 @@ __all__ = [
     "Scores",
     "TrainedDetectors",
     "detection_time_s",
+    "detection_times_ms",
     "evaluate",
     "false_alarms",
     "record_run",
@@ -113,7 +121,18 @@ class EvaluationSettings:
             percentages).
         observer_gain_per_s: the observers' gain ``K_O``, 1/s.
         fuzzy_epochs: the hybrid training's epochs (at most; it stops earlier when it stalls).
-        ar_order: a fixed ``(na, pa)`` of the AR model; None: chosen by BIC (the paper's).
+        ar_order: a fixed ``(na, pa)`` of the AR model; None: chosen by ``ar_criterion``.
+        ar_criterion: how the AR orders are chosen over the paper's grid (na 1-20, pa 1-10) on the
+            contact-free training run: "held_out" (the one-step prediction error on each half of
+            the run, fitted on the other half) or "bic" (the paper's; in-sample).
+        touch: how the hand touches in the runs with collisions: "push" (the paper's: a press of
+            the moving link, rising and falling over 0.3-0.6 s) or "impact" (the ISO/TS 15066
+            surrogate's 8 ms transient contact).
+        impact_collisions: also score each speed on a collision of the other kind than ``touch``
+            ("impact" when ``touch`` is "push"): detection times only, beside the table.
+        feedforward: whether the position controller adds ``M(q) ddq_ref`` (the reference
+            acceleration through the robot's model), so that the position error carries friction
+            and contact but not the link's inertia.
         windows_per_material: ImpactProtocol impacts per material for the torque windows.
         window_before_s, window_after_s: the torque window around the onset, s.
         folds: the cross-validation's folds.
@@ -129,6 +148,10 @@ class EvaluationSettings:
     observer_gain_per_s: float = 25.0
     fuzzy_epochs: int = 30
     ar_order: tuple[int, int] | None = None
+    ar_criterion: str = "held_out"
+    touch: str = "push"
+    feedforward: bool = True
+    impact_collisions: bool = True
     windows_per_material: int = 15
     window_before_s: float = 0.02
     window_after_s: float = 0.1
@@ -144,6 +167,10 @@ class EvaluationSettings:
             raise ValueError(f"model_error must be a ModelMismatch, got {self.model_error!r}")
         check_number("observer_gain_per_s", self.observer_gain_per_s, lo=0.0, hi=200.0, lo_open=True, unit="1/s")
         check_int("fuzzy_epochs", self.fuzzy_epochs, lo=1)
+        check_choice("ar_criterion", self.ar_criterion, ORDER_CRITERIA)
+        check_choice("touch", self.touch, TOUCHES)
+        check_bool("feedforward", self.feedforward)
+        check_bool("impact_collisions", self.impact_collisions)
         check_int("windows_per_material", self.windows_per_material, lo=0)
         check_number("window_before_s", self.window_before_s, lo=0.0, hi=1.0, unit="s")
         check_number("window_after_s", self.window_after_s, lo=0.02, hi=1.0, unit="s")
@@ -209,13 +236,23 @@ def record_run(
     seed: int,
     speed_radps: float = 0.5,
     episode_s: float | None = None,
+    touch: str = "push",
+    feedforward: bool = False,
 ) -> Run:
     """Record one episode of ``ImpactGym/SingleJointSine-v0`` with a zero action (the profile alone).
 
     Joint 1's torque is tared on the mean of the samples of the rest at the start (its first
     ``rest_s``), the sensor's per-episode bias.
     """
-    env = gym.make(ENV_ID, motion=motion, collisions=collisions, speed_radps=speed_radps, episode_s=episode_s)
+    env = gym.make(
+        ENV_ID,
+        motion=motion,
+        collisions=collisions,
+        speed_radps=speed_radps,
+        episode_s=episode_s,
+        touch=touch,
+        feedforward=feedforward,
+    )
     try:
         obs, info = env.reset(seed=seed)
         task = env.unwrapped.task
@@ -325,7 +362,13 @@ def train_detectors(
         t0 = time.perf_counter()
         na, pa = (None, None) if settings.ar_order is None else settings.ar_order
         ar = ARDetector.train(
-            free.joint_pos[:, 0], free.joint_torque[:, 0], joint=0, sample_rate_hz=free.sample_rate_hz, na=na, pa=pa
+            free.joint_pos[:, 0],
+            free.joint_torque[:, 0],
+            joint=0,
+            sample_rate_hz=free.sample_rate_hz,
+            na=na,
+            pa=pa,
+            criterion=settings.ar_criterion,
         )
         times["time_series"] = time.perf_counter() - t0
         say(f"time series: AR({ar.model.na}){ar.model.pa}, threshold {ar.threshold_nm:.3f} Nm")
@@ -381,6 +424,23 @@ class Scores:
     false_alarms_per_min: dict[str, Any]
     peak_false_torque_accel_nm: dict[str, float]
     traces: dict[str, Any]
+
+
+def detection_times_ms(
+    detectors: TrainedDetectors, collision_runs: Sequence[Run]
+) -> dict[str, dict[str, float | None]]:
+    """Each method's detection time of each run's first collision, ms (None: missed), keyed by the run's speed."""
+    out: dict[str, dict[str, float | None]] = {}
+    for method in METHODS:
+        det = detectors.get(method)
+        thr = _threshold(det)
+        out[method] = {}
+        for run in collision_runs:
+            t, v = series(det, run)
+            onsets = run.onsets_s
+            dt = detection_time_s(t, v, thr, float(onsets[0])) if onsets.size else math.inf
+            out[method][run.name.rsplit("_", 1)[-1]] = None if math.isinf(dt) else round(1000.0 * dt, 1)
+    return out
 
 
 def score(detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs: Sequence[Run]) -> Scores:
@@ -499,12 +559,15 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
     wall: dict[str, float] = {}
     t0 = time.perf_counter()
     seed = settings.seed
-    free = record_run("train_free", motion="sine", collisions=False, seed=seed, episode_s=settings.train_s)
-    touched = record_run("train_touched", motion="sine", collisions=True, seed=seed + 1, episode_s=settings.train_s)
+    bed = {"touch": settings.touch, "feedforward": settings.feedforward}
+    free = record_run("train_free", motion="sine", collisions=False, seed=seed, episode_s=settings.train_s, **bed)
+    touched = record_run(
+        "train_touched", motion="sine", collisions=True, seed=seed + 1, episode_s=settings.train_s, **bed
+    )
     collision_runs, free_runs = [], []
     for i, v in enumerate(settings.speeds_radps):
         collision_runs.append(
-            record_run(f"eval_{v:.1f}", motion="constant", collisions=True, seed=seed + 10 + i, speed_radps=v)
+            record_run(f"eval_{v:.1f}", motion="constant", collisions=True, seed=seed + 10 + i, speed_radps=v, **bed)
         )
         free_runs.append(
             record_run(
@@ -514,8 +577,24 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
                 seed=seed + 20 + i,
                 speed_radps=v,
                 episode_s=settings.free_eval_s,
+                **bed,
             )
         )
+    other = "impact" if settings.touch == "push" else "push"
+    other_runs = []
+    if settings.impact_collisions:
+        for i, v in enumerate(settings.speeds_radps):
+            other_runs.append(
+                record_run(
+                    f"{other}_{v:.1f}",
+                    motion="constant",
+                    collisions=True,
+                    seed=seed + 30 + i,
+                    speed_radps=v,
+                    touch=other,
+                    feedforward=settings.feedforward,
+                )
+            )
     wall["simulation"] = time.perf_counter() - t0
     say(f"simulated {wall['simulation']:.0f} s")
     t0 = time.perf_counter()
@@ -523,6 +602,7 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
     wall["training"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     scores = score(detectors, collision_runs, free_runs)
+    other_times = detection_times_ms(detectors, other_runs) if other_runs else {}
     wall["scoring"] = time.perf_counter() - t0
     windows: dict[str, Any] = {"skipped": True}
     if settings.windows_per_material > 0:
@@ -547,7 +627,16 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
             "time_series": scores.peak_false_torque_accel_nm["time_series"],
         },
         "model_error_pct": {"mass": me.mass_pct, "inertia": me.inertia_pct, "friction": me.friction_pct},
-        "ar_order": {"na": ar.model.na, "pa": ar.model.pa, "sigma_nm": ar.model.sigma_nm},
+        "ar_order": _ar_order(ar, settings),
+        "bed": {"touch": settings.touch, "feedforward": settings.feedforward, "ar_criterion": settings.ar_criterion},
+        f"{other}_detection_time_ms": other_times,
+        f"{other}_collisions": {
+            run.name: {
+                "onset_s": float(run.onsets_s[0]) if run.onsets_s.size else None,
+                "peak_tau_ext_nm": float(np.abs(run.tau_ext_nm).max()),
+            }
+            for run in other_runs
+        },
         "collisions": {
             run.name: {
                 "onset_s": float(run.onsets_s[0]) if run.onsets_s.size else None,
@@ -565,6 +654,26 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
     result["_detectors"] = detectors
     result["_traces"] = scores.traces
     return result
+
+
+def _ar_order(ar: ARDetector, settings: EvaluationSettings) -> dict[str, Any]:
+    """The AR model's orders, and (when searched) the BIC's own choice beside the criterion's."""
+    out: dict[str, Any] = {
+        "na": ar.model.na,
+        "pa": ar.model.pa,
+        "sigma_nm": ar.model.sigma_nm,
+        "criterion": "fixed" if settings.ar_order is not None else settings.ar_criterion,
+    }
+    sel = ar.selection
+    if sel is not None:
+        i, j = np.unravel_index(int(np.argmin(sel.bic)), sel.bic.shape)
+        out["bic_choice"] = {"na": sel.na_values[i], "pa": sel.pa_values[j]}
+        if sel.held_out_rss is not None:
+            out["held_out_rss_nm2"] = {
+                "chosen": float(sel.held_out_rss.min()),
+                "bic_choice": float(sel.held_out_rss[i, j]),
+            }
+    return out
 
 
 def save_plots(result: dict[str, Any], out_dir: str) -> list[str]:

@@ -12,7 +12,9 @@ Usage::
 
 The JSON object: ``table`` (per method ``threshold_nm``, ``detection_time_ms`` and ``detected`` at
 each speed, ``false_alarms_before_collision``), ``paper_table`` (Tab. 1), ``false_alarms_per_min``,
-``peak_false_torque_accel_nm``, ``model_error_pct``, ``ar_order``, ``collisions``,
+``peak_false_torque_accel_nm``, ``model_error_pct``, ``ar_order`` (with the BIC's own choice),
+``bed`` (touch kind, feed-forward, AR criterion), ``collisions``, ``impact_detection_time_ms`` and
+``impact_collisions`` (the same detectors on one ISO/TS 15066 transient contact per speed),
 ``torque_window_classifier`` (``accuracy``, folds, windows), ``plots``, ``wall_time_s``.
 """
 
@@ -42,6 +44,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--ar-order", type=int, nargs=2, default=None, metavar=("NA", "PA"), help="fixed AR orders (default: BIC)"
     )
+    p.add_argument(
+        "--ar-criterion", choices=("held_out", "bic"), default="held_out", help="how the AR orders are chosen"
+    )
+    p.add_argument("--touch", choices=("push", "impact"), default="push", help="the hand's touches (the paper's: push)")
+    p.add_argument(
+        "--no-feedforward", action="store_true", help="no M(q) ddq_ref feed-forward in the position controller"
+    )
+    p.add_argument(
+        "--no-other-touch", action="store_true", help="skip the detection times on collisions of the other touch kind"
+    )
     p.add_argument("--windows-per-material", type=int, default=15, help="ImpactProtocol impacts per material (0: skip)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
@@ -60,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
             ),
             fuzzy_epochs=args.fuzzy_epochs,
             ar_order=None if args.ar_order is None else tuple(args.ar_order),
+            ar_criterion=args.ar_criterion,
+            touch=args.touch,
+            feedforward=not args.no_feedforward,
+            impact_collisions=not args.no_other_touch,
             windows_per_material=args.windows_per_material,
         )
     except ValueError as err:

@@ -19,7 +19,9 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
             "--train-s",
             "3",
             "--free-eval-s",
-            "2",
+            "1",
+            "--speeds",
+            "1.0",
             "--fuzzy-epochs",
             "2",
             "--ar-order",
@@ -35,10 +37,15 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
     for method in METHODS:
         row = out["table"][method]
         assert row["threshold_nm"] > 0.0
-        assert set(row["detection_time_ms"]) == {"0.5", "1.0"}
-        assert set(out["false_alarms_per_min"][method]["per_speed"]) == {"0.5", "1.0"}
+        assert set(row["detection_time_ms"]) == {"1.0"}
+        assert set(out["false_alarms_per_min"][method]["per_speed"]) == {"1.0"}
+        assert set(out["impact_detection_time_ms"][method]) == {"1.0"}
     assert set(out["peak_false_torque_accel_nm"]) >= {"model_based", "model_based_exact", "fuzzy"}
     assert out["model_error_pct"] == {"mass": 25.0, "inertia": 25.0, "friction": -30.0}
+    assert out["bed"] == {"touch": "push", "feedforward": True, "ar_criterion": "held_out"}
+    assert out["ar_order"]["criterion"] == "fixed" and (out["ar_order"]["na"], out["ar_order"]["pa"]) == (4, 2)
+    assert set(out["impact_collisions"]) == {"impact_1.0"}
+    assert out["collisions"]["eval_1.0"]["peak_tau_ext_nm"] > 0.0  # a push touched the arm
     assert out["torque_window_classifier"] == {"skipped": True}
     assert {p.split("/")[-1] for p in out["plots"]} == {
         "fig7_ar_training.png",

@@ -46,6 +46,8 @@ from detection.modal_detector import DETECTION_CLASSES
 from envs.agents.modal_motion import PoseCycler
 
 __all__ = [
+    "J2_LINKS",
+    "J2_SENSOR_ON_LINK2",
     "JOINT3_SENSOR",
     "TABLE_ARCHITECTURES",
     "ModalSamples",
@@ -55,6 +57,7 @@ __all__ = [
     "phenomena",
     "record_episode",
     "run_protocol",
+    "sensor_layout",
     "with_joint3_sensor",
 ]
 
@@ -74,6 +77,16 @@ JOINT3_SENSOR: dict[str, Any] = {
     "offset_m": (0.0, 0.0, 0.0),
     "axes": ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)),
 }
+# The other reading of Sec. 2.2's "beside joint 2": the same point and axis at q2 = 0 (70 mm out along joint 2's
+# axis, z2 = y1; x2 = x1), but on the upper arm's side of joint 2 (link2): its axis stays perpendicular to joint
+# 2 and to the upper arm, and tilts with q2 away from perpendicular to joint 1 (by up to 41 deg at the paper poses).
+J2_SENSOR_ON_LINK2: dict[str, Any] = {
+    "name": "acc_j2",
+    "link": "link2",
+    "offset_m": (0.0, 0.0, 0.07),
+    "axes": ((1.0, 0.0, 0.0),),
+}
+J2_LINKS = ("link1", "link2")
 _CLASSES = {"detection": DETECTION_CLASSES, "isolation": ISOLATION_CLASSES, "direction": DIRECTIONS}
 
 
@@ -234,17 +247,41 @@ def collect_samples(
     )
 
 
-def with_joint3_sensor() -> tuple[ModalSettings, dict[str, Any], dict[str, tuple[str, ...]]]:
-    """Settings, env kwargs and the tables' architectures (inputs resized) with :data:`JOINT3_SENSOR` added."""
+def sensor_layout(
+    *, j2_link: str = "link1", joint3_sensor: bool = False
+) -> tuple[ModalSettings, dict[str, Any] | None, dict[str, tuple[str, ...]] | None]:
+    """Settings, env kwargs and the tables' architectures (inputs resized) of a sensor layout.
+
+    Args:
+        j2_link: the link that carries ``acc_j2``: "link1" (the env's default mount) or "link2"
+            (:data:`J2_SENSOR_ON_LINK2`).
+        joint3_sensor: add :data:`JOINT3_SENSOR` (Sec. 4.2's suggestion; the inputs grow to 42).
+
+    Returns:
+        ``(settings, env_kwargs, architectures)``; None for the env's and the tables' defaults.
+    """
     from envs.tasks.modal_test import DEFAULT_SENSORS
 
+    if j2_link not in J2_LINKS:
+        raise ValueError(f"unknown j2_link {j2_link!r}; allowed: {', '.join(J2_LINKS)}")
+    if not joint3_sensor:
+        kw = None if j2_link == "link1" else {"sensors": [J2_SENSOR_ON_LINK2, DEFAULT_SENSORS[1]]}
+        return ModalSettings(), kw, None
     settings = ModalSettings(sensors=(("acc_j2", 1), ("acc_j3", 3), ("acc_ee", 3)))
-    mounts = [DEFAULT_SENSORS[0], JOINT3_SENSOR, DEFAULT_SENSORS[1]]
+    j2 = DEFAULT_SENSORS[0] if j2_link == "link1" else J2_SENSOR_ON_LINK2
+    mounts = [j2, JOINT3_SENSOR, DEFAULT_SENSORS[1]]
     arch = {
         task: tuple(f"{feature_count(task, settings)}-{a.split('-', 1)[1]}" for a in names)
         for task, names in TABLE_ARCHITECTURES.items()
     }
     return settings, {"sensors": mounts}, arch
+
+
+def with_joint3_sensor() -> tuple[ModalSettings, dict[str, Any], dict[str, tuple[str, ...]]]:
+    """:func:`sensor_layout` with :data:`JOINT3_SENSOR` added to the env's default mounts."""
+    settings, kw, arch = sensor_layout(joint3_sensor=True)
+    assert kw is not None and arch is not None
+    return settings, kw, arch
 
 
 def rec_name(env: gym.Env, contact: int) -> str:

@@ -29,14 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from detection.modal import ModalSettings
 from detection.modal_evaluation import (
     collect_samples,
     format_tables,
     mean_accuracy,
     phenomena,
     run_protocol,
-    with_joint3_sensor,
+    sensor_layout,
 )
 
 
@@ -81,6 +80,13 @@ def main(argv: list[str] | None = None) -> int:
         help="add Sec. 4.2's suggested triaxial accelerometer beside joint 3 (the networks' inputs grow to 42)",
     )
     p.add_argument(
+        "--j2-link",
+        choices=("link1", "link2"),
+        default="link1",
+        help="the link carrying the joint-2 accelerometer: the shoulder (link1, default) or the upper arm (link2), "
+        "the same point and axis at q2 = 0 (docs/modal_detection.md)",
+    )
+    p.add_argument(
         "--relative",
         choices=("ratio", "log_ratio"),
         default="ratio",
@@ -96,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.samples < 8:
         p.error(f"--samples must be at least 8, got {args.samples}")
     t0 = time.perf_counter()
-    settings, env_kwargs, arch = with_joint3_sensor() if args.joint3_sensor else (ModalSettings(), None, None)
+    settings, env_kwargs, arch = sensor_layout(j2_link=args.j2_link, joint3_sensor=args.joint3_sensor)
     settings = dataclasses.replace(settings, relative=args.relative, taper=args.taper)
     kw = {"settings": settings, "env_kwargs": env_kwargs}
     paper = collect_samples(args.samples, seed=args.seed, poses="paper", **kw)
@@ -119,6 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         "seed": args.seed,
         "split": result["split"],
         "settings": settings.to_dict(),
+        "sensor_mounts": env_kwargs["sensors"] if env_kwargs else "ModalTest-v0 defaults",
         **_strip(result),
         "unseen": _strip(result["unseen"]),
         "overall_accuracy": overall,

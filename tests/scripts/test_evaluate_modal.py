@@ -62,3 +62,18 @@ def test_contact_table_counts_each_point_against_its_part():
         contact_table(np.array(["P9"]), np.array([0]))
     with pytest.raises(ValueError, match="equal lengths, got 2 and 1"):
         contact_table(np.array(["P1", "P2"]), np.array([0]))
+
+
+def test_sensor_layouts_name_their_mounts_and_resize_the_inputs():
+    from detection.modal_evaluation import J2_SENSOR_ON_LINK2, sensor_layout
+
+    settings, kw, arch = sensor_layout()
+    assert kw is None and arch is None and settings.n_channels == 4
+    _, kw, arch = sensor_layout(j2_link="link2")
+    assert kw["sensors"][0] is J2_SENSOR_ON_LINK2 and [m["link"] for m in kw["sensors"]] == ["link2", "link6"]
+    assert arch is None  # the same 27-input features
+    settings, kw, arch = sensor_layout(j2_link="link2", joint3_sensor=True)
+    assert [m["link"] for m in kw["sensors"]] == ["link2", "link3", "link6"] and settings.n_channels == 7
+    assert arch["isolation"][2] == "42-10-5-1" and arch["direction"][1] == "33-10-6-2"
+    with pytest.raises(ValueError, match="unknown j2_link 'link3'; allowed: link1, link2"):
+        sensor_layout(j2_link="link3")

@@ -389,7 +389,7 @@ def read_block(
     """
     extra = np.zeros(6)
     extra[:3] = broadband_per_radps * np.abs(dq).sum()
-    n_out = mems[0].shape[0] - 2  # the fused response's rows: the picks, then the next state
+    n_out = mems[0].shape[1] - 2  # the fused response's outputs: the picks, then the next state
     samples = np.empty((n_out, 6))
     mems_block(mems, imu_true, imu_noise, extra, samples)
     readings = np.empty((3, q.size))

@@ -86,15 +86,16 @@ class MemsKernel(NamedTuple):
     """A MEMS chain on whole-bin sample instants, as :func:`mems_block` takes it.
 
     Attributes:
-        fused: (n_out + 2, 2 + block_bins) the picked outputs' and the next state's response to the
-            filter state and the block's inputs (``[[obs, T], [A^n, ctrl]]`` at the picks).
+        fused_t: (2 + block_bins, n_out + 2) the picked outputs' and the next state's response to the
+            filter state and the block's inputs (``[[obs, T], [A^n, ctrl]]`` at the picks), transposed:
+            a row per input, so that :func:`mems_block` advances every output along one contiguous row.
         state: (2, n_channels) the anti-alias filter's state, updated in place.
         noise_sigma: (n_channels,) white-noise RMS per bin.
         full_scale: (n_channels,) clip level.
         lsb: (n_channels,) quantisation step.
     """
 
-    fused: NDArray[np.float64]
+    fused_t: NDArray[np.float64]
     state: NDArray[np.float64]
     noise_sigma: NDArray[np.float64]
     full_scale: NDArray[np.float64]
@@ -175,7 +176,8 @@ class MemsChannels:
                     np.hstack([self._a_n, self._ctrl_t]),
                 ]
             )
-            self.kernel = MemsKernel(fused, self._state, self.noise_sigma, self.full_scale, self.lsb)
+            fused_t = np.ascontiguousarray(fused.T)
+            self.kernel = MemsKernel(fused_t, self._state, self.noise_sigma, self.full_scale, self.lsb)
             self.args = tuple(self.kernel)
         self.reset()
 
@@ -343,10 +345,11 @@ def mems_block(mems, signal, noise, extra, out):  # pragma: no cover - compiled
         extra: (n_channels,) RMS of further white noise (the drives' broadband part).
         out: (n_out, n_channels) the samples.
 
-    Each output row is ``fused[r, :2] @ x0 + sum_j fused[r, 2 + j] u_j``, accumulated in that order;
-    the rows' sums advance together over the bins (independent chains, the same arithmetic each).
+    Each output row is ``fused[r, :2] @ x0 + sum_j fused[r, 2 + j] u_j`` (``fused = fused_t.T``),
+    accumulated in that order; the rows' sums advance together over the bins (independent chains, the
+    same arithmetic each, along one contiguous row of ``fused_t`` per bin).
     """
-    fused, state, noise_sigma, full_scale, lsb = mems
+    fused_t, state, noise_sigma, full_scale, lsb = mems
     n_out = out.shape[0]
     n_bins, n_ch = signal.shape
     n_rows = n_out + 2
@@ -355,11 +358,12 @@ def mems_block(mems, signal, noise, extra, out):  # pragma: no cover - compiled
     for c in range(n_ch):
         x0, x1 = state[0, c], state[1, c]
         for r in range(n_rows):
-            acc[r] = fused[r, 0] * x0 + fused[r, 1] * x1
+            acc[r] = fused_t[0, r] * x0 + fused_t[1, r] * x1
         for j in range(n_bins):
             u = signal[j, c] + noise[j, c] * sigma[c]
+            row = fused_t[2 + j]
             for r in range(n_rows):
-                acc[r] += fused[r, 2 + j] * u
+                acc[r] += row[r] * u
         lo, hi, q = -full_scale[c], full_scale[c] - lsb[c], lsb[c]
         for r in range(n_out):
             out[r, c] = np.rint(min(max(acc[r], lo), hi) / q) * q

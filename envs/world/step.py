@@ -10,6 +10,12 @@ IMU samples on fixed bins, the readings (:func:`envs.world.sensing.read_block`).
 Before PyBullet's step, :func:`drive_torques` gives the controller's drive torques and the link
 side's (less the joint friction) in one call on a :class:`DriveKernel`. The world calls both past
 numba's dispatcher (:class:`envs.world.fastcall.BoundKernel`).
+
+numba's cache keys a compiled function on its own file's contents only, and the functions here
+compile in what they call (``envs.world.sensing``, ``envs.world.sensors``, ``envs.world.structure``,
+``envs.model.rigid_body``, ``envs.model.kinematics``, ``envs.model.controller``): a change there that
+leaves this file as it is leaves its cached kernels running the old code. Such a change must change
+this file too: count it up in the callee revision comment below the imports.
 """
 
 from __future__ import annotations
@@ -22,6 +28,8 @@ from envs.model.controller import _impedance
 from envs.model.rigid_body import mass_matrix, rnea
 from envs.world.sensing import add_axis_motion, read_block, sense_rigid
 from envs.world.structure import structure_step
+
+# Callee revision 2 (see the module docstring): 2, MemsKernel.fused_t (mems_block reads it transposed).
 
 __all__ = [
     "DriveKernel",

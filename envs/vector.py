@@ -8,7 +8,8 @@ of the single env reset with ``seed=s + i``, step for step (tested). N arms in o
 and bit-for-bit equality with the single env would then have to be shown, not assumed.
 
 What it saves against :class:`gymnasium.vector.SyncVectorEnv` over ``gym.make`` envs: the per-env
-``PassiveEnvChecker`` and ``OrderEnforcing`` wrappers and the per-env deep copies; the scenes' worlds
+``PassiveEnvChecker`` and ``OrderEnforcing`` wrappers, the per-env deep copies and Gymnasium's
+scene-by-scene info merge (the infos are batched a key at a time, to the same arrays); the scenes' worlds
 still step one after another (see ``scripts/benchmark.py``'s ``vector_*`` figures for what that buys).
 Autoreset is Gymnasium's default, ``AutoresetMode.NEXT_STEP``, as in ``SyncVectorEnv``.
 """
@@ -103,12 +104,12 @@ class ImpactVectorEnv(VectorEnv):
         self._terminations[:] = False
         self._truncations[:] = False
         self._autoreset[:] = False
-        observations, infos = [], {}
-        for i, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
+        observations, infos = [], []
+        for env, s in zip(self.envs, seeds, strict=True):
             obs, info = env.reset(seed=s, options=options)
             observations.append(obs)
-            infos = self._add_info(infos, info, i)
-        return self._batch(observations), infos
+            infos.append(info)
+        return self._batch(observations), self._batch_infos(infos)
 
     def step(
         self, actions: NDArray[Any]
@@ -117,7 +118,7 @@ class ImpactVectorEnv(VectorEnv):
         actions = np.asarray(actions)
         if actions.shape[:1] != (self.num_envs,):
             raise ValueError(f"actions must have {self.num_envs} rows (one per scene), got shape {actions.shape}")
-        observations, infos = [], {}
+        observations, infos = [], []
         for i, env in enumerate(self.envs):
             if self._autoreset[i]:
                 obs, info = env.reset()
@@ -130,15 +131,54 @@ class ImpactVectorEnv(VectorEnv):
                 self._terminations[i] = terminated
                 self._truncations[i] = truncated
             observations.append(obs)
-            infos = self._add_info(infos, info, i)
+            infos.append(info)
         np.logical_or(self._terminations, self._truncations, out=self._autoreset)
         return (
             self._batch(observations),
             self._rewards.copy(),
             self._terminations.copy(),
             self._truncations.copy(),
-            infos,
+            self._batch_infos(infos),
         )
+
+    def _batch_infos(self, infos: list[dict[str, Any]]) -> dict[str, Any]:
+        """The scenes' infos as Gymnasium's ``VectorEnv._add_info`` batches them, one key at a time.
+
+        Every scene's info has the same keys (the base env's and its task's): each key becomes one
+        fresh array of the first scene's value's type (a scalar's type, an array's dtype and shape,
+        else an object array), with an all-true ``_key`` mask. Anything else (keys that differ between
+        scenes, nested dicts, ``final_obs``) goes through ``_add_info`` scene by scene.
+        """
+        first = infos[0]
+        keys = first.keys()
+        if "final_obs" in first or any(info.keys() != keys for info in infos):
+            return self._add_slowly(infos)
+        out: dict[str, Any] = {}
+        n = self.num_envs
+        for key, value in first.items():
+            kind = type(value)
+            values = [info[key] for info in infos]
+            if kind in (int, float, bool) or issubclass(kind, np.number):
+                array = np.array(values, dtype=kind)
+            elif isinstance(value, np.ndarray):
+                array = np.empty((n, *value.shape), dtype=value.dtype)
+                for i, v in enumerate(values):
+                    array[i] = v
+            elif isinstance(value, dict):
+                return self._add_slowly(infos)
+            else:
+                array = np.empty(n, dtype=object)
+                for i, v in enumerate(values):
+                    array[i] = v
+            out[key], out[f"_{key}"] = array, np.ones(n, dtype=np.bool_)
+        return out
+
+    def _add_slowly(self, infos: list[dict[str, Any]]) -> dict[str, Any]:
+        """Gymnasium's ``_add_info``, scene by scene."""
+        out: dict[str, Any] = {}
+        for i, info in enumerate(infos):
+            out = self._add_info(out, info, i)
+        return out
 
     def _batch(self, observations: list[dict[str, NDArray[Any]]]) -> dict[str, NDArray[Any]]:
         """The scenes' observations stacked, as a fresh copy (no step's output aliases another's)."""

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from envs.model.kinematics import Frames, SerialChain, forward_kinematics
 from envs.model.robots import RobotSpec
 from envs.physics.drive_vibration import DriveTones, DriveVibration, DriveVibrationSpec, drive_tones
+from envs.world.fastcall import BoundKernel
 from envs.world.sensors import (
     G0,
     ImuSpec,
@@ -184,10 +185,12 @@ class Sensing:
             )
         )  # what the kernels take
         self._extra_noise = np.zeros(6)
+        # Past numba's dispatch, which types the chain's and the frames' tuples on every call (fastcall).
+        self._kinematics = BoundKernel(forward_kinematics)
 
     def update_kinematics(self, q: NDArray[np.float64], dq: NDArray[np.float64]) -> None:
         """Frames and Jacobians at ``q``, and the sphere centre's velocity at ``dq``."""
-        forward_kinematics(q, self.chain, self._frames_args)
+        self._kinematics.call(np.ascontiguousarray(q, dtype=np.float64), self.chain, self._frames_args)
         self.tool_vel[:] = self.jac_tool[:3] @ dq
 
     def reset(self, rng: np.random.Generator) -> None:

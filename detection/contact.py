@@ -201,7 +201,8 @@ def default_detector(
         model: a fused model file instead of the shipped one.
         decision: the threshold table (default: the one saved with the model, else
             :class:`DecisionSettings`).
-        events: the contact-event thresholds (default: :class:`ContactEventSettings`).
+        events: the contact-event thresholds (default: the ones saved with the model, else
+            :class:`ContactEventSettings`).
 
     Raises:
         ValueError: an unknown robot, or one no model is shipped for.
@@ -226,4 +227,7 @@ def default_detector(
     if decision is None:
         saved = classifier.model.metadata.get("decision")
         decision = DecisionSettings(**saved) if isinstance(saved, dict) else DecisionSettings()
+    if events is None:
+        saved = classifier.model.metadata.get("events")
+        events = ContactEventSettings(**saved) if isinstance(saved, dict) else ContactEventSettings()
     return ContactDetector(classifier, robot=spec.name, events=events, decision=decision)

@@ -291,3 +291,29 @@ def best_and_lead(evidence):  # pragma: no cover - compiled
         if c != best and evidence[c] > other:
             other = evidence[c]
     return best, evidence[best] - other
+
+
+def decision_from_text(text: str) -> dict[str, object]:
+    """A threshold table from ``"default=20,metal=5"`` as :class:`DecisionSettings` keyword arguments.
+
+    ``default`` sets ``default_margin_nats``; every other ``LABEL=NATS`` item a row of ``margins_nats``.
+
+    Raises:
+        ValueError: an item that is not ``LABEL=NATS`` (the message names it).
+    """
+    out: dict[str, object] = {}
+    rows: dict[str, float] = {}
+    for item in (t.strip() for t in str(text).split(",") if t.strip()):
+        label, sep, value = (p.strip() for p in item.partition("="))
+        try:
+            nats = float(value)
+        except ValueError:
+            nats = math.nan
+        if not sep or not label or not math.isfinite(nats):
+            raise ValueError(f"a margin must be LABEL=NATS (default=NATS for every other material), got {item!r}")
+        if label == "default":
+            out["default_margin_nats"] = nats
+        else:
+            rows[label] = nats
+    out["margins_nats"] = rows
+    return out

@@ -41,8 +41,11 @@ from envs.validate import check_choice, check_int
 __all__ = [
     "FUSED_LABELLINGS",
     "FUSED_TRAINING",
+    "SHIPPED_DECISION",
+    "SHIPPED_EVENTS",
     "build_fused_training_set",
     "class_precision",
+    "class_precision_given_contact",
     "experiment_fused_features",
     "experiment_residual",
     "train_fused",
@@ -50,6 +53,19 @@ __all__ = [
 ]
 
 FUSED_LABELLINGS: tuple[str, ...] = ("onset", "contact")
+
+# The decision table and contact-event start saved with the shipped model (scripts/train_fused.py's
+# defaults), chosen on validation scenes, not on the scored ones: evaluate_detector's off-grid
+# combinations with reset seeds 7101 and 7102 (48 impacts, 4 free runs, Fig. 12's hands), scored
+# seeds 7001 and 7002. With the 2 Nm start a pressed foam layer's residual took 90-470 ms to start
+# a contact (the classifier named it 1 ms later), and one never did; 1 Nm is twice the free-motion
+# residual's largest value with the simulated friction in the model (0.50 Nm, Panda; README). On
+# the validation scenes, start 1 Nm: a 10-nat default margin read 1 of 48 first reports wrong (an
+# upper arm as a lower arm), 20 nats none, at 1-2 ms more delay; metal at 5 nats kept its median
+# delay at 5.4 ms (10 nats: 6.2) without a wrong first report (lower margins on wood read metal as
+# wood: 2 of 48 at 5-7.5 nats).
+SHIPPED_EVENTS: dict[str, Any] = {"start_nm": 1.0}
+SHIPPED_DECISION: dict[str, Any] = {"default_margin_nats": 20.0, "margins_nats": {"metal": 5.0}}
 
 
 def experiment_residual(exp: Experiment, observer: MomentumObserver) -> NDArray[np.float64]:
@@ -220,18 +236,38 @@ def class_precision(
     return out
 
 
+def class_precision_given_contact(
+    probabilities: NDArray[np.floating], labels: NDArray[np.integer], classes: tuple[str, ...]
+) -> dict[str, float | None]:
+    """Per material, the precision of the most probable material on the windows that hold contact.
+
+    What :func:`detection.default_detector` reports: its contact events decide whether anything
+    touches, and the rule reads the materials' probabilities given a collision (``p_c / (1 - p_0)``),
+    so a "no collision" window read as a material outside a contact reports nothing. Windows whose
+    true label is ``classes[0]`` ("no collision") are left out; None: a material never predicted.
+    """
+    p = np.asarray(probabilities, dtype=np.float64)
+    y = np.asarray(labels)
+    keep = y != 0
+    pred = 1 + np.argmax(p[keep, 1:], axis=1)
+    return {name: v for name, v in class_precision(pred, y[keep], classes).items() if name != classes[0]}
+
+
 def train_fused(
     data: TrainingSet,
     *,
     training: TrainingSettings | None = None,
     decision: dict[str, Any] | None = None,
+    events: dict[str, Any] | None = None,
     log: Callable[[str], None] | None = None,
 ) -> FusedModel:
     """Train the fused network on ``data`` (from :func:`build_fused_training_set`).
 
     The metadata records the dataset, labelling and settings (``data.provenance``), the training
-    summary, the test split's per-class precision and confusion, and ``decision`` (the threshold
-    table :func:`detection.default_detector` uses with the model; JSON-simple).
+    summary, the test split's per-class precision (of every window, and of the materials on the
+    windows that hold contact: :func:`class_precision_given_contact`) and confusion, ``decision``
+    (the threshold table :func:`detection.default_detector` uses with the model) and ``events``
+    (its contact-event settings); both JSON-simple.
 
     Raises:
         ValueError: ``data`` holds no fused settings, or a split is empty.
@@ -263,14 +299,18 @@ def train_fused(
     meta["provenance"] = dict(data.provenance)
     meta["settings"] = settings.to_dict()
     if x_te.shape[0]:
-        pred = np.argmax(model.predict_proba(x_te), axis=1)
+        proba = model.predict_proba(x_te)
+        pred = np.argmax(proba, axis=1)
         meta["test_precision"] = class_precision(pred, y_te, model.classes)
+        meta["test_precision_given_contact"] = class_precision_given_contact(proba, y_te, model.classes)
         meta["test_accuracy"] = float(np.mean(pred == y_te))
         k = len(model.classes)
         meta["test_confusion"] = np.bincount(y_te * k + pred, minlength=k * k).reshape(k, k).tolist()
         meta["n_test"] = int(x_te.shape[0])
     if decision is not None:
         meta["decision"] = dict(decision)
+    if events is not None:
+        meta["events"] = dict(events)
     return model
 
 
@@ -289,6 +329,7 @@ def train_fused_model(
     labelling: str = "onset",
     training: TrainingSettings | None = None,
     decision: dict[str, Any] | None = None,
+    events: dict[str, Any] | None = None,
     cache: str | os.PathLike[str] | None = None,
     workers: int = 1,
     log: Callable[[str], None] | None = None,
@@ -324,17 +365,22 @@ def train_fused_model(
         if cache is not None:
             data.save(cache)
     t1 = time.perf_counter()
-    model = train_fused(data, training=training or FUSED_TRAINING, decision=decision, log=log)
+    model = train_fused(data, training=training or FUSED_TRAINING, decision=decision, events=events, log=log)
     path = save_fused_model(model, out)
     t2 = time.perf_counter()
     precision = model.metadata.get("test_precision", {})
     materials = {k: v for k, v in precision.items() if v is not None}
+    given = {k: v for k, v in model.metadata.get("test_precision_given_contact", {}).items() if v is not None}
     return {
         "out": str(path),
         "windows": {s: int(np.sum(data.split == i)) for i, s in enumerate(SPLITS)},
         "test_precision": precision,
         "lowest_test_precision": min(materials.values()) if materials else None,
+        "test_precision_given_contact": model.metadata.get("test_precision_given_contact"),
+        "lowest_test_precision_given_contact": min(given.values()) if given else None,
         "test_accuracy": model.metadata.get("test_accuracy"),
+        "decision": model.metadata.get("decision"),
+        "events": model.metadata.get("events"),
         "training": model.metadata.get("training"),
         "seconds": {"label": round(t1 - t0, 1), "train": round(t2 - t1, 1)},
     }

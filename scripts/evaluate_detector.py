@@ -8,6 +8,11 @@ one update (``--benchmark``)::
     python -m scripts.evaluate_detector --json                          # detection.default_detector()
     python -m scripts.evaluate_detector --model m.pt --recordings rec/ --json
     python -m scripts.evaluate_detector --detector spectrum --json      # the paper's model on contact events
+    python -m scripts.evaluate_detector --seeds 7101,7102 --start-nm 1 --margins default=20,metal=5 --json
+
+The last scores other decision settings on other seeds: the shipped model's settings were chosen
+so, on seeds 7101 and 7102 (``detection.fused_training.SHIPPED_DECISION``), and are scored on the
+default seeds.
 
 Recordings of the scenes are kept under ``--recordings`` (default: none kept) and reused.
 """
@@ -37,6 +42,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--recordings", default=None, help="folder to keep and reuse the scene recordings in")
     p.add_argument("--seeds", default="7001,7002", help="comma-separated reset seeds of the off-grid scenes")
     p.add_argument("--workers", type=int, default=1, help="recording processes (default 1)")
+    p.add_argument("--start-nm", type=float, default=None, help="contact-event start, Nm (default: the model's)")
+    p.add_argument("--margins", default=None, help="decision table, e.g. default=20,metal=5 (default: the model's)")
     p.add_argument("--benchmark", action="store_true", help="also time one update per step (us)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
@@ -46,6 +53,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--seeds takes comma-separated integers, got {args.seeds!r}")
 
     from detection.contact import ContactDetector, SpectrumEvidence, default_detector
+    from detection.decision import DecisionSettings, decision_from_text
+    from detection.events import ContactEventSettings
+
+    try:
+        decision = None if args.margins is None else DecisionSettings(**decision_from_text(args.margins))
+        events = None if args.start_nm is None else ContactEventSettings(start_nm=args.start_nm)
+    except ValueError as exc:
+        p.error(str(exc))
     from detection.detector_evaluation import (
         benchmark_cycle,
         fig12_scenes,
@@ -58,8 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def make():
         if args.detector == "spectrum":
-            return ContactDetector(SpectrumEvidence(SpectrumDetector.pretrained()))
-        return default_detector("panda", model=args.model)
+            return ContactDetector(SpectrumEvidence(SpectrumDetector.pretrained()), events=events, decision=decision)
+        return default_detector("panda", model=args.model, decision=decision, events=events)
 
     scenes = off_grid_scenes(seeds) + free_scenes(seeds) + fig12_scenes(seeds[:1])
     recs = record_scenes(scenes, out=args.recordings, workers=args.workers)
@@ -72,7 +87,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     out["test_precision"] = precision
     if precision:
         out["lowest_test_precision"] = min(v for v in precision.values() if v is not None)
+    given = model.get("test_precision_given_contact") if isinstance(model, dict) else None
+    out["test_precision_given_contact"] = given
+    if given:
+        out["lowest_test_precision_given_contact"] = min(v for v in given.values() if v is not None)
     out["decision"] = det.decision.to_dict()
+    out["events"] = {"start_nm": det.events.settings.start_nm}
     out["detector"] = args.detector
     if args.benchmark and recs:
         out["cycle"] = benchmark_cycle(det, recs[0])

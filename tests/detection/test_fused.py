@@ -186,3 +186,55 @@ def test_default_detector_loads_and_runs_in_the_detection_wrapper():
     assert det.events.count == 0 and det.observer.residual.shape == (7,)
     with gym.make("ImpactGym/ImpactProtocol-v0", robot="iiwa") as env, pytest.raises(ValueError, match="iiwa"):
         DetectionWrapper(env, default_detector("panda"))
+
+
+def test_default_detector_takes_the_event_start_and_table_saved_with_the_model(tmp_path):
+    from detection.events import ContactEventSettings
+
+    m = sign_model()
+    meta = {"decision": {"default_margin_nats": 20.0, "margins_nats": {"metal": 5.0}}, "events": {"start_nm": 1.0}}
+    path = save_fused_model(FusedModel(settings=S, classes=CLASSES, net=m.net, metadata=meta), tmp_path / "m.pt")
+    det = default_detector("panda", model=path)
+    assert det.events.settings == ContactEventSettings(start_nm=1.0)
+    assert det.decision.margin("metal") == 5.0 and det.decision.margin("wood") == 20.0
+    # given settings win over the saved ones; a model without them takes the defaults
+    assert (
+        default_detector("panda", model=path, events=ContactEventSettings(start_nm=3.0)).events.settings.start_nm == 3.0
+    )
+    bare = save_fused_model(sign_model(), tmp_path / "bare.pt")
+    assert default_detector("panda", model=bare).events.settings == ContactEventSettings()
+
+
+def test_precision_given_contact_leaves_out_the_no_collision_windows():
+    from detection.fused_training import class_precision, class_precision_given_contact
+
+    classes = ("no_collision", "foam", "metal")
+    labels = np.array([0, 0, 0, 1, 1, 2, 2])
+    # the free windows read as foam (argmax) but the materials among themselves are right, but one metal
+    proba = np.array(
+        [
+            [0.3, 0.6, 0.1],
+            [0.3, 0.6, 0.1],
+            [0.9, 0.05, 0.05],
+            [0.2, 0.7, 0.1],
+            [0.5, 0.4, 0.1],
+            [0.1, 0.2, 0.7],
+            [0.1, 0.5, 0.4],
+        ]
+    )
+    raw = class_precision(np.argmax(proba, axis=1), labels, classes)
+    assert raw["foam"] == pytest.approx(1 / 4)  # 2 free windows and a metal read as foam
+    given = class_precision_given_contact(proba, labels, classes)
+    assert set(given) == {"foam", "metal"}
+    assert given["foam"] == pytest.approx(2 / 3) and given["metal"] == 1.0
+
+
+def test_a_decision_table_reads_from_text_and_names_a_bad_item():
+    from detection.decision import decision_from_text
+
+    d = decision_from_text("default=20, metal=5")
+    assert d == {"default_margin_nats": 20.0, "margins_nats": {"metal": 5.0}}
+    assert DecisionSettings(**d).margin("metal") == 5.0
+    for bad in ("metal", "metal=fast", "=3", "wood=nan"):
+        with pytest.raises(ValueError, match="LABEL=NATS"):
+            decision_from_text(bad)

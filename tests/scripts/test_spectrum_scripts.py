@@ -104,3 +104,22 @@ def test_a_rerun_with_other_labelling_settings_relabels(trained, tmp_path):
     args = ["--dataset", str(data), "--out", str(out), "--labels", str(cache), "--split", "3,1,1", "--workers", "1"]
     assert train_spectrum.main([*args, "--clusters", "12", "--eval-every", "5", "--patience", "1", "--json"]) == 0
     assert TrainingSet.load(cache).provenance["n_clusters"] == 12 and load_model(out).metadata["clusters"] == 12
+
+
+def test_train_fused_saves_its_decision_table_and_event_start(trained, tmp_path, capsys):
+    from detection.contact import default_detector
+    from scripts import train_fused
+
+    data, _ = trained
+    out = tmp_path / "fused.pt"
+    args = ["--dataset", str(data), "--out", str(out), "--split", "3,1,1", "--max-seconds", "5"]
+    assert train_fused.main([*args, "--start-nm", "1.5", "--margins", "default=12,metal=4", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["events"] == {"start_nm": 1.5}
+    assert summary["decision"] == {"default_margin_nats": 12.0, "margins_nats": {"metal": 4.0}}
+    given = summary["test_precision_given_contact"]
+    assert "no_collision" not in given and given["wood"] is not None and given["metal"] is not None
+    det = default_detector("panda", model=out)
+    assert det.events.settings.start_nm == 1.5 and det.decision.margin("metal") == 4.0
+    with pytest.raises(SystemExit):
+        train_fused.main([*args, "--margins", "metal"])

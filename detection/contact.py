@@ -64,6 +64,10 @@ class SpectrumEvidence:
     """The IMU paper's :class:`detection.SpectrumDetector` as an evidence source (its network's
     probabilities each cycle; its own hold and confirmation are not used).
 
+    At a control step longer than its 1 ms hop (10 ms: 100 IMU samples a step) only the step's last
+    window is classified; :attr:`cycle_weight` (the windows that ended in the step) tells the rule
+    how many cycles that one stands for, so that evidence grows at the same rate per second.
+
     Args:
         detector: the spectrum detector.
     """
@@ -84,7 +88,7 @@ class SpectrumEvidence:
         self.detector.update(obs, {})
         seen = int(self.detector.spectrum.samples_seen)
         windows = 0 if seen < self._size else (seen - self._size) // self._hop + 1
-        new, self._windows = windows > self._windows, windows
+        new, self.cycle_weight, self._windows = windows > self._windows, float(max(1, windows - self._windows)), windows
         if new:
             self.log_probabilities[:] = np.log(np.maximum(self.detector.probabilities, 1e-300))
         return new
@@ -150,8 +154,10 @@ class ContactDetector:
             if rule.in_contact:  # the previous contact ended inside this step
                 rule.end(t, t)
             rule.start(t, events.contact.start_s)
-        new = classifier.step(obs, residual)
-        report = rule.update(t, classifier.log_probabilities if new else None)
+        if classifier.step(obs, residual):
+            report = rule.update(t, classifier.log_probabilities, getattr(classifier, "cycle_weight", 1.0))
+        else:
+            report = rule.update(t, None)
         if said == ENDED:
             rule.end(t, events.contact.end_s)
             report = rule.report(t)
@@ -180,6 +186,13 @@ class _CheckedFused(FusedClassifier):
         name = getattr(base, "robot_name", None)
         if name is not None and name != s.robot:
             raise ModelError(f"the model was trained on the {s.robot} arm; this env runs the {name}")
+        dt, hop_s = getattr(base, "control_dt_s", None), s.hop_samples / s.sample_rate_hz
+        if isinstance(dt, float | int) and abs(float(dt) - hop_s) > 1e-9:
+            raise ModelError(
+                f"the fused model's residual features are taken once per {1e3 * hop_s:g} ms step; this env "
+                f"steps every {1e3 * float(dt):g} ms (use a {1e3 * hop_s:g} ms control step, or the "
+                "IMU-only SpectrumEvidence, which handles longer steps)"
+            )
 
 
 def fused_classifier(path: str | Path) -> FusedClassifier:

@@ -13,9 +13,11 @@ read as foam once a collision is given, name 6 of 6 metal impacts foam). A mater
 once its lead over every other material, ``E_c - max_{c' != c} E_c'`` (a log-likelihood ratio,
 nats), reaches its row of the threshold table (:attr:`DecisionSettings.margins_nats`); a contact
 that no material has won ``unknown_after_s`` after its start is reported as ``"collision"``
-(unknown) by the same rule: the unknown row's threshold is a time. A later material that takes the
-lead by its own margin replaces the report (one new :class:`Detection`); the report is held
-``hold_s`` after the contact's end is seen.
+(unknown) by the same rule: the unknown row's threshold is a time. One contact is one object
+(``revise=False``, the default): once a material or "collision" is reported, the contact keeps it.
+With ``revise=True`` a later material that takes the lead by its own margin replaces the report,
+an unknown one too (one new :class:`Detection`). The report is held ``hold_s`` after the
+contact's end is seen.
 
 Everything here is arithmetic on arrays the caller owns (two small compiled loops per step,
 :func:`add_given_collision` and :func:`best_and_lead`); the rule knows no classifier and no simulator.
@@ -66,6 +68,15 @@ class DecisionSettings:
         hold_s: how long the report is held after the contact's end is seen, s.
         min_probability: floor of each probability before its log (a single cycle can cost a class
             at most ``-log(min_probability)`` nats).
+        revise: whether a later material may replace what was reported in the same contact (a
+            material, or the unknown "collision"). False (default): one contact, one object, named
+            within ``unknown_after_s`` or not at all. In the PackItem scenes (evaluate_reaction, 40
+            episodes, seed 100) with revising, a Retry's back-off from the insert kept the contact
+            and the classifier, out of its training motions, read it as an upper arm or a hand
+            40-50 ms after naming the insert right, and OpenLid's slow push on the handle, reported
+            unknown after 0.2 s, became an upper arm after 0.34 s: the body-part report preempted
+            the strategy with a Retract (success 0.53; every first strategy right). Keeping the
+            material: 0.87 (the lid pushes remained).
     """
 
     margins_nats: Mapping[str, float] | tuple[tuple[str, float], ...] = ()
@@ -74,6 +85,7 @@ class DecisionSettings:
     lookback_s: float = 0.0
     hold_s: float = 0.05
     min_probability: float = 1e-4
+    revise: bool = False
 
     def __post_init__(self) -> None:
         raw = self.margins_nats
@@ -92,6 +104,8 @@ class DecisionSettings:
         check_number("lookback_s", self.lookback_s, lo=0.0, hi=1.0, unit="s")
         check_number("hold_s", self.hold_s, lo=0.0, hi=10.0, unit="s")
         check_number("min_probability", self.min_probability, lo=0.0, hi=0.5, lo_open=True)
+        if not isinstance(self.revise, bool):
+            raise ValueError(f"revise must be True or False, got {self.revise!r}")
 
     def margin(self, label: str) -> float:
         """The threshold row of ``label``, nats."""
@@ -106,6 +120,7 @@ class DecisionSettings:
             "lookback_s": self.lookback_s,
             "hold_s": self.hold_s,
             "min_probability": self.min_probability,
+            "revise": self.revise,
         }
 
 
@@ -146,6 +161,7 @@ class EvidenceRule:
         self._back = np.zeros((n_back, len(self.materials)))
         self._back_t = np.full(n_back, -np.inf)
         self.evidence = np.zeros(len(self.materials))
+        self._scratch = np.zeros(len(self.materials))
         self.reset()
 
     def reset(self) -> None:
@@ -201,18 +217,31 @@ class EvidenceRule:
         """The contact ended at ``end_s`` (seen at ``time_s``: its report is held ``hold_s`` after that)."""
         self.in_contact, self.end_s, self._ended_seen_s = False, float(end_s), float(time_s)
 
-    def update(self, time_s: float, log_probs: NDArray[np.float64] | None) -> Detection | None:
-        """Add a cycle (None: none this step) and decide; the report (see :meth:`report`)."""
+    def update(self, time_s: float, log_probs: NDArray[np.float64] | None, weight: float = 1.0) -> Detection | None:
+        """Add a cycle (None: none this step) and decide; the report (see :meth:`report`).
+
+        ``weight``: how many classifier cycles the given one stands for (a control step longer than
+        the classifier's hop, where only the step's last window is classified: 10 at a 10 ms step
+        with the 1 ms hop; consecutive windows share all but 0.25 % of their samples).
+        """
         if log_probs is not None and not self.in_contact:
             self.observe(time_s, log_probs)
         if self.in_contact:
             if log_probs is not None:
-                add_given_collision(self._checked(log_probs), self._floor, self.evidence, True)
+                if weight == 1.0:
+                    add_given_collision(self._checked(log_probs), self._floor, self.evidence, True)
+                else:
+                    if not (weight > 0.0 and math.isfinite(weight)):
+                        raise ValueError(f"weight must be a positive number of cycles, got {weight!r}")
+                    add_given_collision(self._checked(log_probs), self._floor, self._scratch, False)
+                    self.evidence += weight * self._scratch
                 self.cycles += 1
             self._decide(time_s)
         return self.report(time_s)
 
     def _decide(self, time_s: float) -> None:
+        if not self.settings.revise and (self._winner >= 0 or self._detection is not None):
+            return  # this contact is named (or reported unknown): one contact, one object
         best, lead = best_and_lead(self.evidence)
         if best != self._winner and lead >= self._margins[best]:
             self._winner = best

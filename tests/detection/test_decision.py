@@ -68,10 +68,13 @@ def test_an_unnamed_contact_is_reported_unknown_after_the_stated_time():
     out = drive(rule, [even] * 100, start=10)
     first = next(i for i, d in enumerate(out) if d is not None)
     assert first == 60 and out[first].label == COLLISION and out[first].onset_s == pytest.approx(0.010)
-    # a material that wins later replaces the unknown report
-    rule2 = EvidenceRule(DecisionSettings(unknown_after_s=0.05, lookback_s=0.0), classes=CLASSES)
-    out2 = drive(rule2, [even] * 70 + [logp(0.1, 0.01, 0.01, 0.88)] * 10, start=10)
+    # a material that wins later replaces the unknown report only where revising is asked for
+    late = [even] * 70 + [logp(0.1, 0.01, 0.01, 0.88)] * 10
+    rule2 = EvidenceRule(DecisionSettings(unknown_after_s=0.05, lookback_s=0.0, revise=True), classes=CLASSES)
+    out2 = drive(rule2, late, start=10)
     assert out2[65].label == COLLISION and out2[-1].label == "metal"
+    out3 = drive(EvidenceRule(DecisionSettings(unknown_after_s=0.05, lookback_s=0.0), classes=CLASSES), late, start=10)
+    assert out3[65].label == COLLISION and out3[-1].label == COLLISION
 
 
 def test_nothing_is_reported_outside_a_contact_and_the_report_is_held_after_its_end():
@@ -128,3 +131,21 @@ def test_the_table_is_frozen_and_checked_against_the_classes():
     with pytest.raises(ValueError, match="no_collision"):
         EvidenceRule(DecisionSettings(), classes=("foam", "metal"))
     assert DecisionSettings(**s.to_dict()) == s
+
+
+def test_one_contact_keeps_its_material_unless_revising_is_asked_for():
+    foam = logp(0.01, 0.97, 0.01, 0.01)
+    metal = logp(0.01, 0.01, 0.01, 0.97)
+    stream = [foam] * 10 + [metal] * 40
+    kept = drive(EvidenceRule(DecisionSettings(default_margin_nats=4.0), classes=CLASSES), stream, start=0)
+    assert {d.label for d in kept if d is not None} == {CLASSES[1]}  # the later lead does not replace it
+    revised = drive(
+        EvidenceRule(DecisionSettings(default_margin_nats=4.0, revise=True), classes=CLASSES), stream, start=0
+    )
+    assert revised[5].label == CLASSES[1] and revised[-1].label == "metal"
+    # the next contact is named afresh
+    rule = EvidenceRule(DecisionSettings(default_margin_nats=4.0), classes=CLASSES)
+    drive(rule, [foam] * 10, start=0, end=9)
+    assert drive(rule, [metal] * 10, start=0)[-1].label == "metal"
+    with pytest.raises(ValueError, match="revise"):
+        DecisionSettings(revise="yes")

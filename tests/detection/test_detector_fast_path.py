@@ -245,9 +245,10 @@ def log_prob_stream(n: int, seed: int) -> np.ndarray:
 @pytest.mark.parametrize(
     "settings",
     [
-        DecisionSettings(default_margin_nats=4.0),
-        DecisionSettings(margins_nats={"metal": 20.0, "hand": 2.0}, lookback_s=0.003, hold_s=0.02),
-        DecisionSettings(default_margin_nats=40.0, unknown_after_s=0.05, min_probability=0.01),
+        # revise=True: the reference is the rule before one-material-per-contact (test_decision.py tests that)
+        DecisionSettings(default_margin_nats=4.0, revise=True),
+        DecisionSettings(margins_nats={"metal": 20.0, "hand": 2.0}, lookback_s=0.003, hold_s=0.02, revise=True),
+        DecisionSettings(default_margin_nats=40.0, unknown_after_s=0.05, min_probability=0.01, revise=True),
     ],
 )
 def test_the_rule_reports_what_the_reference_reports(settings):
@@ -326,7 +327,7 @@ class ScriptedClassifier:
 def test_the_detector_gives_the_reference_reports_on_known_contacts():
     r = residual_stream()
     lp = log_prob_stream(r.shape[0], seed=4)
-    settings = DecisionSettings(default_margin_nats=6.0, unknown_after_s=0.03)
+    settings = DecisionSettings(default_margin_nats=6.0, unknown_after_s=0.03, revise=True)  # as the reference
     det = ContactDetector(ScriptedClassifier(lp), observer=ScriptedObserver(r), decision=settings)
     events, rule = ReferenceEvents(ContactEventSettings()), ReferenceRule(settings, classes=CLASSES)
     source = ScriptedClassifier(lp)

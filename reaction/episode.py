@@ -35,20 +35,23 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from detection import ContactGate, Detection, DetectionWrapper, MomentumObserver, SpectrumDetector
+from detection import Detection, DetectionWrapper, SpectrumDetector
+from detection.contact import ContactDetector, SpectrumEvidence, default_detector
 from detection.gravity import GravityCompensation, magnitude
-from detection.spectrum import ONSET_MODEL
 from envs.agents import PlacingPolicy
 from envs.tasks.pack_item import SCENES
 from envs.validate import check_choice
-from reaction import HUMAN_LABELS, ReactionPolicy, ReactionWrapper
+from reaction import ReactionPolicy, ReactionWrapper
 
 __all__ = [
     "ENV_ID",
     "EPISODE_S",
+    "ORACLE",
     "REST_SPEED_MPS",
+    "SPECTRUM",
     "EpisodeResult",
     "EpisodeTrace",
+    "GroundTruthDetector",
     "check_scenes",
     "load_detector",
     "make_env",
@@ -60,40 +63,6 @@ ENV_ID = "ImpactGym/PackItem-v0"
 # holds still from about 1.0 s (2.5 s leaves 1.5 s to see it stay still); a packaging retry
 # places by 3.0 s (first shift the right way) or 4.8 s (the second); opening the lid places by 8.7 s.
 EPISODE_S: dict[str, float] = {"packaging": 6.5, "closed_box": 10.0, "human": 2.5, "free": 3.0}
-# The contact gate (detection.ContactGate): the momentum observer's threshold and how long after its
-# last contact the classifier may still speak. Franka's own reflex thresholds are 10-20 Nm
-# (docs/physics.md section 5); the link-side torque ringing after a wood hit stays above 8 Nm for 0.3 s. The
-# classifier decides 50-60 ms after an onset (benchmark), the observer within 2 ms.
-GATE_THRESHOLD_NM = 10.0
-GATE_WINDOW_S = 0.1
-# A body part's light tap can stay below that threshold while the classifier already names it: in
-# 15 of seed 1's 20 hand episodes (evaluate_reaction) the residual peaked at about 9 Nm and the
-# gate held a correct "hand" back for 0.46 s, while the arm pushed the hand on (37 N, below its
-# limit). Body parts pass at half the threshold. Measured (seeds 0 / 1): a plain 5 Nm gate reacts
-# to those hands in 35 ms but also passes the classifier's less reliable first classes (correct
-# strategy 0.87 / 0.88, two hands got a Retry).
-GATE_PRIORITY_LEVEL = 0.5
-# A contact the observer has seen this long that the classifier has not named is reported as an
-# unknown "collision" (the policy's Stop; a running Retry takes it as a blocked approach). A pressed
-# foam insert the classifier never names (no vibration of its own): the arm pressed it for seconds.
-# The classifier's median first detection per scene is 25-75 ms, but a plastic lid took up to
-# 0.43 s (0.2 s stopped 2 of seed 0's 25 lids as unknown).
-GATE_UNKNOWN_AFTER_S = 1.0
-# The shipped model (the paper's K-means labels) never learnt a foam impact: each foam experiment's
-# collision cluster is the release from the press (98 % of them), so a pressed insert went unnamed
-# and was stopped as unknown (9 of seed 0's 11 foam inserts). The onset model (labelled on the
-# contacts' starts) names them; given a contact it confuses foam with nothing else (1 of its 14718
-# cardboard test windows reads foam; its foam-vs-"no collision" confusion is what the gate's observer
-# settles), but it reads other contacts less reliably (a push on a lid's handle as an upper arm), so
-# it is trusted with foam only, for a contact the shipped model has not named 0.2 s after its start.
-# Measured (evaluate_reaction, 100 episodes, seeds 0 / 2): success 0.86 -> 0.95 / 0.85 -> 0.97,
-# correct strategy 0.88 -> 0.96 / 0.84 -> 0.93. Reported at GATE_UNKNOWN_AFTER_S (1 s) and with the
-# Retry's approach taken from the 50 ms before the report, 9 of 10 foam Retries timed out (success
-# 0.86 / 0.85): by then the pressed tool slides sideways at 1 cm/s, and the Retry took that slide
-# for its approach. The approach now comes from the motion before the contact's start (the gate's
-# Detection.onset_s).
-GATE_FALLBACK_LABELS = ("foam",)
-GATE_FALLBACK_AFTER_S = 0.2
 REST_SPEED_MPS = 0.005  # at rest below this tool speed (the Stop strategy's default threshold)
 _HOLDING = {"stop": "holding", "retract": "holding"}
 _GIVING_UP = {"retry": "gave_up", "open_lid": "gave_up"}
@@ -111,22 +80,8 @@ def check_scenes(text: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(check_choice("scene", name, SCENES) for name in names))
 
 
-# The detector reports a material after 20 ms of the same class (SpectrumDetector's confirm_cycles).
-# Measured with evaluate_reaction (100 episodes, shipped model, gated): 5 / 10 / 20 / 40 cycles gave
-# success 0.73 / 0.73 / 0.75 / 0.74, correct strategy 0.80 / 0.82 / 0.85 / 0.85, median stop time
-# 610 / 665 / 711 / 793 ms, every human contact below the ISO limit in each; the first classes of
-# an impact are the least reliable (a lower arm's first milliseconds read as the plastic wall's tap).
-CONFIRM_CYCLES = 20
-# Both shipped models read a lower arm's first 24-30 ms as the plastic wall's tap (the PRMS pad's
-# local contact and the PP wall's look alike until the arm's spring shows), then "lower_arm": with
-# 20 cycles for every class, 6 of seed 2's 14 lower arms started an OpenLid (the Stop followed,
-# below the ISO limit, but the first strategy was wrong). "plastic" waits 50 cycles. Measured
-# (evaluate_reaction, 100 episodes, seeds 0 / 1 / 2): correct strategy 0.96 / 0.96 / 0.93 -> 0.98 /
-# 0.98 / 0.96, success 0.95 / 0.95 / 0.97 -> 0.96 / 0.97 / 0.97; plastic lids are still named.
-CLASS_CONFIRM_CYCLES: dict[str, int] = {"plastic": 50}
-
-
 ORACLE = "oracle"  # load_detector's name for the ground-truth stand-in
+SPECTRUM = "spectrum"  # load_detector's name for the IMU paper's classifier on contact events
 
 
 class GroundTruthDetector:
@@ -157,57 +112,28 @@ class GroundTruthDetector:
         return None
 
 
-def load_detector(
-    model: str | None, *, confirm_cycles: int = CONFIRM_CYCLES, gate: bool = True, fallback: bool = True
-) -> SpectrumDetector | ContactGate | GroundTruthDetector:
-    """The shipped detector (``model`` None), one from a model file, or ``"oracle"``: the
-    :class:`GroundTruthDetector` stand-in.
+def load_detector(model: str | None = None) -> ContactDetector | GroundTruthDetector:
+    """The detector stack the demo runs.
 
-    ``confirm_cycles`` (:data:`CONFIRM_CYCLES`, 20 ms; :data:`CLASS_CONFIRM_CYCLES` for the classes
-    that wait longer) keeps the misclassifications of a contact's first milliseconds from starting a
-    strategy: the reaction acts on the first detection.
-    With ``gate`` the classifier speaks through a :class:`detection.ContactGate`: only while the
-    momentum observer (on the joint torques) has seen contact in the last :data:`GATE_WINDOW_S`; a
-    body part already when its residual reached :data:`GATE_PRIORITY_LEVEL` of the threshold; a
-    contact it has seen for :data:`GATE_UNKNOWN_AFTER_S` that the classifier has not named, as an
-    unknown "collision". With ``fallback`` (and ``gate``), the shipped onset model
-    (:data:`detection.spectrum.ONSET_MODEL`, confidence given a collision) names such a contact
-    :data:`GATE_FALLBACK_AFTER_S` after its start if it read one of :data:`GATE_FALLBACK_LABELS`.
+    Args:
+        model: None: :func:`detection.default_detector` (the shipped fused classifier on the
+            momentum observer's contact events, its decision table saved with the model);
+            :data:`SPECTRUM`: the IMU paper's shipped classifier on the same contact events and rule;
+            :data:`ORACLE`: the :class:`GroundTruthDetector` stand-in; anything else: a fused model file.
 
     Raises:
-        detection.ModelError: the file is missing or not a model file.
+        detection.ModelError: the file is missing or not a fused model file.
     """
     if model == ORACLE:
         return GroundTruthDetector()
-    per_class = CLASS_CONFIRM_CYCLES
-    if model is None:
-        spectrum = SpectrumDetector.pretrained(confirm_cycles=confirm_cycles, class_confirm_cycles=per_class)
-    else:
-        spectrum = SpectrumDetector.from_file(model, confirm_cycles=confirm_cycles, class_confirm_cycles=per_class)
-    if not gate:
-        return spectrum
-    observer = MomentumObserver(spectrum.settings.robot, threshold_nm=GATE_THRESHOLD_NM)
-    second = None
-    if fallback:
-        second = SpectrumDetector.pretrained(
-            model=ONSET_MODEL, confirm_cycles=confirm_cycles, confidence="given_collision"
-        )
-    return ContactGate(
-        spectrum,
-        observer,
-        window_s=GATE_WINDOW_S,
-        priority_labels=HUMAN_LABELS,
-        priority_level=GATE_PRIORITY_LEVEL,
-        unknown_after_s=GATE_UNKNOWN_AFTER_S,
-        fallback=second,
-        fallback_labels=GATE_FALLBACK_LABELS if second is not None else None,
-        fallback_after_s=GATE_FALLBACK_AFTER_S if second is not None else None,
-    )
+    if model == SPECTRUM:
+        return ContactDetector(SpectrumEvidence(SpectrumDetector.pretrained()), robot="panda")
+    return default_detector("panda", model=model)
 
 
 def make_env(
     scene: str,
-    detector: SpectrumDetector,
+    detector: Any,
     policy: ReactionPolicy | None = None,
     *,
     episode_s: float | None = None,
@@ -238,7 +164,7 @@ class EpisodeResult:
         onset_s: the contact onset.
         first_detection: the first detection's label, ``first_detection_s`` the time it reached the
             reaction (``info["time_s"]`` of the first step whose ``info["detection"]`` is set: later
-            than the classifier's own decision, ``Detection.time_s``, where a ContactGate held it
+            than the classifier's own decision, ``Detection.time_s``, where a detector held it
             back) and ``first_detection_confidence`` its confidence.
         detection_labels: every label detected, in order of first appearance.
         first_strategy: the first strategy started, ``strategy_started_s`` when.
@@ -431,7 +357,7 @@ def run_episode(
             break
         detection, reaction = info["detection"], info["reaction"]
         if detection is not None:
-            if first is None:  # when it reached the reaction: a gate may have held the decision back
+            if first is None:  # when it reached the reaction: a detector may report a decision later than it made it
                 first, first_s = detection, float(info["time_s"])
             labels.setdefault(detection.label, None)
         name = reaction["strategy"]

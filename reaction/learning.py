@@ -5,7 +5,7 @@ What ``scripts.train_policy``, ``scripts.evaluate_policy``, ``scripts.demo --age
 SB3). The training stack, bottom up::
 
     PackItemEnv(control_dt_s=0.01, reward="dense")            # envs.tasks.pack_item
-    DetectionWrapper(.., learning_detector(0.01))             # the demo's detector stack
+    DetectionWrapper(.., learning_detector(0.01))             # contact events + the IMU paper's classifier
     ReactionWrapper(..)                                       # the strategies override the agent
     SceneSchedule(.., weights, EPISODE_S)                     # envs.agents.learning: scene per episode
     SkipOverridden(..)                                        # one agent step per strategy run
@@ -35,8 +35,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 import envs  # noqa: F401  (registers ImpactGym/PackItem-v0)
-from detection import ContactGate, DetectionWrapper, MomentumObserver, SpectrumDetector
-from detection.spectrum import ONSET_MODEL
+from detection import DetectionWrapper, SpectrumDetector
+from detection.contact import ContactDetector, SpectrumEvidence, default_detector
 from envs.agents.learning import (
     LinearVelocityAction,
     PolicyObservation,
@@ -47,19 +47,7 @@ from envs.agents.learning import (
 from envs.contract import REACTION_KEY
 from envs.tasks.pack_item import SCENES
 from envs.validate import check_choice, check_int, check_non_negative, check_number
-from reaction.episode import (
-    CLASS_CONFIRM_CYCLES,
-    CONFIRM_CYCLES,
-    ENV_ID,
-    EPISODE_S,
-    GATE_FALLBACK_AFTER_S,
-    GATE_FALLBACK_LABELS,
-    GATE_PRIORITY_LEVEL,
-    GATE_THRESHOLD_NM,
-    GATE_UNKNOWN_AFTER_S,
-    GATE_WINDOW_S,
-)
-from reaction.policy import HUMAN_LABELS
+from reaction.episode import ENV_ID, EPISODE_S
 from reaction.wrapper import ReactionWrapper
 
 __all__ = [
@@ -77,36 +65,23 @@ __all__ = [
 ]
 
 SUCCESS_SCENES: tuple[str, ...] = tuple(s for s in SCENES if s != "human")  # where placing is possible
-DETECTOR_NAME = "reaction.episode stack (spectrum + gate + onset fallback), confirmation counts in ms"
-_CONFIRM_MS = CONFIRM_CYCLES  # load_detector's counts are 1 ms cycles: 20 ms, "plastic" 50 ms
+DETECTOR_NAME = "contact events + evidence rule: the fused model at 1 ms steps, the IMU paper's model at longer ones"
 
 
-def learning_detector(control_dt_s: float) -> ContactGate:
+def learning_detector(control_dt_s: float) -> ContactDetector:
     """The detector the learning stack runs (the one place to swap it).
 
-    The demo's stack (:func:`reaction.episode.load_detector` with ``model=None``: the shipped
-    spectrum classifier behind the momentum-observer gate, the onset model as the foam fallback),
-    with its confirmation counts kept in time rather than in steps: the classifier answers once a
-    control step, so at 10 ms a class is confirmed after 2 steps (20 ms) and "plastic" after 5
-    (50 ms), as at 1 ms after 20 and 50. Counted in steps, "plastic" would wait 0.5 s at 10 ms, past
-    the foam fallback's 0.2 s: plastic lids were then read as foam (2 of 3 closed boxes, seeds 0-2).
+    At a 1 ms control step: :func:`detection.default_detector` (the demo's). At a longer one (the
+    learning stack's 10 ms: the arm and the IMU still run at 1 kHz / 10 kHz, the policy and the
+    joint streams at 100 Hz) the fused model does not apply (its residual features are taken once per
+    1 ms step; it refuses such an env), so the IMU paper's shipped classifier feeds the same contact
+    events and evidence rule, each step's window standing for the step's 1 ms cycles
+    (:class:`detection.contact.SpectrumEvidence`).
     """
-    steps = max(1, round(control_dt_s * 1000.0))
-    cycles = max(1, round(_CONFIRM_MS / steps))
-    per_class = {k: max(1, round(v / steps)) for k, v in CLASS_CONFIRM_CYCLES.items()}
-    spectrum = SpectrumDetector.pretrained(confirm_cycles=cycles, class_confirm_cycles=per_class)
-    fallback = SpectrumDetector.pretrained(model=ONSET_MODEL, confirm_cycles=cycles, confidence="given_collision")
-    return ContactGate(
-        spectrum,
-        MomentumObserver(spectrum.settings.robot, threshold_nm=GATE_THRESHOLD_NM),
-        window_s=GATE_WINDOW_S,
-        priority_labels=HUMAN_LABELS,
-        priority_level=GATE_PRIORITY_LEVEL,
-        unknown_after_s=GATE_UNKNOWN_AFTER_S,
-        fallback=fallback,
-        fallback_labels=GATE_FALLBACK_LABELS,
-        fallback_after_s=GATE_FALLBACK_AFTER_S,
-    )
+    check_number("control_dt_s", control_dt_s, lo=0.0, hi=1.0, lo_open=True, unit="s")
+    if abs(control_dt_s - 0.001) < 1e-9:
+        return default_detector("panda")
+    return ContactDetector(SpectrumEvidence(SpectrumDetector.pretrained()), robot="panda")
 
 
 @dataclass(frozen=True, kw_only=True)

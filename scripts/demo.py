@@ -3,7 +3,7 @@
 Runs ImpactGym/PackItem-v0 once per scene (packaging: a positioning error makes it hit the foam or
 cardboard insert, and it should retry; closed_box: it hits the wooden or plastic lid, and should
 open it; human: it hits a lower arm or hand, and should retract; free, on request: nothing is in
-the way) under the scripted placing agent, with the shipped spectrum detector and the default
+the way) under the scripted placing agent, with the default detector (detection.default_detector) and the default
 reaction policy. For each scene it writes, under ``--out``:
 
 * ``<scene>.png``: the gravity-compensated IMU acceleration magnitude (10 kHz), the true contact
@@ -238,14 +238,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="demo_out", help="folder for the figures and videos (default demo_out)")
     parser.add_argument("--no-video", action="store_true", help="no rendering, no GIF/MP4")
     parser.add_argument("--fps", type=float, default=25.0, help="video frames per simulated second (1-50, default 25)")
-    parser.add_argument("--model", default=None, help="spectrum model file (default: the shipped model)")
+    parser.add_argument(
+        "--model",
+        default=None,
+        help='fused model file (default: the shipped one); "spectrum": the IMU paper\'s model on contact events',
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.add_argument(
         "--agent", choices=("scripted", "policy"), default="scripted", help="the placing agent (default scripted)"
     )
     args = parser.parse_args(argv)
     if args.agent == "policy" and args.model is not None:
-        parser.error("--model (a spectrum model) applies to the scripted agent's stack; --agent policy runs its own")
+        parser.error("--model applies to the scripted agent's stack; --agent policy runs its own")
     try:
         scenes = check_scenes(args.scenes)
     except ValueError as e:

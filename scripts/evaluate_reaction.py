@@ -6,9 +6,10 @@
 Each episode draws its scene uniformly from ``--scenes`` (default all four) and its own seed from
 ``--seed``; the env draws the rest (insert or lid material, body region, positioning error,
 specimen, noise) from that seed, and the JSON's ``failures`` list each failed episode's reset
-options, which replay it. The stack is the shipped spectrum detector (or ``--model``), behind the
-contact gate with the shipped onset model as its fallback for unnamed foam contacts
-(``reaction.episode.load_detector``; the JSON's ``fallback_model``), under the default
+options, which replay it. The stack is :func:`detection.default_detector` (the shipped fused
+classifier on the momentum observer's contact events; ``--model`` another fused model file,
+``spectrum`` the IMU paper's shipped model on the same events, ``oracle`` a ground-truth stand-in;
+``reaction.episode.load_detector``), under the default
 :class:`reaction.ReactionPolicy`, driven by :class:`envs.agents.PlacingPolicy` until
 the env terminates or truncates (episode lengths per scene: ``reaction.episode.EPISODE_S``).
 
@@ -41,7 +42,6 @@ from collections.abc import Callable
 from typing import Any
 
 from detection import ModelError
-from detection.spectrum import ONSET_MODEL
 from envs.tasks.pack_item import SCENES
 from reaction.episode import EPISODE_S, check_scenes, load_detector
 from reaction.evaluation import draw_episodes, run_episodes, summarize
@@ -100,7 +100,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--model",
         default=None,
-        help='spectrum model file (default: the shipped model); "oracle": a ground-truth stand-in (diagnosis)',
+        help='fused model file (default: the shipped one); "spectrum": the IMU paper\'s model on contact events; '
+        '"oracle": a ground-truth stand-in (diagnosis)',
     )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     return p
@@ -130,8 +131,6 @@ def main(argv: list[str] | None = None) -> int:
     out = {
         "seed": args.seed,
         "model": args.model or "pretrained",
-        # the gate's second model for the contacts the first cannot name (None: no fallback)
-        "fallback_model": ONSET_MODEL if getattr(detector, "fallback", None) is not None else None,
         "workers": min(args.workers, len(tasks)),
         "scenes_drawn": list(scenes),
         "episode_s": {s: EPISODE_S[s] for s in scenes},

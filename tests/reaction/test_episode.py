@@ -9,32 +9,20 @@ import pytest
 from reaction.episode import EPISODE_S, check_scenes, load_detector, make_env, run_episode
 
 
-def test_the_shipped_detector_speaks_through_the_contact_gate() -> None:
-    from detection import ContactGate, MomentumObserver, SpectrumDetector
-    from reaction.episode import (
-        GATE_FALLBACK_AFTER_S,
-        GATE_THRESHOLD_NM,
-        GATE_UNKNOWN_AFTER_S,
-        GATE_WINDOW_S,
-        GroundTruthDetector,
-        load_detector,
-    )
+def test_the_demo_runs_the_default_detector_and_names_its_alternatives() -> None:
+    from detection.contact import ContactDetector, SpectrumEvidence
+    from detection.fused import FusedClassifier
+    from detection.spectrum import SpectrumDetector
+    from reaction.episode import ORACLE, SPECTRUM, GroundTruthDetector
 
-    gated = load_detector(None)
-    assert isinstance(gated, ContactGate) and isinstance(gated.classifier, SpectrumDetector)
-    assert isinstance(gated.observer, MomentumObserver) and gated.window_s == GATE_WINDOW_S
-    assert set(gated.observer.threshold_nm) == {GATE_THRESHOLD_NM}
-    assert gated.priority_labels == {"hand", "lower_arm", "upper_arm"} and gated.priority_level == 0.5
-    assert gated.unknown_after_s == GATE_UNKNOWN_AFTER_S
-    # The fallback for contacts the shipped model cannot name: the onset model, trusted with foam.
-    fb = gated.fallback
-    assert isinstance(fb, SpectrumDetector) and fb.model.metadata["labelling"] == "onset"
-    assert fb.confidence == "given_collision" and fb.confirm_cycles == gated.classifier.confirm_cycles
-    assert gated.fallback_labels == {"foam"} and gated.fallback_after_s == GATE_FALLBACK_AFTER_S == 0.2
-    assert load_detector(None, fallback=False).fallback is None
-    assert gated.classifier.class_confirm_cycles == {"plastic": 50}  # a lower arm's start reads plastic
-    assert isinstance(load_detector(None, gate=False), SpectrumDetector)
-    assert isinstance(load_detector("oracle"), GroundTruthDetector)
+    det = load_detector(None)
+    assert isinstance(det, ContactDetector) and isinstance(det.classifier, FusedClassifier)
+    meta = det.classifier.model.metadata
+    assert det.events.settings.start_nm == meta["events"]["start_nm"]  # the settings saved with the model
+    assert det.decision.default_margin_nats == meta["decision"]["default_margin_nats"]
+    paper = load_detector(SPECTRUM)
+    assert isinstance(paper.classifier, SpectrumEvidence) and isinstance(paper.classifier.detector, SpectrumDetector)
+    assert isinstance(load_detector(ORACLE), GroundTruthDetector)
 
 
 def test_scenes_are_checked_by_name() -> None:

@@ -15,7 +15,7 @@ def test_three_episodes_give_every_figure_in_range(capsys) -> None:
     assert evaluate_reaction.main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["episodes"] == 3 and set(out["scenes"]) == {"human", "free"}  # seed 1 draws human, free, human
-    assert out["model"] == "pretrained" and out["fallback_model"] == "spectrum_panda_onset.pt"
+    assert out["model"] == "pretrained" and "fallback_model" not in out
     assert 0.0 <= out["success_rate"] <= 1.0 and 0.0 <= out["correct_strategy_rate"] <= 1.0
     assert out["human_contacts"] == 2 and 0 <= out["human_contacts_below_iso_transient_limit"] <= 2
     assert out["median_stop_time_ms"] is None or 0.0 < out["median_stop_time_ms"] < 2500.0
@@ -34,7 +34,6 @@ def test_the_ground_truth_stand_in_meets_the_targets_on_a_packaging_episode(caps
     assert evaluate_reaction.main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["model"] == "oracle" and out["correct_strategy_rate"] == 1.0 and out["success_rate"] == 1.0
-    assert out["fallback_model"] is None
 
 
 @pytest.mark.parametrize(

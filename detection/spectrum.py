@@ -33,17 +33,12 @@ from detection.gravity import compensated_magnitude, resting_reading
 from detection.model import ModelError, SpectrumModel, load_model
 from envs.model.kinematics import SerialChain
 from envs.model.robots import check_robot, urdf_path
-from envs.validate import check_choice, check_int
+from envs.validate import check_int
 
-__all__ = ["CONFIDENCES", "ONSET_MODEL", "PRETRAINED_MODEL", "PRETRAINED_MODELS", "SpectrumDetector"]
+__all__ = ["PRETRAINED_MODEL", "PRETRAINED_MODELS", "SpectrumDetector"]
 
 PRETRAINED_MODEL = "spectrum_panda.pt"  # in detection/weights, made by scripts/train_spectrum.py
-# The second shipped model, trained on the windows that hold a contact's start ("onset" labels from
-# the simulator's ground truth): it names the foam impacts the default model's K-means labels cannot
-# teach it (their foam cluster is the release from the press). ContactGate's fallback in the demo.
-ONSET_MODEL = "spectrum_panda_onset.pt"
-PRETRAINED_MODELS = (PRETRAINED_MODEL, ONSET_MODEL)
-CONFIDENCES = ("network", "given_collision")  # SpectrumDetector's confidence modes
+PRETRAINED_MODELS = (PRETRAINED_MODEL,)  # the spectrum models shipped in detection/weights
 
 
 class SpectrumDetector:
@@ -55,13 +50,6 @@ class SpectrumDetector:
         confirm_cycles: consecutive network outputs of a material before it is reported (1: at
             once, as in the paper). A few cycles suppress single-cycle misclassifications at the
             start of a contact, which the 50 ms hold would otherwise stretch to 50 ms.
-        class_confirm_cycles: per-class ``confirm_cycles`` that override it, by label (a class the
-            first milliseconds of another contact also read as, such as the plastic wall's tap at a
-            lower arm's start, can be made to wait longer).
-        confidence: what a detection's ``confidence`` is: "network", the network's probability of
-            the class; or "given_collision", its probability among the materials,
-            ``p / (1 - p(no collision))``: the confidence in the material once something else (a
-            :class:`detection.ContactGate`'s observer) says a contact is there.
 
     ``update`` returns a :class:`Detection` whose label is a material while one is detected (or
     held), and None while the class is "no collision" or the first window is still filling
@@ -75,19 +63,8 @@ class SpectrumDetector:
         *,
         frame: str = "imu_link",
         confirm_cycles: int = 1,
-        confidence: str = "network",
-        class_confirm_cycles: Mapping[str, int] | None = None,
     ) -> None:
-        confirm_cycles = check_int("confirm_cycles", confirm_cycles, lo=1)
-        per_class = [confirm_cycles] * len(model.classes)
-        for label, n in (class_confirm_cycles or {}).items():
-            check_choice("class", label, model.classes[1:])
-            per_class[model.classes.index(label)] = check_int(f"class_confirm_cycles[{label!r}]", n, lo=1)
-        self._confirm = tuple(per_class)
-        self.class_confirm_cycles = dict(class_confirm_cycles or {})
-        check_choice("confidence", confidence, CONFIDENCES)
-        self.confirm_cycles = confirm_cycles
-        self.confidence = confidence
+        self.confirm_cycles = check_int("confirm_cycles", confirm_cycles, lo=1)
         self.model = model
         s = self.settings = model.settings
         if tuple(model.classes[:1]) != (NO_COLLISION,):
@@ -127,16 +104,9 @@ class SpectrumDetector:
         path: str | os.PathLike[str],
         *,
         confirm_cycles: int = 1,
-        confidence: str = "network",
-        class_confirm_cycles: Mapping[str, int] | None = None,
     ) -> SpectrumDetector:
         """A detector from a model file (see :func:`detection.model.load_model`)."""
-        return cls(
-            load_model(path),
-            confirm_cycles=confirm_cycles,
-            confidence=confidence,
-            class_confirm_cycles=class_confirm_cycles,
-        )
+        return cls(load_model(path), confirm_cycles=confirm_cycles)
 
     @classmethod
     def pretrained(
@@ -144,13 +114,11 @@ class SpectrumDetector:
         *,
         confirm_cycles: int = 1,
         model: str = PRETRAINED_MODEL,
-        confidence: str = "network",
-        class_confirm_cycles: Mapping[str, int] | None = None,
     ) -> SpectrumDetector:
         """A small model shipped in the package (Panda, 10 kHz IMU, 1 ms steps).
 
-        ``model`` is :data:`PRETRAINED_MODEL` (the default: the paper's K-means labelling) or
-        :data:`ONSET_MODEL` (labelled on the contacts' starts; see the README).
+        ``model`` is one of :data:`PRETRAINED_MODELS`; the default, :data:`PRETRAINED_MODEL`, is
+        trained by the paper's recipe (K-means labelling).
 
         Raises:
             ValueError: ``model`` is not one of :data:`PRETRAINED_MODELS`.
@@ -165,9 +133,7 @@ class SpectrumDetector:
                     f"the shipped model {model} is missing from the package; "
                     "make it with `python -m scripts.train_spectrum`"
                 )
-            return cls.from_file(
-                path, confirm_cycles=confirm_cycles, confidence=confidence, class_confirm_cycles=class_confirm_cycles
-            )
+            return cls.from_file(path, confirm_cycles=confirm_cycles)
 
     def check_env(self, env: Any) -> None:
         """Refuse an env whose sensors or robot differ from the model's settings.
@@ -243,15 +209,14 @@ class SpectrumDetector:
             self.last_class = cls
             self._streak = self._streak + 1 if cls == self._streak_class else 1
             self._streak_class = cls
-        if cls > 0 and self._streak >= self._confirm[cls]:
+        if cls > 0 and self._streak >= self.confirm_cycles:
             if cls == self._held:
                 self._held_until = now + self._hold_s
             elif now >= self._held_until:
                 self._held, self._held_until = cls, now + self._hold_s
-                p = float(self._probs[cls])
-                if self.confidence == "given_collision":
-                    p = min(1.0, p / max(1.0 - float(self._probs[0]), p, 1e-12))
-                self._detection = Detection(time_s=now, label=self.model.classes[cls], confidence=p)
+                self._detection = Detection(
+                    time_s=now, label=self.model.classes[cls], confidence=float(self._probs[cls])
+                )
         if self._held and now < self._held_until + 1e-12:
             return self._detection
         self._held, self._detection = 0, None

@@ -11,11 +11,8 @@ The shipped default model (``detection/weights/spectrum_panda.pt``) is made by::
     python -m scripts.train_spectrum --dataset spectrum_train.h5 --labelling kmeans_spectrum \
         --no-class-weights --max-epochs 600 --out detection/weights/spectrum_panda.pt
 
-and the second one, the demo's fallback for the contacts that one cannot name (labelled on the
-windows that hold each contact's start; it stops early, after 22 epochs)::
-
-    python -m scripts.train_spectrum --dataset spectrum_train.h5 --labelling onset \
-        --out detection/weights/spectrum_panda_onset.pt
+(``--labelling onset`` labels the windows that hold each contact's start instead; no such model
+is shipped.)
 
 Example with tiny settings::
 

@@ -17,7 +17,6 @@ from detection.base import Detection
 from detection.features import SpectrumSettings, amplitude_spectra
 from detection.gravity import GravityCompensation, magnitude
 from detection.model import CLASSES, ModelError, SpectrumModel, SpectrumNet
-from detection.spectrum import ONSET_MODEL
 from envs.agents.protocol import ProtocolController
 
 S = SpectrumSettings()
@@ -75,43 +74,16 @@ def test_known_onset_is_detected_after_it_and_held_for_50_ms():
     assert times[last] - 1.2 == pytest.approx((1 - p) * 4096 / FS + S.hold_s, abs=0.006)
 
 
-def test_confidence_given_a_collision_renormalises_over_the_materials():
+def test_the_confidence_is_the_networks_probability_when_the_class_is_decided():
+    det = SpectrumDetector(_line_model())
     blocks, times = _blocks(2.0, onset_s=0.8, stop_s=1.2)
-    firsts = []
-    for mode in ("network", "given_collision"):
-        det = SpectrumDetector(_line_model(), confidence=mode)
-        for b, t in zip(blocks, times, strict=True):
-            d = det.update({"imu_acc": b, "joint_pos": Q}, {"time_s": float(t)})
-            if d is not None:
-                firsts.append((d, det._probs.copy()))
-                break
-    (net, probs), (given, probs2) = firsts
-    np.testing.assert_array_equal(probs, probs2)  # the same network output, read two ways
-    assert net.label == given.label == "foam" and net.time_s == given.time_s
-    assert net.confidence == pytest.approx(probs[1])
-    assert given.confidence == pytest.approx(probs[1] / (1.0 - probs[0])) and given.confidence > net.confidence
-    with pytest.raises(ValueError, match=r"unknown confidence 'bayes'; allowed: network, given_collision"):
-        SpectrumDetector(_line_model(), confidence="bayes")
-
-
-def test_a_class_can_wait_longer_before_it_is_reported():
-    blocks, times = _blocks(2.0, onset_s=0.8, stop_s=1.2)
-
-    def first(det):
-        for b, t in zip(blocks, times, strict=True):
-            d = det.update({"imu_acc": b, "joint_pos": Q}, {"time_s": float(t)})
-            if d is not None:
-                return d.time_s
-        return None
-
-    t1 = first(SpectrumDetector(_line_model(), confirm_cycles=3))
-    t2 = first(SpectrumDetector(_line_model(), confirm_cycles=3, class_confirm_cycles={"foam": 30}))
-    assert t2 - t1 == pytest.approx(0.027, abs=1e-6)  # 27 more cycles of 1 ms
-    assert first(SpectrumDetector(_line_model(), confirm_cycles=3, class_confirm_cycles={"wood": 30})) == t1
-    with pytest.raises(ValueError, match=r"unknown class 'oak'; allowed: foam"):
-        SpectrumDetector(_line_model(), class_confirm_cycles={"oak": 3})
-    with pytest.raises(ValueError, match=r"class_confirm_cycles\['foam'\] must be an integer >= 1, got 0"):
-        SpectrumDetector(_line_model(), class_confirm_cycles={"foam": 0})
+    for b, t in zip(blocks, times, strict=True):
+        d = det.update({"imu_acc": b, "joint_pos": Q}, {"time_s": float(t)})
+        if d is not None:
+            break
+    probs = det.probabilities
+    assert d.label == "foam" and int(np.argmax(probs)) == 1
+    assert d.confidence == pytest.approx(probs[1], rel=1e-12) and 1 / 9 < d.confidence < 1.0
 
 
 def test_hold_keeps_the_class_for_50_ms_after_the_network_drops_it():
@@ -182,15 +154,12 @@ def test_a_model_for_another_sensor_or_robot_is_refused():
         DetectionWrapper(env, det)
 
 
-def test_pretrained_models_are_shipped_and_fit_the_default_env():
+def test_the_pretrained_model_is_shipped_and_fits_the_default_env():
     det = SpectrumDetector.pretrained()
-    onset = SpectrumDetector.pretrained(model=ONSET_MODEL, confidence="given_collision")
-    assert det.model.classes == onset.model.classes == CLASSES
-    assert det.settings == onset.settings == SpectrumSettings()
-    assert det.model.metadata["labelling"] == "kmeans_spectrum" and onset.model.metadata["labelling"] == "onset"
+    assert det.model.classes == CLASSES and det.settings == SpectrumSettings()
+    assert det.model.metadata["labelling"] == "kmeans_spectrum"  # the paper's recipe
     with gym.make("ImpactGym/ImpactProtocol-v0") as env:
         det.check_env(env)
-        onset.check_env(env)
     with pytest.raises(ValueError, match=r"unknown shipped model 'big\.pt'; allowed: spectrum_panda\.pt"):
         SpectrumDetector.pretrained(model="big.pt")
 

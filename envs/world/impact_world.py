@@ -15,9 +15,10 @@ Multi-rate co-simulation (docs/design.md section 4), composed of one module per 
   drives' vibration (``envs.physics.drive_vibration``); the sensor chains (``envs.world.sensors``)
   turn that into samples, the joint sensors read the link side.
 
-A world step is: the controller's torques, the coupling's exchange, PyBullet's step, the coupling's
+A world step is: one compiled call for the controller's torques and the link-side friction
+(``envs.world.step.drive_torques``), the coupling's exchange, PyBullet's step, the coupling's
 correction, then one compiled call (``envs.world.step``) on the state objects of sensing, structure
-and coupling.
+and coupling. Both compiled calls go past numba's dispatcher (``envs.world.fastcall``).
 """
 
 from __future__ import annotations

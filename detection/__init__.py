@@ -7,8 +7,8 @@
 - :class:`SpectrumDetector`: the IMU paper's real-time material classifier (gravity-compensated
   acceleration magnitude, amplitude spectrum of a 4096-sample window every 1 ms, MLP);
   ``SpectrumDetector.pretrained()`` loads the model shipped in ``detection/weights``.
-- :class:`MomentumObserver`: the model-based generalised-momentum observer on the joint streams;
-  :class:`ContactGate` passes a classifier's detections only while it sees contact.
+- :class:`MomentumObserver`: the model-based generalised-momentum observer on the joint streams
+  (whether the arm touches something; its residual gives :class:`ContactDetector` its contact events).
 - :class:`DetectionWrapper`: runs a detector on an env and puts its output in ``info["detection"]``.
 - :class:`ModalDetector`: the modal paper's accelerometer detector (320-sample windows at 3.2 kHz,
   peak-frequency modal estimation in ``detection.modal``, BP networks trained by Levenberg-Marquardt
@@ -33,7 +33,7 @@ from detection.gravity import GravityCompensation
 from detection.modal import ModalEstimate, ModalSettings, estimate_modes, window_spectra
 from detection.modal_detector import ModalDetector, ModalModels
 from detection.model import CLASSES, ModelError, SpectrumModel, load_model, save_model
-from detection.observer import ContactGate, JointFriction, ModelMismatch, MomentumObserver
+from detection.observer import JointFriction, ModelMismatch, MomentumObserver
 from detection.spectrum import SpectrumDetector
 from detection.torque_window import TorqueWindowClassifier, window_features
 from detection.wrapper import DetectionWrapper
@@ -49,7 +49,6 @@ __all__ = [
     "ContactDetector",
     "ContactEventSettings",
     "ContactEvents",
-    "ContactGate",
     "DatasetError",
     "DecisionSettings",
     "Detection",

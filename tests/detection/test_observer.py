@@ -1,5 +1,4 @@
-"""The momentum observer against a Pinocchio-integrated arm with a known external torque, on env data,
-and the contact gate against stub detectors."""
+"""The momentum observer against a Pinocchio-integrated arm with a known external torque, and on env data."""
 
 from __future__ import annotations
 
@@ -11,7 +10,7 @@ import pinocchio as pin
 import pytest
 
 import envs
-from detection import ContactGate, Detection, JointFriction, ModelMismatch, MomentumObserver
+from detection import JointFriction, ModelMismatch, MomentumObserver
 
 DT = 1e-3
 
@@ -100,76 +99,6 @@ def test_bad_inputs_are_refused():
         mo.update(good, {"time_s": 0.0})
 
 
-class _Stub:
-    """A detector that answers from a script of times, and counts its resets."""
-
-    def __init__(self, label: str, times: set[float]) -> None:
-        self.label, self.times, self.resets, self.checked = label, times, 0, None
-        self.settings = "stub settings"
-
-    def reset(self) -> None:
-        self.resets += 1
-
-    def update(self, obs, info):
-        t = round(float(info["time_s"]), 6)
-        return Detection(time_s=t, label=self.label, confidence=0.9) if t in self.times else None
-
-    def check_env(self, env) -> None:
-        self.checked = env
-
-
-def test_the_gate_passes_the_classifier_only_near_a_contact():
-    classifier = _Stub("wood", {0.05, 0.12, 0.16, 0.40})
-    observer = _Stub("collision", {0.02, 0.03})
-    gate = ContactGate(classifier, observer, window_s=0.1)
-    assert classifier.resets == observer.resets == 1
-    out = {}
-    for k in range(50):
-        t = round(k * 0.01, 6)
-        out[t] = gate.update({}, {"time_s": t})
-    passed = {t for t, d in out.items() if d is not None}
-    assert passed == {0.05, 0.12}  # within 0.1 s of the last contact at 0.03; 0.16 and 0.40 are not
-    assert out[0.05].label == "wood" and gate.suppressed == 2 and gate.last_contact_s == pytest.approx(0.03)
-    gate.check_env("the env")
-    assert classifier.checked == observer.checked == "the env"
-    assert gate.settings == "stub settings"  # the classifier's attributes show through
-    gate.reset()
-    assert gate.suppressed == 0 and math.isinf(gate.last_contact_s) and classifier.resets == 2
-    with pytest.raises(ValueError, match="window_s"):
-        ContactGate(classifier, observer, window_s=-1.0)
-
-
-class _Level(_Stub):
-    """An observer stub with a scripted ``level`` (max |r| / threshold), as MomentumObserver has."""
-
-    def __init__(self, levels: dict[float, float]) -> None:
-        super().__init__("collision", {t for t, v in levels.items() if v > 1.0})
-        self.levels, self.level = levels, 0.0
-
-    def update(self, obs, info):
-        self.level = self.levels.get(round(float(info["time_s"]), 6), 0.0)
-        return super().update(obs, info)
-
-
-def test_priority_labels_pass_on_a_sub_threshold_contact_and_the_others_do_not():
-    # A light tap: the observer's level reaches 0.6 of its threshold at 0.02 s, never 1.
-    observer = _Level({0.02: 0.6, 0.03: 0.3})
-    for label, passes in (("hand", True), ("plastic", False)):
-        gate = ContactGate(_Stub(label, {0.05}), observer, window_s=0.1, priority_labels=("hand",), priority_level=0.5)
-        out = [gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(10)]
-        assert (out[5] is not None) is passes and gate.suppressed == (0 if passes else 1)
-        assert gate.last_near_s == pytest.approx(0.02) and math.isinf(gate.last_contact_s)
-    low = _Level({0.02: 0.4})  # below the priority level: held back too
-    gate = ContactGate(_Stub("hand", {0.05}), low, window_s=0.1, priority_labels=("hand",), priority_level=0.5)
-    assert [gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(10)][5] is None
-    with pytest.raises(ValueError, match=r"priority_level.*1\.5"):
-        ContactGate(_Stub("hand", set()), low, priority_labels=("hand",), priority_level=1.5)
-    with pytest.raises(ValueError, match="level"):
-        ContactGate(_Stub("hand", set()), _Stub("collision", set()), priority_labels=("hand",))
-    with pytest.raises(ValueError, match="string"):
-        ContactGate(_Stub("hand", set()), low, priority_labels="hand")
-
-
 def test_the_momentum_observer_reports_its_level():
     # 3 Nm on joint 2 against a 5 Nm threshold: the level settles at 0.6 with no detection.
     mo = MomentumObserver("panda", threshold_nm=5.0)
@@ -181,65 +110,6 @@ def test_the_momentum_observer_reports_its_level():
     assert mo.level == pytest.approx(0.6, abs=0.02)
     mo.reset()
     assert mo.level == 0.0
-
-
-def test_an_unnamed_contact_is_reported_as_an_unknown_collision_after_unknown_after_s():
-    # The observer sees contact from 0.10 s to 0.50 s; the classifier never names it.
-    touching = {round(0.10 + k * 0.01, 6) for k in range(41)}
-    gate = ContactGate(_Stub("foam", set()), _Stub("collision", touching), window_s=0.05, unknown_after_s=0.2)
-    out = {round(k * 0.01, 6): gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(80)}
-    reported = sorted(t for t, d in out.items() if d is not None)
-    assert reported[0] == pytest.approx(0.30) and reported[-1] == pytest.approx(0.55)  # held through window_s
-    assert len({id(out[t]) for t in reported}) == 1  # one detection for the contact
-    assert out[0.30].label == "collision" and out[0.30].time_s == pytest.approx(0.30)
-    assert out[0.30].onset_s == pytest.approx(0.10)  # when the observer first saw the contact
-    # a contact the classifier names is not unknown, even once the classifier falls silent
-    gate = ContactGate(_Stub("foam", {0.15}), _Stub("collision", touching), window_s=0.05, unknown_after_s=0.2)
-    out = [gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(80)]
-    assert [d.label for d in out if d is not None] == ["foam"]
-    # off by default
-    gate = ContactGate(_Stub("foam", set()), _Stub("collision", touching), window_s=0.05)
-    assert all(gate.update({}, {"time_s": round(k * 0.01, 6)}) is None for k in range(80))
-    with pytest.raises(ValueError, match=r"unknown_after_s.*-1\.0"):
-        ContactGate(_Stub("foam", set()), _Stub("collision", set()), unknown_after_s=-1.0)
-
-
-def test_a_fallback_names_the_contacts_the_classifier_cannot():
-    touching = {round(0.10 + k * 0.01, 6) for k in range(41)}  # contact from 0.10 s to 0.50 s
-
-    def run(gate):
-        return {round(k * 0.01, 6): gate.update({}, {"time_s": round(k * 0.01, 6)}) for k in range(80)}
-
-    def gate(primary, **kw):
-        return ContactGate(primary, _Stub("collision", touching), window_s=0.05, unknown_after_s=0.3, **kw)
-
-    # The classifier stays silent; the fallback says "foam" at 0.14 s: reported 0.2 s into the contact.
-    fb = _Stub("foam", {0.14})
-    g = gate(_Stub("wood", set()), fallback=fb, fallback_after_s=0.2)
-    assert fb.resets == 1
-    out = run(g)
-    reported = sorted(t for t, d in out.items() if d is not None)
-    assert reported[0] == pytest.approx(0.30) and len({id(out[t]) for t in reported}) == 1
-    d = out[0.30]
-    assert (d.label, d.confidence, d.time_s, d.onset_s) == ("foam", 0.9, pytest.approx(0.30), pytest.approx(0.10))
-    # A label the fallback is not trusted with: the contact stays unknown ("collision" at 0.3 s after 0.1 s).
-    fb = _Stub("upper_arm", {0.14})
-    out = run(gate(_Stub("wood", set()), fallback=fb, fallback_labels=("foam",), fallback_after_s=0.2))
-    assert out[0.30] is None and out[0.40].label == "collision" and out[0.40].onset_s == pytest.approx(0.10)
-    # The classifier names the contact first: the fallback is never heard.
-    fb = _Stub("foam", {0.14})
-    out = run(gate(_Stub("wood", {0.12}), fallback=fb, fallback_after_s=0.2))
-    assert [d.label for d in out.values() if d is not None] == ["wood"]
-    # Away from any contact the fallback's detections are dropped.
-    fb = _Stub("foam", {0.70})
-    out = run(gate(_Stub("wood", set()), fallback=fb, fallback_after_s=0.2))
-    assert {d.label for d in out.values() if d is not None} == {"collision"}
-    with pytest.raises(ValueError, match="needs unknown_after_s"):
-        ContactGate(_Stub("wood", set()), _Stub("collision", set()), fallback=fb)
-    with pytest.raises(ValueError, match=r"fallback_after_s.*0\.5"):
-        gate(_Stub("wood", set()), fallback=fb, fallback_after_s=0.5)
-    with pytest.raises(ValueError, match="string"):
-        gate(_Stub("wood", set()), fallback=fb, fallback_labels="foam")
 
 
 # Kinematically exact streams: q(t), dq(t), ddq(t) given, the measured torque from the true model's

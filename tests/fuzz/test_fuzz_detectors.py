@@ -18,7 +18,6 @@ from hypothesis import strategies as st
 from detection import (
     FUZZY_OBS_KEYS,
     ARDetector,
-    ContactGate,
     Detection,
     FuzzyDetector,
     ModalDetector,
@@ -27,6 +26,7 @@ from detection import (
     MomentumObserver,
     SpectrumDetector,
     TakagiSugeno,
+    default_detector,
 )
 from detection.bpnet import Architecture, BPNetwork
 from detection.modal_detector import DETECTION_CLASSES, DIRECTIONS, ISOLATION_CLASSES
@@ -90,8 +90,8 @@ def _fuzzy() -> FuzzyDetector:
 DETECTORS = {
     "spectrum": (lambda: SpectrumDetector.pretrained(), ("imu_acc", "joint_pos"), _panda_obs),
     "observer": (lambda: MomentumObserver("panda"), ("joint_pos", "joint_vel", "joint_torque"), _panda_obs),
-    "gate": (
-        lambda: ContactGate(SpectrumDetector.pretrained(), MomentumObserver("panda"), unknown_after_s=0.01),
+    "contact": (
+        lambda: default_detector("panda"),
         ("imu_acc", "joint_pos", "joint_vel", "joint_torque"),
         _panda_obs,
     ),
@@ -104,12 +104,16 @@ MUTATIONS = ("missing", "empty", "wrong_shape", "nan", "inf", "string", "scalar"
 
 # Known bugs, not fixed yet (each has a strict xfail test below):
 # detection.streams.joint_samples (ARDetector, FuzzyDetector) indexes obs[key] and info["time_s"]
-# bare (a KeyError), and SpectrumDetector (and so ContactGate) converts a non-numeric imu_acc with
-# np.asarray (numpy's "could not convert string to float", naming no key).
+# bare (a KeyError), and so does ContactDetector.update for info["time_s"]; SpectrumDetector and
+# FusedClassifier.step (and so ContactDetector) convert a non-numeric imu_acc with np.asarray
+# (numpy's "could not convert string to float", naming no key).
 STREAMS_BUG = "detection.streams.joint_samples raises a bare KeyError for a missing obs key or info['time_s']"
+CONTACT_TIME_BUG = "ContactDetector.update raises a bare KeyError for a missing info['time_s']"
 SPECTRUM_BUG = "SpectrumDetector.update: a non-numeric imu_acc raises numpy's ValueError, which names no key"
-_SKIP = {"arx": {"missing", "string"}, "fuzzy": {"missing", "string"}, "spectrum": {"string"}, "gate": {"string"}}
+FUSED_BUG = "FusedClassifier.step: a non-numeric imu_acc raises numpy's ValueError, which names no key"
+_SKIP = {"arx": {"missing", "string"}, "fuzzy": {"missing", "string"}, "spectrum": {"string"}, "contact": {"string"}}
 _TIME_OK = {"arx", "fuzzy"}  # always given info["time_s"] (STREAMS_BUG)
+_TIME_GIVEN = {"contact"}  # given a time_s, perhaps a bad one (CONTACT_TIME_BUG)
 
 
 def _mutate(value: np.ndarray, how: str) -> object:
@@ -153,7 +157,7 @@ def _check_refusal(exc: ValueError, names: list[str]) -> None:
 def test_a_bad_observation_is_refused_by_name_or_handled(detector, mutations, step, time_kind, seed):
     name, det, keys, good = detector
     mutations = {i: how for i, how in mutations.items() if how not in _SKIP.get(name, ())}
-    if name in _TIME_OK:
+    if name in _TIME_OK or (name in _TIME_GIVEN and time_kind == "missing"):
         time_kind = "ok"
     rng = np.random.default_rng(seed)
     det.reset()
@@ -221,6 +225,7 @@ def _xfail(reason: str):
     [
         "observer",
         "modal",
+        pytest.param("contact", marks=_xfail(CONTACT_TIME_BUG)),
         pytest.param("arx", marks=_xfail(STREAMS_BUG)),
         pytest.param("fuzzy", marks=_xfail(STREAMS_BUG)),
     ],
@@ -240,7 +245,7 @@ def test_a_missing_key_or_time_is_a_value_error_naming_it(name):
         "observer",
         "modal",
         pytest.param("spectrum", marks=_xfail(SPECTRUM_BUG)),
-        pytest.param("gate", marks=_xfail(SPECTRUM_BUG)),
+        pytest.param("contact", marks=_xfail(FUSED_BUG)),
         pytest.param("arx", marks=_xfail(STREAMS_BUG)),
         pytest.param("fuzzy", marks=_xfail(STREAMS_BUG)),
     ],

@@ -211,7 +211,8 @@ class Detection:
         link: the link the contact is on, where the detector isolates it.
         direction: the contact direction, where the detector identifies it.
         onset_s: when the contact this detection is about began, where the detector knows it (a
-            :class:`detection.ContactGate`'s late reports), s; None: unknown (about ``time_s``).
+            :class:`detection.ContactDetector` reports its contact event's start), s; None: unknown
+            (about ``time_s``).
     """
 
     time_s: float

@@ -24,8 +24,8 @@ from reaction.strategies import Stop, Strategy, _time_s
 __all__ = ["ReactionWrapper"]
 
 # How far back the ee_vel history is kept: a detection that reports its contact's start (``onset_s``:
-# a ContactGate's late report of a contact it saw begin up to seconds before) hands the strategy the
-# motion before that start, not the pressed tool's slow slide since.
+# a ContactDetector's report, decided once its evidence suffices, of a contact event that began
+# before it) hands the strategy the motion before that start, not the pressed tool's slow slide since.
 _ONSET_LOOKBACK_S = 2.0
 
 

@@ -55,17 +55,27 @@ __all__ = [
 FUSED_LABELLINGS: tuple[str, ...] = ("onset", "contact")
 
 # The decision table and contact-event start saved with the shipped model (scripts/train_fused.py's
-# defaults), chosen on validation scenes, not on the scored ones: evaluate_detector's off-grid
-# combinations with reset seeds 7101 and 7102 (48 impacts, 4 free runs, Fig. 12's hands), scored
-# seeds 7001 and 7002. With the 2 Nm start a pressed foam layer's residual took 90-470 ms to start
-# a contact (the classifier named it 1 ms later), and one never did; 1 Nm is twice the free-motion
-# residual's largest value with the simulated friction in the model (0.50 Nm, Panda; README). On
-# the validation scenes, start 1 Nm: a 10-nat default margin read 1 of 48 first reports wrong (an
-# upper arm as a lower arm), 20 nats none, at 1-2 ms more delay; metal at 5 nats kept its median
-# delay at 5.4 ms (10 nats: 6.2) without a wrong first report (lower margins on wood read metal as
-# wood: 2 of 48 at 5-7.5 nats).
+# defaults), chosen on validation scenes, never on the scored ones (evaluate_detector's seeds 7001
+# and 7002, evaluate_reaction's 0-4):
+# * off-grid protocol scenes with reset seeds 7101 and 7102 (48 impacts, 4 free runs, Fig. 12's
+#   hands). With the 2 Nm start a pressed foam layer's residual took 90-470 ms to start a contact
+#   (the classifier named it 1 ms later), and one never did; 1 Nm is twice the free-motion
+#   residual's largest value with the simulated friction in the model (0.50 Nm, Panda; README).
+#   At 1 Nm a 10-nat default margin read 1 of 48 first reports wrong (an upper arm as a lower arm),
+#   20 nats none, at 1-2 ms more delay; metal at 5 nats kept its median delay at 5.4 ms (10 nats:
+#   6.2) without a wrong first report (lower margins on wood read metal as wood: 2 of 48 at 5-7.5).
+# * PackItem episodes (evaluate_reaction seeds 100, 200, 300): OpenLid's push on a wooden lid's
+#   handle, a contact of its own, was read as an upper arm within 0.2 s (a Retract stopped the
+#   opening), and a hand's or a cardboard insert's first milliseconds as the plastic wall's tap. An
+#   upper arm at 60 nats and plastic at 40 (seed 300, 60 episodes: success 0.973 -> 0.973, correct
+#   strategy 0.950 -> 0.967 against upper arm 60 alone; seed 200: the lid failure gone) cost the
+#   protocol scenes 4.5 ms of median delay on the upper arm (16.9 -> 21.4) and 2.3 ms on plastic,
+#   with every first report still right.
 SHIPPED_EVENTS: dict[str, Any] = {"start_nm": 1.0}
-SHIPPED_DECISION: dict[str, Any] = {"default_margin_nats": 20.0, "margins_nats": {"metal": 5.0}}
+SHIPPED_DECISION: dict[str, Any] = {
+    "default_margin_nats": 20.0,
+    "margins_nats": {"metal": 5.0, "plastic": 40.0, "upper_arm": 60.0},
+}
 
 
 def experiment_residual(exp: Experiment, observer: MomentumObserver) -> NDArray[np.float64]:

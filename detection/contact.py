@@ -34,6 +34,7 @@ from detection.events import ENDED, STARTED, ContactEvents, ContactEventSettings
 from detection.fused import FusedClassifier, load_fused_model
 from detection.model import ModelError
 from detection.observer import MomentumObserver, default_observer
+from detection.streams import step_time
 from envs.contract import Detection
 from envs.model.robots import check_robot
 
@@ -145,7 +146,7 @@ class ContactDetector:
 
     def update(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> Detection | None:
         """One control step (observation keys: imu_acc, joint_pos, joint_vel, joint_torque; info: time_s)."""
-        t = float(info["time_s"])
+        t = step_time(info)
         observer, events, rule, classifier = self.observer, self.events, self.rule, self.classifier
         observer.advance(obs, info)  # its residual only: no Detection of its own
         residual = observer.residual

@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from detection.features import FASTMATH, SlidingSpectrum, SpectrumSettings, slide
 from detection.gravity import compensated_magnitudes, resting_reading
 from detection.model import SpectrumNet
+from detection.streams import float_array
 from envs.contract import NO_COLLISION
 from envs.model.kinematics import SerialChain
 from envs.model.robots import check_robot, urdf_path
@@ -308,9 +309,9 @@ class FusedClassifier:
             acc, q = obs["imu_acc"], obs["joint_pos"]
         except KeyError as exc:
             raise ValueError(f"observation lacks {exc.args[0]!r}; the classifier needs imu_acc and joint_pos") from None
-        acc = np.asarray(acc, dtype=np.float64)
-        q = np.asarray(q, dtype=np.float64)
-        r = np.asarray(residual, dtype=np.float64)
+        acc = float_array("imu_acc", acc)
+        q = float_array("joint_pos", q)
+        r = float_array("residual", residual)
         if not (acc.ndim == 2 and acc.shape[1] == 3 and q.shape == self._joint_shape and r.shape == self._joint_shape):
             acc = self._checked_shapes(acc, q, r)  # the common step passes as it is
         if self._mags.size != acc.shape[0]:

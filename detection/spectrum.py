@@ -31,6 +31,7 @@ from detection.base import NO_COLLISION, Detection
 from detection.features import FASTMATH, SlidingSpectrum, slide_sample
 from detection.gravity import compensated_magnitude, resting_reading
 from detection.model import ModelError, SpectrumModel, load_model
+from detection.streams import float_array
 from envs.model.kinematics import SerialChain
 from envs.model.robots import check_robot, urdf_path
 from envs.validate import check_int
@@ -190,7 +191,7 @@ class SpectrumDetector:
         except KeyError as exc:
             raise ValueError(f"observation lacks {exc.args[0]!r}; the detector needs imu_acc and joint_pos") from None
         if not isinstance(acc, np.ndarray) or not isinstance(q, np.ndarray):
-            acc, q = np.asarray(acc, dtype=np.float64), np.asarray(q, dtype=np.float64)
+            acc, q = float_array("imu_acc", acc), float_array("joint_pos", q)
         if acc.ndim == 1 and acc.size % 3 == 0:
             acc = acc.reshape(-1, 3)
         if acc.ndim != 2 or acc.shape[1] != 3 or q.shape != (self.dof,):

@@ -4,7 +4,8 @@ A step's observation carries each joint stream either as one sample, an array of
 at ``info["time_s"]``, or as a block of K samples at a known rate, shape ``(K, dof)``, the newest
 last and ending at ``info["time_s"]``. :func:`joint_samples` returns the chosen joint's samples of
 some keys as ``(K,)`` float64 arrays, with their times; :func:`run_start` the time at which a run of
-threshold crossings began.
+threshold crossings began. :func:`float_array` and :func:`step_time` are the checked reads every
+detector's input goes through (a ValueError naming the key, not numpy's or a bare KeyError).
 """
 
 from __future__ import annotations
@@ -15,7 +16,36 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["joint_samples", "run_start"]
+__all__ = ["float_array", "joint_samples", "run_start", "step_time"]
+
+
+def float_array(name: str, value: Any) -> NDArray[np.float64]:
+    """``value`` as a float64 array.
+
+    Raises:
+        ValueError: it is not an array of numbers (the message names ``name``).
+    """
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an array of numbers, got {value!r:.80}") from None
+
+
+def step_time(info: Any) -> float:
+    """``info["time_s"]`` as a float, s.
+
+    Raises:
+        ValueError: ``info`` has no ``time_s``, or it is not a number.
+    """
+    try:
+        t = info["time_s"]
+    except (KeyError, TypeError, IndexError):
+        keys = sorted(info) if isinstance(info, Mapping) else type(info).__name__
+        raise ValueError(f"the detector needs info['time_s'] (s), got info keys {keys}") from None
+    try:
+        return float(t)
+    except (TypeError, ValueError):
+        raise ValueError(f"info['time_s'] must be a number of seconds, got {t!r:.80}") from None
 
 
 def joint_samples(
@@ -50,7 +80,7 @@ def joint_samples(
     for key in keys:
         if key not in obs:
             raise ValueError(f"the observation has no {key!r}; it has {sorted(obs)}")
-        x = np.asarray(obs[key], dtype=np.float64)
+        x = float_array(key, obs[key])
         if x.ndim not in (1, 2) or x.shape[-1] <= joint or (x.ndim == 2 and x.shape[0] == 0):
             raise ValueError(f"{key} must have shape (dof,) or (K, dof) with dof > {joint}, got {x.shape}")
         col = x[..., joint].reshape(-1)
@@ -61,7 +91,7 @@ def joint_samples(
     if len(set(lengths.values())) > 1:
         raise ValueError(f"the streams must have equal lengths, got {lengths}")
     k = next(iter(lengths.values()))
-    t = float(info["time_s"])
+    t = step_time(info)
     return out, t - (k - 1 - np.arange(k)) / sample_rate_hz
 
 

@@ -102,19 +102,6 @@ DETECTORS = {
 
 MUTATIONS = ("missing", "empty", "wrong_shape", "nan", "inf", "string", "scalar", "huge", "int")
 
-# Known bugs, not fixed yet (each has a strict xfail test below):
-# detection.streams.joint_samples (ARDetector, FuzzyDetector) indexes obs[key] and info["time_s"]
-# bare (a KeyError), and so does ContactDetector.update for info["time_s"]; SpectrumDetector and
-# FusedClassifier.step (and so ContactDetector) convert a non-numeric imu_acc with np.asarray
-# (numpy's "could not convert string to float", naming no key).
-STREAMS_BUG = "detection.streams.joint_samples raises a bare KeyError for a missing obs key or info['time_s']"
-CONTACT_TIME_BUG = "ContactDetector.update raises a bare KeyError for a missing info['time_s']"
-SPECTRUM_BUG = "SpectrumDetector.update: a non-numeric imu_acc raises numpy's ValueError, which names no key"
-FUSED_BUG = "FusedClassifier.step: a non-numeric imu_acc raises numpy's ValueError, which names no key"
-_SKIP = {"arx": {"missing", "string"}, "fuzzy": {"missing", "string"}, "spectrum": {"string"}, "contact": {"string"}}
-_TIME_OK = {"arx", "fuzzy"}  # always given info["time_s"] (STREAMS_BUG)
-_TIME_GIVEN = {"contact"}  # given a time_s, perhaps a bad one (CONTACT_TIME_BUG)
-
 
 def _mutate(value: np.ndarray, how: str) -> object:
     a = np.asarray(value)
@@ -155,10 +142,7 @@ def _check_refusal(exc: ValueError, names: list[str]) -> None:
     seed=st.integers(0, 1000),
 )
 def test_a_bad_observation_is_refused_by_name_or_handled(detector, mutations, step, time_kind, seed):
-    name, det, keys, good = detector
-    mutations = {i: how for i, how in mutations.items() if how not in _SKIP.get(name, ())}
-    if name in _TIME_OK or (name in _TIME_GIVEN and time_kind == "missing"):
-        time_kind = "ok"
+    _, det, keys, good = detector
     rng = np.random.default_rng(seed)
     det.reset()
     t = 0.0
@@ -216,18 +200,14 @@ def _one_bad_step(name: str, obs_change: dict, info: dict):
     det.update(obs, info)
 
 
-def _xfail(reason: str):
-    return pytest.mark.xfail(strict=True, raises=(KeyError, AssertionError), reason=reason)
-
-
 @pytest.mark.parametrize(
     "name",
     [
         "observer",
         "modal",
-        pytest.param("contact", marks=_xfail(CONTACT_TIME_BUG)),
-        pytest.param("arx", marks=_xfail(STREAMS_BUG)),
-        pytest.param("fuzzy", marks=_xfail(STREAMS_BUG)),
+        "contact",
+        "arx",
+        "fuzzy",
     ],
 )
 def test_a_missing_key_or_time_is_a_value_error_naming_it(name):
@@ -244,10 +224,10 @@ def test_a_missing_key_or_time_is_a_value_error_naming_it(name):
     [
         "observer",
         "modal",
-        pytest.param("spectrum", marks=_xfail(SPECTRUM_BUG)),
-        pytest.param("contact", marks=_xfail(FUSED_BUG)),
-        pytest.param("arx", marks=_xfail(STREAMS_BUG)),
-        pytest.param("fuzzy", marks=_xfail(STREAMS_BUG)),
+        "spectrum",
+        "contact",
+        "arx",
+        "fuzzy",
     ],
 )
 def test_a_string_block_is_a_value_error_naming_the_key(name):

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from envs.contract import MAX_LINEAR_SPEED_MPS, Detection, action_of_velocity, check_speed
-from envs.validate import check_fraction, check_int, check_positive, check_vector, is_number
+from envs.validate import check_fraction, check_int, check_number, check_positive, check_vector, is_number
 
 __all__ = [
     "DEFAULT_RETRY_OFFSETS_M",
@@ -254,6 +254,7 @@ class _StopRun:
     ramp_end_s: float = math.nan
     at_rest_time_s: float | None = None
     stopping_distance_m: float | None = None
+    quiet_since_s: float | None = None  # the start of the current stretch below rest_speed_mps
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)
@@ -264,24 +265,30 @@ class Stop(Strategy):
     the measured ``ee_vel`` at ``start`` down to zero at ``deceleration_mps2`` (same direction,
     speed ``|v0| - a (t - t0)``), then commands zero. The angular command is zero from the start.
     Either way it holds still for ever (``act`` never answers None). States: "braking" until the
-    ramp is over and the measured speed is below ``rest_speed_mps``, then "holding".
+    ramp is over and the measured speed has stayed below ``rest_speed_mps`` for ``rest_hold_s``,
+    then "holding"; ``at_rest_time_s`` is when that quiet stretch began. (Without the hold, the
+    Panda's velocity reversal right after the ramp, about 0.08 s after the start, read as rest,
+    while the tool then moved back at up to 0.04 m/s and settled only about 0.3 s after the start.)
 
     Args:
         category: 0 or 1.
         deceleration_mps2: category 1 deceleration of the commanded speed, m/s^2.
         rest_speed_mps: the arm is at rest below this measured speed, m/s.
+        rest_hold_s: how long the speed must stay below ``rest_speed_mps`` to count as rest, s.
     """
 
     name: ClassVar[str] = "stop"
     category: int = 1
     deceleration_mps2: float = 5.0
     rest_speed_mps: float = 0.005
+    rest_hold_s: float = 0.05
 
     def __post_init__(self) -> None:
         if not (is_number(self.category) and self.category in (0, 1)):
             raise ValueError(f"category must be 0 or 1 (IEC 60204-1 stop categories), got {self.category!r}")
         check_positive("deceleration_mps2", self.deceleration_mps2)
         check_positive("rest_speed_mps", self.rest_speed_mps)
+        check_number("rest_hold_s", self.rest_hold_s, lo=0.0, hi=10.0, unit="s")
         super().__post_init__()
 
     def _new_run(self) -> _StopRun:
@@ -299,18 +306,23 @@ class Stop(Strategy):
         run = self._run
         t = _time_s(info)
         if run.at_rest_time_s is None and t >= run.ramp_end_s - 1e-9:
-            pos = _vec3(obs, "ee_pos")
             if float(np.linalg.norm(_vec3(obs, "ee_vel"))) < self.rest_speed_mps:
-                run.at_rest_time_s = t
-                run.stopping_distance_m = float(np.linalg.norm(pos - run.pos0_m))
-                run.state = "holding"
+                if run.quiet_since_s is None:
+                    run.quiet_since_s = t
+                if t - run.quiet_since_s >= self.rest_hold_s - 1e-9:
+                    run.at_rest_time_s = run.quiet_since_s
+                    run.stopping_distance_m = float(np.linalg.norm(_vec3(obs, "ee_pos") - run.pos0_m))
+                    run.state = "holding"
+            else:
+                run.quiet_since_s = None
         speed0 = float(np.linalg.norm(run.vel0_mps))
         if speed0 == 0.0 or t >= run.ramp_end_s:
             return _action()
         return _action(run.vel0_mps * ((speed0 - self.deceleration_mps2 * (t - run.t0_s)) / speed0))
 
     def report(self) -> dict[str, Any]:
-        """``category``, ``at_rest_time_s`` (first time at rest, s) and ``stopping_distance_m`` (None until at rest)."""
+        """``category``, ``at_rest_time_s`` (the start of the stretch at rest, s) and ``stopping_distance_m``
+        (None until at rest)."""
         run = self._run
         return {
             "category": self.category,

@@ -191,13 +191,6 @@ def test_a_forced_stop_brings_the_panda_to_rest(forced_stop):
     assert details["at_rest_time_s"] is not None and math.isfinite(details["stopping_distance_m"])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Stop declares 'holding' and at_rest_time_s at the first step whose measured speed is below "
-    "rest_speed_mps, which on the Panda is the velocity reversal right after the command's ramp "
-    "(about 0.08 s after the start); the tool then moves back at up to 0.04 m/s and is at rest for good "
-    "only about 0.3 s after the start. A hold window (below rest_speed_mps for e.g. 50 ms) would fix it.",
-)
 def test_the_stop_reports_rest_only_once_the_tool_stays_at_rest(forced_stop):
     _, speeds, details, t0 = forced_stop
     after = speeds[speeds[:, 0] > details["at_rest_time_s"] - t0 + 1e-9, 1]

@@ -44,8 +44,25 @@ def test_stop_category_0_commands_zero_at_once_and_holds_for_ever() -> None:
     assert len(actions) == 300 and not s.done  # it never hands back
     assert np.all(actions == 0.0) and actions.dtype == np.float32
     assert np.allclose(pos[-1], (0.1, 0.0, 0.2))
-    assert states[0] == "braking" and states[1:] == ["holding"] * 299
+    # at rest from the second step on (the point model stops at once), "holding" once that has lasted 50 ms
+    hold = round(Stop().rest_hold_s / DT_S)
+    assert states[: hold + 1] == ["braking"] * (hold + 1) and states[hold + 1 :] == ["holding"] * (299 - hold)
     assert s.report() == {"category": 0, "at_rest_time_s": pytest.approx(0.5 + DT_S), "stopping_distance_m": 0.0}
+
+
+def test_stop_reports_rest_only_after_the_speed_stays_below_its_threshold() -> None:
+    # a rebound: the speed passes zero right after the ramp, then the tool moves back before it settles
+    s = Stop(category=0, rest_hold_s=0.05)
+    s.start(None, {"ee_pos": np.zeros(3), "ee_vel": np.zeros(3)}, {"time_s": 0.0}, [])
+    speeds = [0.0] * 10 + [0.03] * 40 + [0.001] * 100  # still at 10 ms, moving back 10-50 ms, at rest from 50 ms
+    states = []
+    for k, v in enumerate(speeds):
+        s.act({"ee_pos": np.zeros(3), "ee_vel": np.array([v, 0.0, 0.0])}, {"time_s": k * DT_S})
+        states.append(s.state)
+    assert "holding" not in states[:100]  # the first 10 quiet ms were not rest
+    assert states[-1] == "holding" and s.report()["at_rest_time_s"] == pytest.approx(50 * DT_S)
+    with pytest.raises(ValueError, match="rest_hold_s"):
+        Stop(rest_hold_s=-1.0)
 
 
 def test_stop_category_1_decelerates_at_the_set_rate_then_holds_zero() -> None:

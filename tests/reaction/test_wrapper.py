@@ -9,7 +9,7 @@ from gymnasium import spaces
 from reaction_stubs import DT_S, PointEnv, RegionDetector, ScriptedDetection, StubLid, TimedDetector, down
 
 from detection.base import NO_COLLISION, Detection
-from reaction import ReactionPolicy, ReactionWrapper, Retry, default_table
+from reaction import ReactionPolicy, ReactionWrapper, Retry, Stop, default_table
 
 KEYS = {"strategy", "state", "started_s", "latency_s", "detection_label", "overriding", "details", "history"}
 LID = {"hinge_m": (0.0, 0.1, 0.1), "axis": (-1.0, 0.0, 0.0), "handle_m": (0.0, -0.1, 0.1), "open_angle_rad": 1.75}
@@ -66,7 +66,7 @@ def test_report_keys_latency_and_history() -> None:
     with _make(lambda obs, info: late if info["time_s"] >= 0.050 - 1e-9 else None) as env:
         _, info = env.reset()
         assert set(info["reaction"]) == KEYS
-        reports = _run(env, 100)
+        reports = _run(env, 160)  # the Stop holds once it has been at rest for its rest_hold_s
         r = reports[50]
         assert set(r) == KEYS
         assert r["strategy"] == "stop" and r["started_s"] == pytest.approx(0.050)
@@ -78,7 +78,7 @@ def test_report_keys_latency_and_history() -> None:
         assert history[0][0] == pytest.approx(0.050)
         rest = reports[-1]["details"]["at_rest_time_s"]
         assert rest == pytest.approx(0.050 + 0.1 / 5.0, abs=2e-3)  # 0.1 m/s at 5 m/s^2
-        assert history[2][0] == pytest.approx(rest)
+        assert history[2][0] == pytest.approx(rest + Stop().rest_hold_s)  # "holding" once at rest for rest_hold_s
 
 
 def test_reset_clears_the_strategy_and_the_history() -> None:

@@ -120,7 +120,13 @@ def test_a_detector_that_raises_is_reported_and_stops_the_arm(raise_step, earlie
                 assert info["detection_error"].startswith("FloatingPointError: model produced NaN")
                 assert info["detection"].label == DETECTOR_ERROR and info["detection"].confidence == 0.0
         report = info["reaction"]
-        # the error's Stop, or the Stop / Retract (a preemptive strategy) an earlier detection started
+        # the error's Stop, or the Stop / Retract (a preemptive strategy) an earlier detection started;
+        # a Retract begun just before the error may still be backing off (3 cm at 0.1 m/s, about 0.3 s): wait
+        for _ in range(5000):
+            if report["state"] == "holding":
+                break
+            _, _, _, _, info = env.step(np.array([0.0, 0.0, -0.4, 0.0, 0.0, 0.0], np.float32))
+            report = info["reaction"]
         assert report["strategy"] in ("stop", "retract"), report
         assert report["overriding"] and report["state"] == "holding"
         assert np.all(env.unwrapped.applied[-1] == 0.0)

@@ -94,10 +94,11 @@ class LiveRun:
 _COMPENSATION: dict[str, GravityCompensation] = {}
 
 
-def live_run(env: gym.Env, detector: SpectrumDetector, options: dict[str, Any], *, seed: int) -> LiveRun:
+def live_run(env: gym.Env, detector: Any, options: dict[str, Any], *, seed: int) -> LiveRun:
     """Run one protocol episode of ``env`` (an ImpactProtocol-v0) under its scripted controller with the
     streaming ``detector``, reset with ``seed`` and ``options``."""
-    robot = detector.settings.robot
+    settings = getattr(detector, "settings", None)
+    robot = settings.robot if settings is not None else detector.robot  # a SpectrumDetector, or a ContactDetector
     gc = (
         _COMPENSATION.setdefault(robot, GravityCompensation(robot))
         if robot not in _COMPENSATION

@@ -23,7 +23,9 @@
   timed over ``--spectrum-cycles`` updates on recorded ImpactProtocol observations, one core (the
   paper: 57.4 +- 7.4 us in C++ with FFTW on an i5-9400). ``spectrum_detection_delay_ms``: per
   material, the median time from the contact onset to the first correct class over
-  ``--delay-episodes`` streaming episodes (C2, 90 deg, 0.2 m/s).
+  ``--delay-episodes`` streaming episodes (C2, 90 deg, 0.2 m/s). The same figures with the
+  ``default_detector_`` prefix for :func:`detection.default_detector` (the fused classifier on
+  contact events), on the same observations and episodes.
 * ``packitem_steps_per_s``: ImpactGym/PackItem-v0 env steps per wall second at the training control
   step (10 ms), with the detector and reaction wrappers on (``reaction.learning``'s stack, the
   scripted PlacingPolicy, one episode per scene), one core; per scene, and as simulated s per wall s.
@@ -295,15 +297,13 @@ def bench_dataset(full: bool) -> dict[str, Any]:
 
 
 def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
-    """Cycle time of the streaming spectrum detector, and its detection delay per material."""
-    import numpy as np
-
-    from detection.evaluation import live_run
+    """Cycle time and detection delay per material of the streaming spectrum detector and of the default detector."""
+    from detection.contact import default_detector
     from detection.spectrum import SpectrumDetector
     from envs.agents.protocol import ProtocolController
 
-    detector = SpectrumDetector.pretrained()
     observations = []
+    out: dict[str, Any] = {}
     with gym.make("ImpactGym/ImpactProtocol-v0", material="wood", speed_mps=0.2) as env:
         obs, info = env.reset(seed=0)
         ctl = ProtocolController(env.unwrapped)
@@ -312,44 +312,56 @@ def bench_spectrum(cycles: int, delay_episodes: int) -> dict[str, Any]:
             observations.append((obs, info))
             obs, _, term, trunc, info = env.step(ctl.act(obs, info))
             done = term or trunc
-        # Warm-up (compiled kernels load), then time each update on the recorded stream, looping it.
-        for o, i in observations[:500]:
-            detector.update(o, i)
-        detector.reset()
-        times = np.empty(cycles)
-        clock = time.perf_counter
-        n = len(observations)
-        for k in range(cycles):
-            o, i = observations[k % n]
-            if k % n == 0:
-                detector.reset()
-            t0 = clock()
-            detector.update(o, i)
-            times[k] = clock() - t0
-        delays: dict[str, Any] = {}
-        detected: dict[str, int] = {}
-        for j, material in enumerate(MATERIAL_NAMES):
-            runs = [
-                live_run(
-                    env,
-                    detector,
-                    {"material": material, "location": "C2", "direction_deg": 90.0, "speed_mps": 0.2},
-                    seed=50_000 + 100 * j + r,
-                )
-                for r in range(delay_episodes)
-            ]
-            found = [r.delay_ms for r in runs if math.isfinite(r.delay_ms)]
-            delays[material] = float(statistics.median(found)) if found else None
-            detected[material] = len(found)
-        missed = {m: d for m, d in delays.items() if d is None}
+        for prefix, detector in (("spectrum", SpectrumDetector.pretrained()), ("default_detector", default_detector())):
+            out.update(_time_and_delays(prefix, detector, env, observations, cycles, delay_episodes))
+    return out
+
+
+def _time_and_delays(
+    prefix: str, detector: Any, env: gym.Env, observations: list, cycles: int, delay_episodes: int
+) -> dict[str, Any]:
+    """One detector's update cost over the recorded ``observations`` and its delay per material (live runs)."""
+    import numpy as np
+
+    from detection.evaluation import live_run
+
+    # Warm-up (compiled kernels load), then time each update on the recorded stream, looping it.
+    for o, i in observations[:500]:
+        detector.update(o, i)
+    detector.reset()
+    times = np.empty(cycles)
+    clock = time.perf_counter
+    n = len(observations)
+    for k in range(cycles):
+        o, i = observations[k % n]
+        if k % n == 0:
+            detector.reset()
+        t0 = clock()
+        detector.update(o, i)
+        times[k] = clock() - t0
+    delays: dict[str, Any] = {}
+    detected: dict[str, int] = {}
+    for j, material in enumerate(MATERIAL_NAMES):
+        runs = [
+            live_run(
+                env,
+                detector,
+                {"material": material, "location": "C2", "direction_deg": 90.0, "speed_mps": 0.2},
+                seed=50_000 + 100 * j + r,
+            )
+            for r in range(delay_episodes)
+        ]
+        found = [r.delay_ms for r in runs if math.isfinite(r.delay_ms)]
+        delays[material] = float(statistics.median(found)) if found else None
+        detected[material] = len(found)
     return {
-        "spectrum_cycle_us_mean": float(times.mean() * 1e6),
-        "spectrum_cycle_us_p99": float(np.percentile(times, 99) * 1e6),
-        "spectrum_cycles": cycles,
-        "spectrum_detection_delay_ms": delays,
-        "spectrum_delay_episodes": delay_episodes,
-        "spectrum_detected_episodes": detected,  # of spectrum_delay_episodes, per material: the median's sample
-        "spectrum_never_detected": sorted(missed),
+        f"{prefix}_cycle_us_mean": float(times.mean() * 1e6),
+        f"{prefix}_cycle_us_p99": float(np.percentile(times, 99) * 1e6),
+        f"{prefix}_cycles": cycles,
+        f"{prefix}_detection_delay_ms": delays,
+        f"{prefix}_delay_episodes": delay_episodes,
+        f"{prefix}_detected_episodes": detected,  # of the delay episodes, per material: the median's sample
+        f"{prefix}_never_detected": sorted(m for m, d in delays.items() if d is None),
     }
 
 

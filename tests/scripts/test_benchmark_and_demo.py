@@ -61,3 +61,16 @@ def test_dominant_frequency_of_a_known_ringing() -> None:
     acc[:, 2] = 9.81
     acc[2000:, 0] += np.exp(-(t[2000:] - 0.2) * 20) * np.sin(2 * np.pi * 430.0 * (t[2000:] - 0.2))
     assert abs(dominant_frequency_hz(acc, 2000) - 430.0) < 3.0
+
+
+def test_the_spectrum_section_times_both_detectors_and_their_delays(capsys, monkeypatch) -> None:
+    monkeypatch.setattr(benchmark, "MATERIAL_NAMES", ("wood",))  # one material, one episode
+    argv = ["--json", "--sections", "spectrum", "--spectrum-cycles", "200", "--delay-episodes", "1"]
+    assert benchmark.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    for prefix in ("spectrum", "default_detector"):
+        assert _positive(out[f"{prefix}_cycle_us_mean"]) and out[f"{prefix}_cycles"] == 200
+        assert set(out[f"{prefix}_detection_delay_ms"]) == {"wood"}
+    # the default detector names a 0.2 m/s wood impact, after its onset
+    assert out["default_detector_detected_episodes"] == {"wood": 1}
+    assert 0.0 < out["default_detector_detection_delay_ms"]["wood"] < 60.0

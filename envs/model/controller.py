@@ -151,25 +151,7 @@ class CartesianVelocityController:
         jac = self.dyn.jacobian(q, self.frame) if jacobian is None else jacobian
         tau = np.empty_like(q)
         if self.compiled_dynamics:
-            _impedance_rnea(
-                jac,
-                twist,
-                q,
-                dq,
-                self.rigid_args,
-                self._no_acc,
-                self._nle,
-                self.posture,
-                self.q_ref,
-                self.k,
-                self.d,
-                self.max_error,
-                self.effort,
-                self.spec.dls_damping**2,
-                self.spec.posture_gain_per_s,
-                self.dt_s,
-                tau,
-            )
+            _impedance_rnea(jac, twist, q, dq, *self.compiled_state(), tau)
             return tau
         _impedance(
             jac,

@@ -9,8 +9,8 @@ uniformly over the reference run's time to its first write plus one interval bet
 so kills fall in the start-up, while workers simulate, and during the parent's writes, and each run
 makes little progress (``kills`` may exceed the grid's experiments). Then the resumed file must
 hold every experiment of the grid exactly once, each readable through
-:class:`envs.datasets.ImpactDataset` and bit-identical (streams and attributes) to the reference;
-:class:`CrashReport` says what was found.
+:class:`envs.datasets.ImpactDataset` and bit-identical (streams and attributes) to the reference,
+with no part files or temporary files left beside it; :class:`CrashReport` says what was found.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import contextlib
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -108,6 +109,14 @@ def _writes(log: Path) -> int:
     return sum(line.startswith("wrote ") for line in text.splitlines())
 
 
+def _count(log: Path, text: str) -> int:
+    """Lines of ``log`` that hold ``text``."""
+    try:
+        return sum(text in line for line in log.read_text(errors="replace").splitlines())
+    except OSError:
+        return 0
+
+
 def _kill_group(proc: subprocess.Popen[bytes]) -> None:
     with contextlib.suppress(ProcessLookupError, PermissionError):
         os.killpg(proc.pid, signal.SIGKILL)
@@ -151,6 +160,11 @@ class CrashReport:
         equal_to_reference: every experiment's streams and attributes are bit-identical to the
             uninterrupted run's; differing: the names that are not.
         complete: the file's header says the grid is complete.
+        leftovers: files left beside the finished file (its parts folder, temporary files); a
+            damaged file kept by a rebuild (``crashed.h5.damaged``) is not one, it is reported in
+            damaged_copy.
+        rebuilt_from_parts: resumes that found the file damaged (or missing) and rebuilt it from its parts.
+        damaged_copy: a rebuild kept a damaged file beside the finished one.
         resume_error: why a resumed run failed (the tail of its log), or None; a file a run
             refuses to resume is not checked further.
         reference_wall_s, crash_wall_s: wall time of the uninterrupted run and of the killed runs, s.
@@ -171,6 +185,9 @@ class CrashReport:
     equal_to_reference: bool
     differing: list[str]
     complete: bool
+    leftovers: list[str]
+    rebuilt_from_parts: int
+    damaged_copy: bool
     resume_error: str | None
     reference_wall_s: float
     crash_wall_s: float
@@ -180,7 +197,7 @@ class CrashReport:
     def ok(self) -> bool:
         """Whether the resumed file is what an uninterrupted run makes."""
         ok = self.present_once and self.readable and self.equal_to_reference and self.complete
-        return ok and self.resume_error is None
+        return ok and not self.leftovers and self.resume_error is None
 
     def to_dict(self) -> dict[str, Any]:
         """The fields and ``ok``."""
@@ -232,8 +249,12 @@ def crash_test(
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     reference, crashed = workdir / "reference.h5", workdir / "crashed.h5"
-    for p in (reference, crashed):
-        p.unlink(missing_ok=True)
+    for p in workdir.iterdir():  # an earlier test's files, its parts folders and logs included
+        if p.name.startswith(("reference.", "crashed.", ".reference.", ".crashed.")):
+            if p.is_dir():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
     ref_wall, writes = run_in_subprocess(grid, reference, workers=workers, timeout_s=timeout_s)
     first = writes[0] if writes else ref_wall
     gap = (writes[-1] - writes[0]) / (len(writes) - 1) if len(writes) > 1 else 0.0
@@ -280,7 +301,10 @@ def crash_test(
             resume_error = f"exit {code}: {log.read_text(errors='replace')[-1500:]}"
         break
     crash_wall = time.monotonic() - t0
+    damaged = crashed.with_name(crashed.name + ".damaged")
     common = {
+        "rebuilt_from_parts": _count(log, "rebuilt it from its"),
+        "damaged_copy": damaged.exists(),
         "experiments": len(build_tasks(grid)),
         "kills": sent,
         "kills_group": group_kills,
@@ -303,6 +327,7 @@ def crash_test(
             equal_to_reference=False,
             differing=[],
             complete=False,
+            leftovers=[],
         )
 
     names = {t.name for t in build_tasks(grid)}
@@ -319,6 +344,11 @@ def crash_test(
                 ds.load(info)
     except DatasetError:
         readable = False
+    leftovers = sorted(
+        p.name
+        for p in workdir.iterdir()
+        if p.name.startswith((crashed.name, f".{crashed.name}")) and p not in (crashed, damaged)
+    )
     ref, got = _contents(reference), _contents(crashed)
     differing = sorted(n for n in ref if got.get(n) != ref[n])
     return CrashReport(
@@ -330,4 +360,5 @@ def crash_test(
         equal_to_reference=not differing and set(got) == set(ref),
         differing=differing,
         complete=complete,
+        leftovers=leftovers,
     )

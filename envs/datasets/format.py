@@ -34,14 +34,27 @@ surrogate), ``n_steps``, ``envs_version`` and ``complete``.
 
 Writes are atomic per experiment: a group is filled under ``/_incomplete``, marked complete, moved
 to ``/experiments`` and the file flushed, so a reader (or a resumed run) sees whole experiments only.
+
+Part files (crash safety): HDF5 is not crash-consistent, and a process killed in the middle of
+a write or flush can leave a file whose metadata is damaged, older experiments included. So while a
+run is going, every finished experiment is first committed to a part file of its own in the folder
+``<file>.parts/`` (:func:`parts_dir`): ``<name>.h5``, with root attributes ``format``
+("impactgym-dataset-part"), ``format_version`` and ``fingerprint`` (the dataset's), and the
+experiment at ``/experiments/<name>`` exactly as in the dataset file. A part is written as
+``<name>.h5.tmp``, fsync'd, renamed onto its name (``os.replace``, atomic on POSIX) and the folder
+fsync'd: it is there whole or not at all. The dataset file is a working copy built from the parts
+(:func:`copy_experiment`) and, once the grid is complete, rebuilt from them into a temporary file
+that replaces it atomically (:func:`build_dataset_file`); then the folder is removed.
+:class:`envs.datasets.DatasetWriter` has the resume rules.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -57,21 +70,31 @@ __all__ = [
     "IMU_STREAMS",
     "INCOMPLETE_GROUP",
     "JOINT_STREAMS",
+    "PART_FORMAT",
     "STREAMS",
     "DatasetError",
     "ExperimentKey",
     "ExperimentRecord",
+    "build_dataset_file",
     "check_experiment_group",
     "check_stream",
+    "copy_experiment",
     "create_dataset_file",
     "decode_attr",
+    "fsync_dir",
+    "fsync_file",
+    "part_experiment",
+    "parts_dir",
     "read_header",
     "stream_rate",
+    "temporary_paths",
     "write_experiment",
+    "write_part_file",
 ]
 
 FORMAT = "impactgym-dataset"
 FORMAT_VERSION = 1
+PART_FORMAT = "impactgym-dataset-part"  # root attribute ``format`` of a part file (see the module docstring)
 IMU_STREAMS: tuple[str, ...] = ("imu_acc", "imu_gyro", "contact_force_n")  # the env's sensor keys at 10 kHz + truth
 JOINT_STREAMS: tuple[str, ...] = ("joint_pos", "joint_vel", "joint_torque", "ee_pos", "ee_vel")
 STREAMS: tuple[str, ...] = IMU_STREAMS + JOINT_STREAMS
@@ -215,19 +238,18 @@ def _attr(value: Any) -> Any:
     return value
 
 
-def write_experiment(file: h5py.File, record: ExperimentRecord) -> None:
+def write_experiment(file: h5py.File, record: ExperimentRecord, *, fsync: bool = True) -> None:
     """Write ``record`` into ``file`` atomically: fill a temporary group, mark it, move it, flush.
+
+    Args:
+        file: an open dataset (or part) file.
+        record: the experiment.
+        fsync: also fsync the file (on disk, not only in the operating system's cache).
 
     Raises:
         DatasetError: the file already holds a finished experiment of that name.
     """
-    final = f"{EXPERIMENTS_GROUP}/{record.name}"
-    if final in file:
-        raise DatasetError(f"{file.filename}: experiment {record.name!r} is already written")
-    tmp = f"{INCOMPLETE_GROUP}/{record.name}"
-    if tmp in file:
-        del file[tmp]
-    group = file.require_group(INCOMPLETE_GROUP).create_group(record.name)
+    group = _begin(file, record.name)
     for key in STREAMS:
         data = np.ascontiguousarray(record.streams[key], dtype=np.float32)
         rows = min(len(data), _CHUNK_ROWS[stream_rate(key)])
@@ -243,13 +265,151 @@ def write_experiment(file: h5py.File, record: ExperimentRecord) -> None:
         group.attrs[key] = _attr(value)
     group.attrs["name"] = record.name
     group.attrs["complete"] = True  # written last: a group without it was cut short
+    _commit(file, record.name, fsync=fsync)
+
+
+def copy_experiment(source: h5py.Group, file: h5py.File, *, fsync: bool = False) -> None:
+    """Copy the finished experiment ``source`` (a group of another file) into ``file`` atomically.
+
+    HDF5's object copy: the streams go as stored (compressed chunks, filters, attributes), nothing
+    is decompressed or recompressed; under ``/_incomplete`` first, then moved, then flushed.
+
+    Args:
+        source: an experiment group, e.g. a part file's ``/experiments/<name>``.
+        file: the dataset file to copy it into.
+        fsync: also fsync ``file``.
+
+    Raises:
+        DatasetError: ``source`` is not a whole experiment, or ``file`` already holds one of its name.
+    """
+    name = source.name.rsplit("/", 1)[-1]
+    problem = check_experiment_group(source)
+    if problem:
+        raise DatasetError(f"{source.file.filename}: experiment {name!r} is damaged ({problem})")
+    _begin(file, name, create=False)
+    file.copy(source, file[INCOMPLETE_GROUP], name=name)
+    _commit(file, name, fsync=fsync)
+
+
+def _begin(file: h5py.File, name: str, *, create: bool = True) -> h5py.Group | None:
+    """Make room for ``name`` under ``/_incomplete`` (a leftover of it removed); its new group if ``create``."""
+    if f"{EXPERIMENTS_GROUP}/{name}" in file:
+        raise DatasetError(f"{file.filename}: experiment {name!r} is already written")
+    incomplete = file.require_group(INCOMPLETE_GROUP)
+    if name in incomplete:
+        del incomplete[name]
+    return incomplete.create_group(name) if create else None
+
+
+def _commit(file: h5py.File, name: str, *, fsync: bool) -> None:
+    """Move ``/_incomplete/<name>`` into ``/experiments`` and flush (and fsync)."""
     file.require_group(EXPERIMENTS_GROUP)
-    file.move(tmp, final)
+    file.move(f"{INCOMPLETE_GROUP}/{name}", f"{EXPERIMENTS_GROUP}/{name}")
     file.flush()
+    if fsync:
+        try:
+            os.fsync(file.id.get_vfd_handle())
+        except (OSError, TypeError, ValueError):  # a driver without a file descriptor: flushed is all we get
+            pass
+
+
+def fsync_file(path: str | os.PathLike[str]) -> None:
+    """Flush a closed file's data to the disk (fsync)."""
+    fd = os.open(path, os.O_RDONLY)
     try:
-        os.fsync(file.id.get_vfd_handle())
-    except (OSError, TypeError, ValueError):  # a driver without a file descriptor: flushed is all we get
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_dir(path: str | os.PathLike[str]) -> None:
+    """Make the renames and removals in folder ``path`` durable (fsync of the folder; skipped where a
+    folder cannot be opened, as on Windows)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some file systems refuse to fsync a folder
         pass
+    finally:
+        os.close(fd)
+
+
+def parts_dir(path: str | os.PathLike[str]) -> Path:
+    """The folder of part files of the dataset file ``path``: ``<path>.parts`` (module docstring)."""
+    path = Path(path)
+    return path.with_name(path.name + ".parts")
+
+
+def write_part_file(
+    folder: str | os.PathLike[str], experiment: ExperimentRecord | h5py.Group, *, fingerprint: str
+) -> Path:
+    """Commit an experiment to its part file ``<folder>/<name>.h5``: there whole, or not at all.
+
+    Written as ``<name>.h5.tmp``, fsync'd, renamed onto ``<name>.h5`` (replacing a part of that
+    name) and the folder fsync'd; the temporary file is removed if anything fails before the rename.
+
+    Args:
+        folder: the parts folder (:func:`parts_dir`), existing.
+        experiment: a finished experiment: a record, or a whole group of a dataset file (copied as stored).
+        fingerprint: the dataset's fingerprint, recorded in the part.
+
+    Returns:
+        The part file.
+
+    Raises:
+        DatasetError: ``experiment`` is a group that is not a whole experiment.
+    """
+    folder = Path(folder)
+    name = experiment.name if isinstance(experiment, ExperimentRecord) else experiment.name.rsplit("/", 1)[-1]
+    final, tmp = folder / f"{name}.h5", folder / f"{name}.h5.tmp"
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = PART_FORMAT
+            f.attrs["format_version"] = FORMAT_VERSION
+            f.attrs["fingerprint"] = fingerprint
+            if isinstance(experiment, ExperimentRecord):
+                write_experiment(f, experiment, fsync=False)
+            else:
+                copy_experiment(experiment, f)
+        fsync_file(tmp)
+        os.replace(tmp, final)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    fsync_dir(folder)
+    return final
+
+
+def _write_header(
+    f: h5py.File,
+    *,
+    settings: Mapping[str, Any],
+    fingerprint: str,
+    envs_version: str,
+    n_experiments: int,
+    imu_rate_hz: float,
+    joint_rate_hz: float,
+    envs_source_sha256: str,
+    complete: bool,
+) -> None:
+    f.attrs["format"] = FORMAT
+    f.attrs["format_version"] = FORMAT_VERSION
+    f.attrs["fingerprint"] = fingerprint
+    f.attrs["settings"] = json.dumps(settings, sort_keys=True)
+    f.attrs["envs_version"] = envs_version
+    f.attrs["envs_source_sha256"] = envs_source_sha256
+    f.attrs["n_experiments"] = int(n_experiments)
+    f.attrs["imu_rate_hz"] = float(imu_rate_hz)
+    f.attrs["joint_rate_hz"] = float(joint_rate_hz)
+    f.attrs["imu_t0_s"] = 1.0 / imu_rate_hz - 1.0 / joint_rate_hz
+    f.attrs["joint_t0_s"] = 0.0
+    f.attrs["complete"] = bool(complete)
+    f.create_group(EXPERIMENTS_GROUP)
+    f.create_group(INCOMPLETE_GROUP)
 
 
 def create_dataset_file(
@@ -265,7 +425,8 @@ def create_dataset_file(
 ) -> None:
     """Create a new, empty dataset file at ``path``.
 
-    The file appears whole or not at all (written beside ``path``, then renamed onto it).
+    The file appears whole or not at all (written beside ``path`` as ``.<name>.creating``,
+    fsync'd, then renamed onto it).
 
     Args:
         path: where the file goes; missing parent folders are created.
@@ -284,23 +445,111 @@ def create_dataset_file(
     if path.exists():
         raise FileExistsError(f"{path} exists; refusing to replace it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.creating")
+    tmp = temporary_paths(path)[0]
     with h5py.File(tmp, "w") as f:
-        f.attrs["format"] = FORMAT
-        f.attrs["format_version"] = FORMAT_VERSION
-        f.attrs["fingerprint"] = fingerprint
-        f.attrs["settings"] = json.dumps(settings, sort_keys=True)
-        f.attrs["envs_version"] = envs_version
-        f.attrs["envs_source_sha256"] = envs_source_sha256
-        f.attrs["n_experiments"] = int(n_experiments)
-        f.attrs["imu_rate_hz"] = float(imu_rate_hz)
-        f.attrs["joint_rate_hz"] = float(joint_rate_hz)
-        f.attrs["imu_t0_s"] = 1.0 / imu_rate_hz - 1.0 / joint_rate_hz
-        f.attrs["joint_t0_s"] = 0.0
-        f.attrs["complete"] = False
-        f.create_group(EXPERIMENTS_GROUP)
-        f.create_group(INCOMPLETE_GROUP)
+        _write_header(
+            f,
+            settings=settings,
+            fingerprint=fingerprint,
+            envs_version=envs_version,
+            n_experiments=n_experiments,
+            imu_rate_hz=imu_rate_hz,
+            joint_rate_hz=joint_rate_hz,
+            envs_source_sha256=envs_source_sha256,
+            complete=False,
+        )
+    fsync_file(tmp)
     os.replace(tmp, path)
+    fsync_dir(path.parent)
+
+
+def build_dataset_file(
+    path: str | os.PathLike[str],
+    parts: Iterable[str | os.PathLike[str]],
+    *,
+    complete: bool,
+    settings: Mapping[str, Any],
+    fingerprint: str,
+    envs_version: str,
+    n_experiments: int,
+    imu_rate_hz: float = 10_000.0,
+    joint_rate_hz: float = 1_000.0,
+    envs_source_sha256: str = "",
+    keep_old: str | os.PathLike[str] | None = None,
+) -> None:
+    """Build the dataset file ``path`` from part files, replacing what is there atomically.
+
+    Written beside ``path`` as ``.<name>.rebuilding`` (the header, then every part's experiment
+    copied as stored, :func:`copy_experiment`), fsync'd, renamed onto ``path`` and the folder
+    fsync'd: ``path`` holds the old file or the new one, never a mixture. The arguments after
+    ``complete`` are :func:`create_dataset_file`'s.
+
+    Args:
+        path: the dataset file.
+        parts: part files (:func:`write_part_file`), each of ``fingerprint``.
+        complete: the root attribute ``complete``.
+        keep_old: where the file at ``path`` goes before the new one replaces it (None: it is
+            replaced). Between the two renames there is no file at ``path``.
+
+    Raises:
+        DatasetError: a part is not a part file of ``fingerprint`` or its experiment is not whole
+            (``path`` is then left as it was).
+    """
+    path = Path(path)
+    tmp = temporary_paths(path)[1]
+    try:
+        with h5py.File(tmp, "w") as f:
+            _write_header(
+                f,
+                settings=settings,
+                fingerprint=fingerprint,
+                envs_version=envs_version,
+                n_experiments=n_experiments,
+                imu_rate_hz=imu_rate_hz,
+                joint_rate_hz=joint_rate_hz,
+                envs_source_sha256=envs_source_sha256,
+                complete=complete,
+            )
+            for part in parts:
+                with h5py.File(part, "r") as p:
+                    copy_experiment(part_experiment(p, fingerprint), f)
+        fsync_file(tmp)
+        if keep_old is not None and (path.exists() or path.is_symlink()):
+            os.replace(path, keep_old)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+    fsync_dir(path.parent)
+
+
+def part_experiment(part: h5py.File, fingerprint: str) -> h5py.Group:
+    """The experiment group of an open part file, checked to be a whole one of ``fingerprint``.
+
+    Raises:
+        DatasetError: the file is not a part file, is of another dataset, or its experiment is not whole.
+    """
+    fmt, found = decode_attr(part.attrs.get("format")), decode_attr(part.attrs.get("fingerprint"))
+    if fmt != PART_FORMAT:
+        raise DatasetError(f"{part.filename} is not a dataset part file (format {fmt!r}, expected {PART_FORMAT!r})")
+    if found != fingerprint:
+        raise DatasetError(f"{part.filename} is a part of another dataset (fingerprint {found!r}, not {fingerprint!r})")
+    group = part.get(EXPERIMENTS_GROUP)
+    names = list(group) if isinstance(group, h5py.Group) else []
+    if len(names) != 1 or f"{names[0]}.h5" != Path(part.filename).name:
+        raise DatasetError(f"{part.filename} holds experiments {names}, not the one its name says")
+    experiment = group[names[0]]
+    problem = check_experiment_group(experiment) if isinstance(experiment, h5py.Group) else "not a group"
+    if problem:
+        raise DatasetError(f"{part.filename}: experiment {names[0]!r} is damaged ({problem})")
+    return experiment
+
+
+def temporary_paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """The temporary files beside the dataset file ``path``: ``.<name>.creating`` and ``.<name>.rebuilding``."""
+    path = Path(path)
+    return path.with_name(f".{path.name}.creating"), path.with_name(f".{path.name}.rebuilding")
 
 
 def read_header(file: h5py.File) -> dict[str, Any]:

@@ -3,8 +3,10 @@
 :func:`generate` is what ``impactgym-dataset`` calls: it creates or resumes the file
 (:class:`envs.datasets.writer.DatasetWriter`), runs the pending experiments on worker processes
 or Ray tasks (:mod:`envs.datasets.backends`), writes each as it arrives, restarts a pool that lost
-a worker, and returns a :class:`Summary`. A run stopped in any way resumes on the next call with
-the same grid.
+a worker, and returns a :class:`Summary`. A run stopped in any way, SIGKILL included, resumes on
+the next call with the same grid: every finished experiment is committed to a part file in
+``<out>.parts/`` before it goes into the file, a damaged file is rebuilt from the parts, and the
+complete file is rebuilt from them and put in place atomically (``docs/datasets_crash_safety.md``).
 
 Example::
 
@@ -77,6 +79,10 @@ class Summary:
         written: experiments written by this call.
         skipped: experiments already in the file.
         discarded_incomplete: half-written experiments of an interrupted run, removed and redone.
+        restored_from_parts: experiments an interrupted run had committed (part files) but not yet
+            copied into the file; copied in by this call and counted in ``skipped``.
+        rebuilt: why the file was rebuilt from its part files at the start (damaged, missing), or None.
+        damaged_copy: where the damaged file was kept when it was rebuilt, or None.
         failed: (name, error) of experiments whose simulation raised; rerun to retry them.
         seconds: wall time of the call, s.
         bytes: file size, bytes.
@@ -94,6 +100,9 @@ class Summary:
     written: int
     skipped: int
     discarded_incomplete: int
+    restored_from_parts: int
+    rebuilt: str | None
+    damaged_copy: str | None
     failed: tuple[tuple[str, str], ...]
     seconds: float
     bytes: int
@@ -121,6 +130,13 @@ def generate(grid: GridSpec, options: RunOptions) -> Summary:
     start = time.perf_counter()
     tasks = build_tasks(grid)
     dataset = DatasetWriter(options.out, grid, tasks)
+    if dataset.rebuilt is not None:
+        kept = f"; the damaged file is kept as {dataset.damaged_copy}" if dataset.damaged_copy else ""
+        print(
+            f"impactgym-dataset: {dataset.rebuilt}; rebuilt it from its {len(dataset.done)} part files in "
+            f"{dataset.parts_dir}{kept}",
+            file=sys.stderr,
+        )
     skipped = len(dataset.done)
     pending = [t for t in tasks if t.name not in dataset.done]
     written, restarts = 0, 0
@@ -181,6 +197,9 @@ def generate(grid: GridSpec, options: RunOptions) -> Summary:
         written=written,
         skipped=skipped,
         discarded_incomplete=dataset.discarded,
+        restored_from_parts=dataset.restored,
+        rebuilt=dataset.rebuilt,
+        damaged_copy=None if dataset.damaged_copy is None else str(dataset.damaged_copy),
         failed=tuple(failed),
         seconds=time.perf_counter() - start,
         bytes=size,

@@ -16,11 +16,6 @@ from scripts import crash_test as crash_script
 
 pytestmark = pytest.mark.skipif(not hasattr(__import__("os"), "killpg"), reason="needs POSIX process groups")
 
-# Seen once in two 20-kill runs of scripts/crash_test.py: a SIGKILL during the parent's HDF5 write or
-# flush left a group link to an object past the file's end of allocation ("addr overflow"), and
-# DatasetWriter refused to resume the file as damaged. HDF5 writes are not crash-consistent.
-DAMAGE_BUG = "a SIGKILL during an HDF5 write/flush can damage the dataset file; the resume then refuses it"
-
 GRID = GridSpec(
     materials=("metal",),
     locations=("C2",),
@@ -35,12 +30,11 @@ GRID = GridSpec(
 def test_three_kills_on_a_three_run_grid_resume_to_the_reference(tmp_path: Path) -> None:
     report = crash_test(GRID, tmp_path, kills=3, workers=2, seed=3)
     d = report.to_dict()
-    if d["resume_error"] and "is damaged" in d["resume_error"]:
-        pytest.xfail(DAMAGE_BUG)  # the one known failure, intermittent: where the kill lands decides
+    assert d["resume_error"] is None, d  # a file damaged by a kill is rebuilt from its parts, never refused
     assert d["experiments"] == 3 and d["kills"] == 3 and d["kills_during_run"] >= 1, d
     assert d["workers_left_behind"] == 0, d  # a parent killed during its workers' start-up leaves none behind
     assert d["present_once"] and d["readable"] and d["complete"], d
-    assert d["equal_to_reference"] and d["differing"] == [] and d["ok"], d
+    assert d["equal_to_reference"] and d["differing"] == [] and d["leftovers"] == [] and d["ok"], d
 
 
 def test_the_script_prints_the_report_and_refuses_bad_settings(tmp_path: Path, capsys) -> None:

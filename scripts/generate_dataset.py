@@ -9,8 +9,10 @@ A command line over :mod:`envs.datasets` (grid, runner, backends, format): each 
 a worker process (its own PyBullet client) under the :class:`envs.ProtocolController`; the parent
 alone writes the HDF5 file (format: :mod:`envs.datasets.format`), one experiment at a time and
 atomically. Seeds are a hash of the scenario and the repetition, so the data do not depend on the
-number of workers or their scheduling. A run stopped in any way resumes on the next call with the
-same arguments.
+number of workers or their scheduling. A run stopped in any way (Ctrl-C, SIGTERM, SIGKILL)
+resumes on the next call with the same arguments: each finished experiment is committed to a
+part file in ``OUT.parts/`` first, a file damaged by the stop is rebuilt from them, and the
+finished file replaces the working copy atomically (``docs/datasets_crash_safety.md``).
 
 Examples::
 

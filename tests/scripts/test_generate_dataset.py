@@ -357,6 +357,7 @@ def test_an_interrupted_run_resumes_without_duplicates(
         done = len(ds)
         assert 2 <= done < N_TINY and not ds.complete
     code, summary = _main([*TINY, "--workers", "2", "--out", str(out), "--json"])
+    done += summary["restored_from_parts"]  # killed after an experiment's commit, before its copy into the file
     assert code == 0 and summary["skipped"] == done and summary["written"] == N_TINY - done
     assert _data(out) == _data(path)
 
@@ -427,3 +428,35 @@ def test_ray_backend_gives_the_same_data(reference: tuple[Path, dict[str, Any]],
     code, summary = _main([*TINY, "--backend", "ray", "--workers", "2", "--out", str(out), "--json"])
     assert code == 0 and summary["backend"] == "ray" and summary["written"] == N_TINY
     assert _data(out) == _data(path)
+
+
+def test_a_file_damaged_by_a_kill_is_rebuilt_from_its_parts_on_rerun(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The driver without simulations: a run stopped after 3 experiments, its file then overwritten."""
+
+    def synthetic(tasks, workers):
+        for i, task in enumerate(tasks):
+            if stop_after is not None and i == stop_after:
+                raise KeyboardInterrupt
+            yield task, _synthetic(task)
+
+    monkeypatch.setattr(backends_module, "process_results", synthetic)
+    out, reference = tmp_path / "run.h5", tmp_path / "reference.h5"
+    stop_after = None
+    assert gd.main([*TINY, "--out", str(reference), "--json"]) == 0
+    capsys.readouterr()
+    stop_after = 3
+    assert gd.main([*TINY, "--out", str(out), "--json"]) == 130
+    capsys.readouterr()
+    parts = out.with_name(out.name + ".parts")
+    assert len(list(parts.glob("*.h5"))) == 3
+    out.write_bytes(os.urandom(out.stat().st_size))  # the damage a kill in an HDF5 flush can do, and worse
+    stop_after = None
+    assert gd.main([*TINY, "--out", str(out), "--json"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["skipped"] == 3 and summary["written"] == N_TINY - 3 and summary["complete"], summary
+    assert "not an HDF5 file" in summary["rebuilt"] and summary["damaged_copy"] == f"{out}.damaged"
+    assert "rebuilt it from its 3 part files" in captured.err
+    assert _data(out) == _data(reference) and not parts.exists()

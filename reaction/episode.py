@@ -337,6 +337,9 @@ def run_episode(
         raise ValueError(f"frames need an env made with render_mode='rgb_array', got {env.unwrapped.render_mode!r}")
     wall0 = time.perf_counter()
     agent = agent or PlacingPolicy()
+    if callable(getattr(agent, "reset", None)):
+        agent.reset()
+    after = getattr(agent, "after_step", None)  # a VelocityAgent's hold ends where a strategy ran
     obs, info = env.reset(options={**(options or {}), "seed": int(seed)})
     tracer = _Tracer(env, frame_every_s) if trace else None
     if tracer is not None:
@@ -355,6 +358,8 @@ def run_episode(
         except ValueError as exc:  # reported as outcome "error" with its message, never hidden
             error = str(exc)
             break
+        if callable(after):
+            after(info)
         detection, reaction = info["detection"], info["reaction"]
         if detection is not None:
             if first is None:  # when it reached the reaction: a detector may report a decision later than it made it

@@ -4,13 +4,20 @@ What ``scripts.train_policy``, ``scripts.evaluate_policy``, ``scripts.demo --age
 ``scripts.benchmark`` share (the scripts hold the Stable-Baselines3 parts; this module imports no
 SB3). The training stack, bottom up::
 
-    PackItemEnv(control_dt_s=0.01, reward="dense")            # envs.tasks.pack_item
-    DetectionWrapper(.., learning_detector(0.01))             # contact events + the IMU paper's classifier
+    PackItemEnv(control_dt_s=0.001, reward="dense")           # envs.tasks.pack_item
+    DetectionWrapper(.., learning_detector(0.001))            # the demo's: contact events + the fused model
     ReactionWrapper(..)                                       # the strategies override the agent
     SceneSchedule(.., weights, EPISODE_S)                     # envs.agents.learning: scene per episode
     SkipOverridden(..)                                        # one agent step per strategy run
     LinearVelocityAction(..)                                  # (3,) linear velocity, acceleration-limited
+    HoldAction(.., 20)                                        # one agent step: 20 env steps (20 ms)
     PolicyObservation(..)                                     # (6,) features
+
+The env, its controller, the detector and the strategies run at the robot's 1 kHz; the policy acts
+every ``agent_step_s`` (20 ms), its action held in between (:class:`envs.agents.learning.HoldAction`;
+a strategy's run ends the hold). The env at a 10 ms ``control_dt_s`` (joint streams at 100 Hz, the
+IMU paper's classifier on the step's whole IMU block) is the other setup
+(``LearningSetup(control_dt_s=0.01, agent_step_s=0.01)``); the fused model needs the 1 kHz streams.
 
 :func:`make_learning_env` builds it (``reaction=False``: without the detection and reaction
 wrappers and without ``SkipOverridden``, the same agent interface); :func:`make_agent_env` builds the
@@ -38,6 +45,7 @@ import envs  # noqa: F401  (registers ImpactGym/PackItem-v0)
 from detection import DetectionWrapper, SpectrumDetector
 from detection.contact import ContactDetector, SpectrumEvidence, default_detector
 from envs.agents.learning import (
+    HoldAction,
     LinearVelocityAction,
     PolicyObservation,
     SceneSchedule,
@@ -71,8 +79,8 @@ DETECTOR_NAME = "contact events + evidence rule: the fused model at 1 ms steps, 
 def learning_detector(control_dt_s: float) -> ContactDetector:
     """The detector the learning stack runs (the one place to swap it).
 
-    At a 1 ms control step: :func:`detection.default_detector` (the demo's). At a longer one (the
-    learning stack's 10 ms: the arm and the IMU still run at 1 kHz / 10 kHz, the policy and the
+    At a 1 ms control step (the learning stack's): :func:`detection.default_detector` (the demo's).
+    At a longer one (10 ms: the arm and the IMU still run at 1 kHz / 10 kHz, the policy and the
     joint streams at 100 Hz) the fused model does not apply (its residual features are taken once per
     1 ms step; it refuses such an env), so the IMU paper's shipped classifier feeds the same contact
     events and evidence rule, each step's window standing for the step's 1 ms cycles
@@ -89,28 +97,40 @@ class LearningSetup:
     """The PackItem make kwargs of the learning stack, and whether the reaction runs.
 
     Attributes:
-        control_dt_s: the control step, s (whole ms; 10 ms: 100 IMU samples a step).
+        control_dt_s: the env's control step, s (whole ms; 1 ms: the rate of the arm's controller,
+            the detector and the strategies; 10 ms: 100 IMU samples a step, joint streams at 100 Hz).
+        agent_step_s: the policy's step, s: a whole multiple of ``control_dt_s`` (the action is held
+            for :attr:`hold_steps` env steps, :class:`envs.agents.learning.HoldAction`), at most 0.1 s.
         reward: PackItem's ``reward`` ("dense": progress along the way to the place point).
         success_reward: paid on the step that places the item.
         progress_reward_per_m: the dense reward's pay per metre of way covered.
-        force_penalty_per_kn: per step, times the step's peak instrumented contact force, kN.
+        force_penalty_per_kn: per env step, times the step's peak instrumented contact force, kN
+            (0.1 at 1 ms: 100 per kN-second of contact).
         time_penalty_per_s: per second.
         hold_penalty: when a strategy's hold ends the episode (:class:`envs.agents.learning.SkipOverridden`).
         reaction: the detection and reaction wrappers (False: the bare env under the same agent
             interface, to show what the reaction prevents).
     """
 
-    control_dt_s: float = 0.01
+    control_dt_s: float = 0.001
+    agent_step_s: float = 0.02
     reward: str = "dense"
     success_reward: float = 10.0
     progress_reward_per_m: float = 50.0
-    force_penalty_per_kn: float = 1.0
+    force_penalty_per_kn: float = 0.1
     time_penalty_per_s: float = 1.0
     hold_penalty: float = 10.0
     reaction: bool = True
 
     def __post_init__(self) -> None:
         check_number("control_dt_s", self.control_dt_s, lo=0.001, hi=0.1, unit="s")
+        check_number("agent_step_s", self.agent_step_s, lo=self.control_dt_s, hi=0.1, unit="s")
+        ratio = self.agent_step_s / self.control_dt_s
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"agent_step_s must be a whole multiple of control_dt_s={self.control_dt_s:g} s, "
+                f"got {self.agent_step_s:g} s"
+            )
         check_choice("reward", self.reward, ("sparse", "dense"))
         for name in (
             "success_reward",
@@ -122,6 +142,18 @@ class LearningSetup:
             check_non_negative(name, getattr(self, name))
         if not isinstance(self.reaction, bool):
             raise ValueError(f"reaction must be a bool, got {self.reaction!r}")
+
+    @property
+    def hold_steps(self) -> int:
+        """Env steps per agent step."""
+        return round(self.agent_step_s / self.control_dt_s)
+
+    @classmethod
+    def for_policy(cls, metadata: Mapping[str, Any], **overrides: Any) -> LearningSetup:
+        """The setup a policy was trained on, from its metadata (``control_dt_s``, ``agent_step_s``;
+        a policy saved before ``agent_step_s`` existed acted every control step)."""
+        dt = float(metadata.get("control_dt_s", cls.control_dt_s))
+        return cls(control_dt_s=dt, agent_step_s=float(metadata.get("agent_step_s", dt)), **overrides)
 
     def make_kwargs(self, *, episode_s: float | None = None) -> dict[str, Any]:
         """``gym.make(ENV_ID, **kwargs)`` for this setup (``episode_s`` None: the longest scene's)."""
@@ -159,7 +191,8 @@ def make_learning_env(
     episode_s: Mapping[str, float] | None = None,
     render_mode: str | None = None,
 ) -> gym.Env:
-    """The training stack (module docstring): a ``Box(-1, 1, (3,))`` action, a (6,) observation.
+    """The training stack (module docstring): a ``Box(-1, 1, (3,))`` action, a (6,) observation, one
+    agent step per ``setup.agent_step_s``.
 
     Args:
         setup: the env kwargs and the reaction switch.
@@ -172,7 +205,7 @@ def make_learning_env(
     env = SceneSchedule(_reaction_stack(base, setup, detector), weights, {**EPISODE_S, **(episode_s or {})})
     if setup.reaction:
         env = SkipOverridden(env, hold_penalty=setup.hold_penalty)
-    return PolicyObservation(LinearVelocityAction(env))
+    return PolicyObservation(HoldAction(LinearVelocityAction(env), setup.hold_steps))
 
 
 def make_agent_env(
@@ -182,7 +215,8 @@ def make_agent_env(
     detector: Any | None = None,
     render_mode: str | None = None,
 ) -> gym.Env:
-    """The Dict-observation stack an agent object drives (``act(obs)`` -> (6,) twist): PackItem at
+    """The Dict-observation stack an agent object drives (``act(obs)`` -> (6,) twist, each env step;
+    a :class:`envs.agents.learning.VelocityAgent` holds its decision for ``setup.hold_steps``): PackItem at
     ``setup``'s control step, fixed to ``scene`` for :data:`reaction.episode.EPISODE_S` of it, with
     the detection and reaction wrappers when ``setup.reaction``."""
     check_choice("scene", scene, SCENES)
@@ -191,7 +225,9 @@ def make_agent_env(
 
 
 class Agent(Protocol):
-    """What :func:`evaluate_agent` drives: the (6,) twist action for a Dict observation."""
+    """What :func:`evaluate_agent` drives: the (6,) twist action for a Dict observation (an agent
+    with ``reset()`` is reset before each episode, one with ``after_step(info)`` is shown each step's
+    ``info``)."""
 
     def act(self, obs: Mapping[str, NDArray[np.floating]]) -> NDArray[np.float32]: ...
 
@@ -209,8 +245,11 @@ def run_scored_episode(env: gym.Env, agent: Agent, *, seed: int) -> dict[str, An
     obs, info = env.reset(seed=int(seed))
     starts: list[tuple[str, float]] = []
     terminated = truncated = False
+    after = getattr(agent, "after_step", None)
     while not (terminated or truncated):
         obs, _, terminated, truncated, info = env.step(agent.act(obs))
+        if callable(after):
+            after(info)
         report = info.get(REACTION_KEY)
         if report is not None and report["strategy"] is not None:
             key = (report["strategy"], report["started_s"])

@@ -26,8 +26,8 @@
   ``--delay-episodes`` streaming episodes (C2, 90 deg, 0.2 m/s). The same figures with the
   ``default_detector_`` prefix for :func:`detection.default_detector` (the fused classifier on
   contact events), on the same observations and episodes.
-* ``packitem_steps_per_s``: ImpactGym/PackItem-v0 env steps per wall second at the training control
-  step (10 ms), with the detector and reaction wrappers on (``reaction.learning``'s stack, the
+* ``packitem_steps_per_s``: ImpactGym/PackItem-v0 agent steps per wall second at the training agent
+  step (20 ms), with the detector and reaction wrappers on (``reaction.learning``'s stack, the
   scripted PlacingPolicy, one episode per scene), one core; per scene, and as simulated s per wall s.
 * ``materials``: for each material at 0.25 m/s, 90 deg, C2 (nominal specimen): the first impact's
   contact duration and peak force, and the dominant frequency of the IMU response, next to the
@@ -366,11 +366,12 @@ def _time_and_delays(
 
 
 def bench_packitem(seed: int = 0) -> dict[str, Any]:
-    """PackItem env steps per wall second at the training control step, detector and reaction on.
+    """PackItem agent steps per wall second at the training's agent step, detector and reaction on.
 
-    The learning stack's env (``reaction.learning.make_agent_env``: 10 ms control, the detector
+    The learning stack's env (``reaction.learning.make_agent_env``: 1 ms control, the detector
     stack of ``reaction.learning.learning_detector``, the ReactionWrapper) driven by the scripted
-    PlacingPolicy, one episode of each scene (seed ``seed``), in this process (one core).
+    PlacingPolicy, one episode of each scene (seed ``seed``), in this process (one core). An agent
+    step is ``LearningSetup().hold_steps`` env steps (20 ms): what one SB3 transition costs in env time.
     """
     from envs.agents import PlacingPolicy
     from envs.tasks.pack_item import SCENES
@@ -389,12 +390,14 @@ def bench_packitem(seed: int = 0) -> dict[str, Any]:
                 obs, _, terminated, truncated, _ = env.step(agent.act(obs))
                 n, done = n + 1, terminated or truncated
             dt = time.perf_counter() - t0
-        per_scene[scene] = n / dt
+        per_scene[scene] = n / dt / setup.hold_steps
         steps, wall = steps + n, wall + dt
     return {
-        "packitem_steps_per_s": steps / wall,
+        "packitem_steps_per_s": steps / wall / setup.hold_steps,
         "packitem_steps_per_s_per_scene": per_scene,
+        "packitem_env_steps_per_s": steps / wall,
         "packitem_control_dt_s": setup.control_dt_s,
+        "packitem_agent_step_s": setup.agent_step_s,
         "packitem_sim_s_per_wall_s": steps * setup.control_dt_s / wall,
     }
 

@@ -262,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.agent == "policy":
             policy = FeaturePolicy.shipped()
-            setup = LearningSetup(control_dt_s=float(policy.metadata.get("control_dt_s", 0.01)))
+            setup = LearningSetup.for_policy(policy.metadata)
             detector = learning_detector(setup.control_dt_s)
         else:
             detector = load_detector(args.model)

@@ -6,8 +6,9 @@
 ``--model``: a ``policy.npz`` (:class:`envs.agents.learning.FeaturePolicy`, what
 ``impactgym-train`` exports; default: the shipped one) or an SB3 ``.zip`` (a checkpoint; needs
 stable-baselines3). Each agent runs ``--episodes`` episodes of each scene, seeds ``--seed`` ...
-``--seed + N - 1`` (the same for every agent), on the training stack's env (10 ms control step,
-the demo's detector stack and the ReactionWrapper; ``reaction.learning.make_agent_env``). Per
+``--seed + N - 1`` (the same for every agent), on the training stack's env (1 ms control step,
+the demo's detector stack and the ReactionWrapper; ``reaction.learning.make_agent_env``; the
+policy's action held for its agent step, 20 ms, as in training). Per
 agent, per scene and overall: ``success_rate`` (None for the human scene, where placing is
 impossible; ``success_scenes`` pools the other three), ``iso_limit_exceeded`` (episodes whose
 body-surrogate peak force exceeded its ISO/TS 15066 transient limit), ``mean_peak_human_force_n``
@@ -47,13 +48,13 @@ from reaction.learning import LearningSetup, evaluate_agent
 __all__ = ["learning_curve", "load_agent", "main"]
 
 
-def _sb3_agents(model: Any) -> Any:
+def _sb3_agents(model: Any, hold_steps: int) -> Any:
     """A factory of agents on an SB3 model's deterministic action."""
 
     def predict(x: np.ndarray) -> np.ndarray:
         return model.predict(x, deterministic=True)[0]
 
-    return lambda: VelocityAgent(predict)
+    return lambda: VelocityAgent(predict, hold_steps=hold_steps)
 
 
 def load_agent(path: str | None) -> tuple[Any, dict[str, Any]]:
@@ -69,7 +70,9 @@ def load_agent(path: str | None) -> tuple[Any, dict[str, Any]]:
                 model = algo.load(path, device="cpu")
             except (KeyError, ValueError, TypeError, AssertionError):
                 continue
-            return _sb3_agents(model), {"model": str(path), "algo": algo.__name__.lower()}
+            setup = LearningSetup()  # an SB3 file carries no setup: the training default's
+            about = {"model": str(path), "algo": algo.__name__.lower(), **setup.to_dict()}
+            return _sb3_agents(model, setup.hold_steps), about
         raise ValueError(f"{path} is neither a SAC nor a PPO model")
     policy = FeaturePolicy.load(path)
     return policy.agent, {"model": str(path), **policy.metadata}
@@ -153,14 +156,19 @@ def main(argv: list[str] | None = None) -> int:
         make_policy, about = load_agent(args.model)
     except ValueError as exc:
         parser.error(str(exc))
-    control_dt_s = float(about.get("control_dt_s", LearningSetup().control_dt_s))
-    setup = LearningSetup(control_dt_s=control_dt_s)
+    setup = LearningSetup.for_policy(about) if "control_dt_s" in about else LearningSetup()
+    control_dt_s = setup.control_dt_s
     agents: dict[str, tuple[Any, LearningSetup]] = {"policy": (make_policy, setup)}
     if args.no_reaction:
-        agents["policy_no_reaction"] = (make_policy, LearningSetup(control_dt_s=control_dt_s, reaction=False))
+        agents["policy_no_reaction"] = (make_policy, LearningSetup.for_policy(setup.to_dict(), reaction=False))
     if not args.no_scripted:
         agents["scripted"] = (PlacingPolicy, setup)
-    out: dict[str, Any] = {"model": about, "control_dt_s": control_dt_s, "episodes_per_scene": args.episodes}
+    out: dict[str, Any] = {
+        "model": about,
+        "control_dt_s": control_dt_s,
+        "agent_step_s": setup.agent_step_s,
+        "episodes_per_scene": args.episodes,
+    }
     out["seeds"] = [args.seed, args.seed + args.episodes - 1]
     records: dict[str, Any] = {}
     wall0 = time.perf_counter()

@@ -3,10 +3,11 @@
     impactgym-train --out runs/sac [--algo sac|ppo] [--steps 200000] [--n-envs 2] [--seed 0]
         [--curriculum "0:free=1;20000:free=1,packaging=1,closed_box=1,human=0.5"] [--resume PATH] [--json]
 
-The env is ``reaction.learning.make_learning_env``: PackItem at a 10 ms control step with the dense
+The env is ``reaction.learning.make_learning_env``: PackItem at a 1 ms control step with the dense
 reward, under the demo's detector stack and the ReactionWrapper; the agent commands the tool's
 linear velocity ((3,) in [-1, 1], 0.25 m/s per unit) from a (6,) observation (the offset to
-``goal_pos`` and ``ee_vel``), and one agent step covers each reaction strategy's whole run. Rollouts
+``goal_pos`` and ``ee_vel``) every 20 ms (``--agent-step-s``; the action is held in between), and
+one agent step covers each reaction strategy's whole run. Rollouts
 run in ``SubprocVecEnv`` workers (``--n-envs``), each episode in an SB3 ``Monitor`` with the info
 keywords ``is_success``, ``scene``, ``peak_force_n``, ``body_peak_force_n``, ``strategies`` and
 ``retries``.
@@ -234,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=200_000, help="agent steps in all (default 200000)")
     parser.add_argument("--n-envs", type=int, default=2, help="SubprocVecEnv workers (1: in-process)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--control-dt-s", type=float, default=0.01, help="control step, s (default 0.01)")
+    parser.add_argument("--control-dt-s", type=float, default=0.001, help="the env's control step, s (default 0.001)")
+    parser.add_argument("--agent-step-s", type=float, default=0.02, help="the policy's step, s (default 0.02)")
     parser.add_argument("--curriculum", default=DEFAULT_CURRICULUM, help="'STEP:scene=w,...;STEP:...'")
     parser.add_argument("--net-arch", default="64,64", help="hidden layer widths (default 64,64)")
     parser.add_argument("--learning-rate", type=float, default=1e-3)
@@ -254,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--steps, --n-envs and --checkpoint-every must be at least 1")
     try:
         phases = parse_curriculum(args.curriculum)
-        setup = LearningSetup(control_dt_s=args.control_dt_s)
+        setup = LearningSetup(control_dt_s=args.control_dt_s, agent_step_s=args.agent_step_s)
         net_arch = [int(w) for w in args.net_arch.split(",") if w.strip()]
         episode_s = _episode_limits(args.episode_s)
     except ValueError as exc:
@@ -363,6 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = {
         "algo": args.algo,
         "control_dt_s": setup.control_dt_s,
+        "agent_step_s": setup.agent_step_s,
+        "hold_steps": setup.hold_steps,
         "speed_mps": AGENT_SPEED_MPS,
         "steps": int(model.num_timesteps),
         "seed": args.seed,

@@ -16,6 +16,9 @@ stack; nothing here imports ``detection`` or ``reaction``: the reaction is read 
 * :class:`LinearVelocityAction`: the agent's action is the tool's linear velocity, ``Box(-1, 1,
   (3,))`` at :data:`AGENT_SPEED_MPS` (0.25 m/s) per unit (no rotation), through the acceleration limit that
   :class:`~envs.agents.PlacingPolicy` uses (a velocity step rings the IMU like a contact).
+* :class:`HoldAction`: one agent step holds the action for several env steps (the learning stack's
+  20 ms agent step over the env's 1 ms control step, at which the arm's controller, the detector and
+  the strategies run as on the robot), and ends early when a reaction strategy has run.
 * :class:`PolicyObservation`: the Dict observation as one float32 vector (:func:`policy_features`).
 
 The trained agent, run without SB3: :class:`FeaturePolicy` (an MLP on the features, numpy).
@@ -46,6 +49,7 @@ __all__ = [
     "HOLDING_STATES",
     "SHIPPED_POLICY",
     "FeaturePolicy",
+    "HoldAction",
     "LinearVelocityAction",
     "PolicyObservation",
     "SceneSchedule",
@@ -164,6 +168,43 @@ class LinearVelocityAction(gym.ActionWrapper):
         twist = np.zeros(6)
         twist[:3] = np.clip(a, -1.0, 1.0) * self._scale
         return limit_acceleration(twist, self._ee_vel, self._max_dv_mps, free_braking=True)
+
+
+class HoldAction(gym.Wrapper):
+    """One agent step: the same action for up to ``steps`` env steps, its rewards summed.
+
+    The agent decides every ``steps`` env steps (20 ms over a 1 ms env: the arm's controller, the
+    detector and the reaction strategies keep the env's rate, the policy acts at a rate that suits
+    learning). The hold ends early on termination or truncation, and after an env step whose
+    ``info["reaction"]`` names a strategy (one has run, under :class:`SkipOverridden` to its end):
+    the agent decides again on the state the strategy left. ``info`` is the last env step's, with
+    ``env_steps`` (how many the hold took) and ``skipped_steps`` summed over them. Every wrapper in
+    between sees each env step (the acceleration limit of :class:`LinearVelocityAction` acts on each).
+    :class:`VelocityAgent` with ``hold_steps`` does the same for an agent on the Dict observation.
+
+    Args:
+        env: the stack below (a :class:`LinearVelocityAction`, usually).
+        steps: env steps per agent step, >= 1.
+    """
+
+    def __init__(self, env: gym.Env, steps: int) -> None:
+        super().__init__(env)
+        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
+            raise ValueError(f"steps must be an int >= 1 (env steps per agent step), got {steps!r}")
+        self.steps = int(steps)
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Up to ``steps`` env steps of ``action``."""
+        total, skipped, n = 0.0, 0, 0
+        while n < self.steps:
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            total, n = total + float(reward), n + 1
+            skipped += int(info.get("skipped_steps", 0))
+            report = info.get(REACTION_KEY)
+            if terminated or truncated or (isinstance(report, Mapping) and report.get("strategy") is not None):
+                break
+        info["env_steps"], info["skipped_steps"] = n, skipped
+        return obs, total, bool(terminated), bool(truncated), info
 
 
 class SkipOverridden(gym.Wrapper):
@@ -352,13 +393,18 @@ class VelocityAgent:
     """An agent on the Dict observation from a (3,)-action predictor on :func:`policy_features`.
 
     ``act(obs)`` is the (6,) twist ``[predict(policy_features(obs)), 0, 0, 0]`` through the same
-    acceleration limit as :class:`LinearVelocityAction` (against ``obs["ee_vel"]``): what the
-    learning stack does to the agent's action, so a policy trained there acts the same here.
+    acceleration limit as :class:`LinearVelocityAction` (against ``obs["ee_vel"]``), the prediction
+    held for ``hold_steps`` calls as :class:`HoldAction` holds it: what the learning stack does to the
+    agent's action, so a policy trained there acts the same here. Call :meth:`after_step` with each
+    step's ``info`` (``reaction.learning.run_scored_episode`` and the demo do): a step whose
+    ``info["reaction"]`` names a strategy ends the hold, as in :class:`HoldAction`. :meth:`reset`
+    before each episode.
 
     Args:
         predict: (6,) features -> (3,) action in [-1, 1] (a trained policy's deterministic action).
         speed_mps: the speed of a unit action, m/s (:class:`LinearVelocityAction`'s).
         max_accel_mps2, accel_horizon_s: :class:`LinearVelocityAction`'s limit.
+        hold_steps: env steps per decision (:class:`HoldAction`'s ``steps``).
     """
 
     def __init__(
@@ -368,20 +414,39 @@ class VelocityAgent:
         speed_mps: float = AGENT_SPEED_MPS,
         max_accel_mps2: float = 3.0,
         accel_horizon_s: float = 0.02,
+        hold_steps: int = 1,
     ) -> None:
         self.predict = predict
         self._scale = _speed_scale(speed_mps)
         self._max_dv_mps = check_positive("max_accel_mps2", max_accel_mps2, unit="m/s^2") * check_positive(
             "accel_horizon_s", accel_horizon_s, unit="s"
         )
+        if isinstance(hold_steps, bool) or not isinstance(hold_steps, int | np.integer) or hold_steps < 1:
+            raise ValueError(f"hold_steps must be an int >= 1, got {hold_steps!r}")
+        self.hold_steps = int(hold_steps)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new episode: the next :meth:`act` decides."""
+        self._held = np.zeros(3)
+        self._left = 0
+
+    def after_step(self, info: Mapping[str, Any]) -> None:
+        """The step's ``info``: a strategy named in ``info["reaction"]`` ends the hold."""
+        report = info.get(REACTION_KEY)
+        if isinstance(report, Mapping) and report.get("strategy") is not None:
+            self._left = 0
 
     def act(self, obs: Mapping[str, NDArray[np.floating]]) -> NDArray[np.float32]:
         """The (6,) twist action (acceleration-limited, no rotation)."""
-        a = np.asarray(self.predict(policy_features(obs)), dtype=np.float64).reshape(-1)
-        if a.shape != (3,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"the predictor must give 3 finite numbers, got {a!r}")
+        if self._left <= 0:
+            a = np.asarray(self.predict(policy_features(obs)), dtype=np.float64).reshape(-1)
+            if a.shape != (3,) or not np.all(np.isfinite(a)):
+                raise ValueError(f"the predictor must give 3 finite numbers, got {a!r}")
+            self._held, self._left = np.clip(a, -1.0, 1.0) * self._scale, self.hold_steps
+        self._left -= 1
         twist = np.zeros(6)
-        twist[:3] = np.clip(a, -1.0, 1.0) * self._scale
+        twist[:3] = self._held
         return limit_acceleration(twist, obs["ee_vel"], self._max_dv_mps, free_braking=True)
 
 
@@ -453,10 +518,15 @@ class FeaturePolicy:
         return y.astype(np.float32)
 
     def agent(self) -> VelocityAgent:
-        """This policy as an agent on the Dict observation (:class:`VelocityAgent`)."""
+        """This policy as an agent on the Dict observation (:class:`VelocityAgent`; its hold from the
+        metadata's ``hold_steps``, 1 for a policy trained without one)."""
         speed = float(self.metadata.get("speed_mps", AGENT_SPEED_MPS))
         return VelocityAgent(
-            self.predict, speed_mps=speed, max_accel_mps2=self.max_accel_mps2, accel_horizon_s=self.accel_horizon_s
+            self.predict,
+            speed_mps=speed,
+            max_accel_mps2=self.max_accel_mps2,
+            accel_horizon_s=self.accel_horizon_s,
+            hold_steps=int(self.metadata.get("hold_steps", 1)),
         )
 
     def save(self, path: str | Path) -> None:

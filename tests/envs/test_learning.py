@@ -12,6 +12,7 @@ from gymnasium import spaces
 import envs  # noqa: F401
 from envs.agents.learning import (
     FeaturePolicy,
+    HoldAction,
     LinearVelocityAction,
     PolicyObservation,
     SceneSchedule,
@@ -157,6 +158,66 @@ def test_policy_observation_and_feature_policy_agree_with_the_wrapper_stack() ->
     h = np.maximum(policy.weights[0] @ x + policy.biases[0], 0.0)
     assert np.allclose(policy.predict(x), np.tanh(policy.weights[1] @ h + policy.biases[1]), atol=1e-6)
     assert np.allclose(x, policy_features(env.dict_observation))
+
+
+def test_hold_action_holds_sums_and_ends_where_a_strategy_ran() -> None:
+    # A strategy reported after env step 4 (1-based) ends the first hold there; the next hold runs 3 steps.
+    stub = StubEnv(reactions=[None, None, None, ("retry", "done")], horizon=10)
+    env = HoldAction(stub, 3)
+    env.reset(seed=0)
+    _, r, _, _, info = env.step(np.full(6, 0.1))
+    assert info["env_steps"] == 3 and r == 1 + 2 + 3 and len(stub.actions) == 3
+    assert all(np.allclose(a, 0.1) for a in stub.actions)  # the same action each env step
+    _, r, _, _, info = env.step(np.full(6, 0.2))
+    assert info["env_steps"] == 1 and r == 4  # the strategy's step ended the hold
+    _, _, _, _, info = env.step(np.zeros(6))
+    assert info["env_steps"] == 3
+    _, _, _, truncated, info = env.step(np.zeros(6))
+    assert truncated and info["env_steps"] == 3 and len(stub.actions) == 10  # truncation ends it too
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="steps must be an int"):
+            HoldAction(StubEnv(), bad)
+
+
+def test_velocity_agent_holds_as_the_hold_action_does() -> None:
+    # The agent on the Dict observation sends, env step by env step, what the stack sends for the same
+    # policy: decisions every 4 env steps, and a fresh one after the step whose report names a strategy.
+    rng = np.random.default_rng(1)
+    policy = FeaturePolicy(
+        [rng.normal(size=(8, 6)), rng.normal(size=(3, 8))],
+        [rng.normal(size=8), rng.normal(size=3)],
+        activation="tanh",
+        output="tanh",
+        metadata={"control_dt_s": 0.001, "hold_steps": 4},
+    )
+    reactions = [None] * 5 + [("retry", "done")] + [None] * 20
+    stub = StubEnv(reactions=reactions, horizon=20)
+    env = PolicyObservation(HoldAction(LinearVelocityAction(stub), 4))
+    x, _ = env.reset(seed=0)
+    truncated = False
+    while not truncated:
+        x, _, _, truncated, _ = env.step(policy.predict(x))
+    stack_actions = list(stub.actions)
+
+    replay = StubEnv(reactions=reactions, horizon=20)
+    agent = policy.agent()
+    assert agent.hold_steps == 4
+    obs, _ = replay.reset(seed=0)
+    agent.reset()
+    truncated, decisions = False, 0
+    predict = agent.predict
+    agent.predict = lambda f: (decisions_inc(), predict(f))[1]
+
+    def decisions_inc() -> None:
+        nonlocal decisions
+        decisions += 1
+
+    while not truncated:
+        obs, _, _, truncated, info = replay.step(agent.act(obs))
+        agent.after_step(info)
+    assert len(replay.actions) == len(stack_actions) == 20
+    assert all(np.allclose(a, b) for a, b in zip(replay.actions, stack_actions, strict=True))
+    assert decisions == 6  # steps 1, 5 (hold of 4), 7 (after the strategy's step 6), 11, 15, 19
 
 
 def test_feature_policy_file_round_trip_and_bad_input(tmp_path) -> None:

@@ -16,7 +16,7 @@ _TINY = ["--net-arch", "8", "--learning-starts", "50", "--batch-size", "32", "--
 
 def test_train_resume_and_evaluate(tmp_path, capsys) -> None:
     run = tmp_path / "run"
-    # The free scene only, cut at 0.3 s (30 steps) so that episodes end.
+    # The free scene only, cut at 0.3 s (15 agent steps of 20 ms, 300 env steps) so that episodes end.
     args = ["--out", str(run), "--curriculum", "0:free=1", "--episode-s", "free=0.3", "--checkpoint-every", "200"]
     args += [*_TINY, "--n-envs", "2"]
     assert train_policy.main([*args, "--steps", "400"]) == 0
@@ -24,7 +24,8 @@ def test_train_resume_and_evaluate(tmp_path, capsys) -> None:
     assert first["timesteps"] == 400 and first["worker_seeds"] == [0, 1000]
     assert first["export_max_abs_diff"] < 1e-5  # the exported actor is SB3's deterministic action
     saved = json.loads((run / "run.json").read_text())
-    assert saved["seed"] == 0 and saved["setup"]["control_dt_s"] == 0.01 and saved["curriculum"] == [[0, {"free": 1.0}]]
+    assert saved["seed"] == 0 and saved["curriculum"] == [[0, {"free": 1.0}]]
+    assert saved["setup"]["control_dt_s"] == 0.001 and saved["setup"]["agent_step_s"] == 0.02
     checkpoint = run / "checkpoints" / "model_400_steps.zip"
     assert checkpoint.is_file() and (run / "checkpoints" / "model_replay_buffer_400_steps.pkl").is_file()
     assert list((run / "tb").iterdir())  # TensorBoard event files
@@ -34,6 +35,7 @@ def test_train_resume_and_evaluate(tmp_path, capsys) -> None:
     assert resumed["resumed_at_step"] == 400 and resumed["timesteps"] == 600
     policy = FeaturePolicy.load(run / "policy.npz")
     assert [w.shape for w in policy.weights] == [(8, 6), (3, 8)] and policy.metadata["steps"] == 600
+    assert policy.metadata["hold_steps"] == 20 and policy.agent().hold_steps == 20
     rows = evaluate_policy._monitor_rows(run)
     assert len(rows) >= 2 and {"is_success", "scene", "body_peak_force_n", "strategies", "retries"} <= set(rows[0])
 

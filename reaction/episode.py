@@ -359,7 +359,7 @@ def run_episode(
             error = str(exc)
             break
         if callable(after):
-            after(info)
+            after(obs, info)
         detection, reaction = info["detection"], info["reaction"]
         if detection is not None:
             if first is None:  # when it reached the reaction: a detector may report a decision later than it made it

@@ -9,6 +9,7 @@ SB3). The training stack, bottom up::
     ReactionWrapper(..)                                       # the strategies override the agent
     SceneSchedule(.., weights, EPISODE_S)                     # envs.agents.learning: scene per episode
     SkipOverridden(..)                                        # one agent step per strategy run
+    RetryGoal(..)                                             # goal_pos x-y where a Retry found the way in
     LinearVelocityAction(..)                                  # (3,) linear velocity, acceleration-limited
     HoldAction(.., 20)                                        # one agent step: 20 env steps (20 ms)
     PolicyObservation(..)                                     # (6,) features
@@ -48,6 +49,7 @@ from envs.agents.learning import (
     HoldAction,
     LinearVelocityAction,
     PolicyObservation,
+    RetryGoal,
     SceneSchedule,
     SkipOverridden,
     score_episodes,
@@ -204,7 +206,7 @@ def make_learning_env(
     base = gym.make(ENV_ID, **setup.make_kwargs(), render_mode=render_mode)
     env = SceneSchedule(_reaction_stack(base, setup, detector), weights, {**EPISODE_S, **(episode_s or {})})
     if setup.reaction:
-        env = SkipOverridden(env, hold_penalty=setup.hold_penalty)
+        env = RetryGoal(SkipOverridden(env, hold_penalty=setup.hold_penalty))
     return PolicyObservation(HoldAction(LinearVelocityAction(env), setup.hold_steps))
 
 
@@ -226,8 +228,8 @@ def make_agent_env(
 
 class Agent(Protocol):
     """What :func:`evaluate_agent` drives: the (6,) twist action for a Dict observation (an agent
-    with ``reset()`` is reset before each episode, one with ``after_step(info)`` is shown each step's
-    ``info``)."""
+    with ``reset()`` is reset before each episode, one with ``after_step(obs, info)`` is shown each
+    step's result)."""
 
     def act(self, obs: Mapping[str, NDArray[np.floating]]) -> NDArray[np.float32]: ...
 
@@ -249,7 +251,7 @@ def run_scored_episode(env: gym.Env, agent: Agent, *, seed: int) -> dict[str, An
     while not (terminated or truncated):
         obs, _, terminated, truncated, info = env.step(agent.act(obs))
         if callable(after):
-            after(info)
+            after(obs, info)
         report = info.get(REACTION_KEY)
         if report is not None and report["strategy"] is not None:
             key = (report["strategy"], report["started_s"])

@@ -16,6 +16,9 @@ stack; nothing here imports ``detection`` or ``reaction``: the reaction is read 
 * :class:`LinearVelocityAction`: the agent's action is the tool's linear velocity, ``Box(-1, 1,
   (3,))`` at :data:`AGENT_SPEED_MPS` (0.25 m/s) per unit (no rotation), through the acceleration limit that
   :class:`~envs.agents.PlacingPolicy` uses (a velocity step rings the IMU like a contact).
+* :class:`RetryGoal`: the agent's belief of the place point: where a Retry found the way in and
+  handed back, ``goal_pos`` moves to (in x-y), as the scripted agent, which stops realigning below
+  its approach height, takes it.
 * :class:`HoldAction`: one agent step holds the action for several env steps (the learning stack's
   20 ms agent step over the env's 1 ms control step, at which the arm's controller, the detector and
   the strategies run as on the robot), and ends early when a reaction strategy has run.
@@ -52,6 +55,7 @@ __all__ = [
     "HoldAction",
     "LinearVelocityAction",
     "PolicyObservation",
+    "RetryGoal",
     "SceneSchedule",
     "SceneScore",
     "SkipOverridden",
@@ -168,6 +172,58 @@ class LinearVelocityAction(gym.ActionWrapper):
         twist = np.zeros(6)
         twist[:3] = np.clip(a, -1.0, 1.0) * self._scale
         return limit_acceleration(twist, self._ee_vel, self._max_dv_mps, free_braking=True)
+
+
+class RetryGoal(gym.Wrapper):
+    """``goal_pos`` as the agent believes it: moved in x-y to where a Retry handed back.
+
+    The packaging scene's ``goal_pos`` is off by the positioning error (35-50 mm); a Retry that finds
+    the way into the slot hands back with the tool over it. From that step on (``info["reaction"]``
+    names ``"retry"`` in state "done") the observation's ``goal_pos`` x-y is the tool's x-y at the
+    hand-back, until the next such step or the episode's end; z stays. Without it the policy's
+    features cannot tell a tool that a Retry put beside ``goal_pos`` (stay) from one that drifted
+    (come back). ``offset_m`` is the shift. :class:`VelocityAgent` does the same on the Dict
+    observation.
+
+    Args:
+        env: the stack below (a :class:`SkipOverridden`, so that a step ends where a strategy did).
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.offset_m = np.zeros(2)
+
+    def reset(self, **kwargs: Any):
+        """Reset; no shift."""
+        self.offset_m = np.zeros(2)
+        obs, info = self.env.reset(**kwargs)
+        return shifted_goal(obs, self.offset_m), info
+
+    def step(self, action: Any):
+        """Step; a Retry's hand-back sets the shift."""
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.offset_m = retry_goal_offset(obs, info, self.offset_m)
+        return shifted_goal(obs, self.offset_m), reward, terminated, truncated, info
+
+
+def retry_goal_offset(
+    obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any], offset_m: NDArray[np.floating]
+) -> NDArray[np.float64]:
+    """The new x-y shift of ``goal_pos`` after a step (:class:`RetryGoal`): the tool's x-y minus
+    ``goal_pos``'s where a Retry handed back in this step, else ``offset_m``."""
+    report = info.get(REACTION_KEY)
+    if isinstance(report, Mapping) and report.get("strategy") == "retry" and report.get("state") == "done":
+        return np.asarray(obs["ee_pos"], dtype=np.float64)[:2] - np.asarray(obs["goal_pos"], dtype=np.float64)[:2]
+    return np.asarray(offset_m, dtype=np.float64)
+
+
+def shifted_goal(obs: Mapping[str, Any], offset_m: NDArray[np.floating]) -> Mapping[str, Any]:
+    """``obs`` with ``goal_pos`` x-y shifted by ``offset_m`` (a new dict; ``obs`` itself if no shift)."""
+    if not np.any(offset_m):
+        return obs
+    goal = np.array(obs["goal_pos"], dtype=np.float64)
+    goal[:2] += offset_m
+    return {**obs, "goal_pos": goal.astype(np.asarray(obs["goal_pos"]).dtype)}
 
 
 class HoldAction(gym.Wrapper):
@@ -396,9 +452,10 @@ class VelocityAgent:
     acceleration limit as :class:`LinearVelocityAction` (against ``obs["ee_vel"]``), the prediction
     held for ``hold_steps`` calls as :class:`HoldAction` holds it: what the learning stack does to the
     agent's action, so a policy trained there acts the same here. Call :meth:`after_step` with each
-    step's ``info`` (``reaction.learning.run_scored_episode`` and the demo do): a step whose
-    ``info["reaction"]`` names a strategy ends the hold, as in :class:`HoldAction`. :meth:`reset`
-    before each episode.
+    step's observation and ``info`` (``reaction.learning.run_scored_episode`` and the demo do): a
+    step whose ``info["reaction"]`` names a strategy ends the hold, as in :class:`HoldAction`, and a
+    Retry's hand-back shifts ``goal_pos``, as :class:`RetryGoal` does. :meth:`reset` before each
+    episode.
 
     Args:
         predict: (6,) features -> (3,) action in [-1, 1] (a trained policy's deterministic action).
@@ -427,20 +484,24 @@ class VelocityAgent:
         self.reset()
 
     def reset(self) -> None:
-        """A new episode: the next :meth:`act` decides."""
+        """A new episode: the next :meth:`act` decides; no goal shift."""
         self._held = np.zeros(3)
         self._left = 0
+        self.goal_offset_m = np.zeros(2)
 
-    def after_step(self, info: Mapping[str, Any]) -> None:
-        """The step's ``info``: a strategy named in ``info["reaction"]`` ends the hold."""
+    def after_step(self, obs: Mapping[str, NDArray[np.floating]], info: Mapping[str, Any]) -> None:
+        """The step's result: a strategy named in ``info["reaction"]`` ends the hold; a Retry's
+        hand-back shifts the goal (:func:`retry_goal_offset`)."""
         report = info.get(REACTION_KEY)
         if isinstance(report, Mapping) and report.get("strategy") is not None:
             self._left = 0
+        self.goal_offset_m = retry_goal_offset(obs, info, self.goal_offset_m)
 
     def act(self, obs: Mapping[str, NDArray[np.floating]]) -> NDArray[np.float32]:
         """The (6,) twist action (acceleration-limited, no rotation)."""
         if self._left <= 0:
-            a = np.asarray(self.predict(policy_features(obs)), dtype=np.float64).reshape(-1)
+            a = np.asarray(self.predict(policy_features(shifted_goal(obs, self.goal_offset_m))), dtype=np.float64)
+            a = a.reshape(-1)
             if a.shape != (3,) or not np.all(np.isfinite(a)):
                 raise ValueError(f"the predictor must give 3 finite numbers, got {a!r}")
             self._held, self._left = np.clip(a, -1.0, 1.0) * self._scale, self.hold_steps

@@ -15,6 +15,7 @@ from envs.agents.learning import (
     HoldAction,
     LinearVelocityAction,
     PolicyObservation,
+    RetryGoal,
     SceneSchedule,
     SkipOverridden,
     VelocityAgent,
@@ -181,7 +182,8 @@ def test_hold_action_holds_sums_and_ends_where_a_strategy_ran() -> None:
 
 def test_velocity_agent_holds_as_the_hold_action_does() -> None:
     # The agent on the Dict observation sends, env step by env step, what the stack sends for the same
-    # policy: decisions every 4 env steps, and a fresh one after the step whose report names a strategy.
+    # policy: decisions every 4 env steps, a fresh one after the step whose report names a strategy, and
+    # from the Retry's hand-back on, goal_pos shifted to where it handed back.
     rng = np.random.default_rng(1)
     policy = FeaturePolicy(
         [rng.normal(size=(8, 6)), rng.normal(size=(3, 8))],
@@ -192,7 +194,7 @@ def test_velocity_agent_holds_as_the_hold_action_does() -> None:
     )
     reactions = [None] * 5 + [("retry", "done")] + [None] * 20
     stub = StubEnv(reactions=reactions, horizon=20)
-    env = PolicyObservation(HoldAction(LinearVelocityAction(stub), 4))
+    env = PolicyObservation(HoldAction(LinearVelocityAction(RetryGoal(stub)), 4))
     x, _ = env.reset(seed=0)
     truncated = False
     while not truncated:
@@ -214,10 +216,29 @@ def test_velocity_agent_holds_as_the_hold_action_does() -> None:
 
     while not truncated:
         obs, _, _, truncated, info = replay.step(agent.act(obs))
-        agent.after_step(info)
+        agent.after_step(obs, info)
     assert len(replay.actions) == len(stack_actions) == 20
     assert all(np.allclose(a, b) for a, b in zip(replay.actions, stack_actions, strict=True))
     assert decisions == 6  # steps 1, 5 (hold of 4), 7 (after the strategy's step 6), 11, 15, 19
+    assert np.any(agent.goal_offset_m != 0.0)
+
+
+def test_retry_goal_moves_goal_pos_to_where_a_retry_handed_back() -> None:
+    stub = StubEnv(reactions=[None, ("retry", "backing_off"), ("retry", "done"), None, ("open_lid", "done")])
+    env = RetryGoal(stub)
+    obs, _ = env.reset(seed=0)
+    goal = obs["goal_pos"].copy()
+    obs, *_ = env.step(np.array([0.2, -0.1, 0, 0, 0, 0]))
+    obs, *_ = env.step(np.array([0.2, -0.1, 0, 0, 0, 0]))
+    assert np.array_equal(obs["goal_pos"], goal)  # a Retry that runs moves nothing
+    obs, *_ = env.step(np.array([0.2, -0.1, 0, 0, 0, 0]))  # its hand-back: the goal's x-y is the tool's
+    assert np.allclose(obs["goal_pos"][:2], obs["ee_pos"][:2]) and obs["goal_pos"][2] == goal[2]
+    at = obs["ee_pos"][:2].copy()
+    for _ in range(2):  # kept after the hand-back, also through another strategy's
+        obs, *_ = env.step(np.array([0.0, 0.3, 0, 0, 0, 0]))
+        assert np.allclose(obs["goal_pos"][:2], at)
+    obs, _ = env.reset(seed=1)
+    assert np.array_equal(obs["goal_pos"], goal)  # a new episode, no shift
 
 
 def test_feature_policy_file_round_trip_and_bad_input(tmp_path) -> None:

@@ -4,9 +4,10 @@
 
 The grid (``--materials``, ``--speeds``, ``--repetitions``, ``--episode-s``; by default 2 materials
 x 2 speeds x 5 repetitions plus 2 collision-free runs, 1 s episodes: 22 experiments at C2, 90 deg)
-is made once uninterrupted, then killed ``--kills`` times and resumed until a run finishes
-(``envs.datasets.crash``). Prints whether every experiment is present exactly once, readable and
-bit-identical to the uninterrupted run; exits 1 if not.
+is made once uninterrupted, then in rounds from no file, each killed at random moments and resumed
+until a run finishes, until ``--kills`` SIGKILLs have hit working runs (``envs.datasets.crash``).
+Prints whether every round's file holds every experiment exactly once, readable and bit-identical
+to the uninterrupted run, with no part or temporary files left; exits 1 if not.
 """
 
 from __future__ import annotations

@@ -1,16 +1,18 @@
 """Crash safety of dataset runs: kill a run with SIGKILL at random moments, resume, compare.
 
-:func:`crash_test` makes a small grid twice. First uninterrupted (the reference), then in a
-subprocess that is killed with SIGKILL ``kills`` times at random moments and restarted each time
-with the same grid (a resume), until a run ends by itself. Kills alternate between the run's whole
-process group (a job killed with its workers, or a power cut) and its parent alone (the OOM killer's
-choice; the workers notice and exit). A kill's moment, counted from the run's start, is drawn
-uniformly over the reference run's time to its first write plus one interval between its writes,
-so kills fall in the start-up, while workers simulate, and during the parent's writes, and each run
-makes little progress (``kills`` may exceed the grid's experiments). Then the resumed file must
+:func:`crash_test` makes a small grid uninterrupted (the reference), then in rounds: each round
+makes the grid from no file in a subprocess that is killed with SIGKILL at a random moment and
+restarted with the same grid (a resume), until a run ends by itself; rounds follow one another
+until ``kills`` SIGKILLs have hit runs still working (a run that ends before its kill moment ends
+its round). Kills alternate between the run's whole process group (a job killed with its workers)
+and its parent alone (the OOM killer's choice; the workers notice and exit). A kill's moment,
+counted from the run's start, is drawn uniformly over the reference run's time to its first write
+plus one interval between its writes, so kills fall in the start-up, while workers simulate, and
+during the parent's writes, and each run makes little progress. After each round the file must
 hold every experiment of the grid exactly once, each readable through
 :class:`envs.datasets.ImpactDataset` and bit-identical (streams and attributes) to the reference,
-with no part files or temporary files left beside it; :class:`CrashReport` says what was found.
+with no part files or temporary files left beside it; :class:`CrashReport` says what was found
+(for the first round that fails, else the last).
 """
 
 from __future__ import annotations
@@ -150,9 +152,11 @@ class CrashReport:
 
     Attributes:
         experiments: experiments of the grid.
+        rounds: times the grid was made from no file (each killed and resumed until a run ended by itself).
         kills: SIGKILLs sent; kills_group / kills_parent: of the whole process group / of the parent only.
-        kills_during_run: kills that hit a run still working (not one that had already ended).
-        restarts: runs started after the first.
+        kills_during_run: kills that hit a run still working: all of them (a run that ends before its
+            kill moment ends its round instead).
+        restarts: runs started after the first of their round (resumes).
         workers_left_behind: kills after which a worker outlived its killed parent for 60 s.
         present_once: every grid experiment is in the file, none twice, nothing else, nothing under
             ``/_incomplete``; missing / extra: names that are not / should not be there.
@@ -172,6 +176,7 @@ class CrashReport:
     """
 
     experiments: int
+    rounds: int
     kills: int
     kills_group: int
     kills_parent: int
@@ -232,9 +237,9 @@ def crash_test(
     """Run the crash test of the module docstring in ``workdir`` (it writes ``reference.h5`` and ``crashed.h5``).
 
     Args:
-        grid: the grid (a small one: the run is repeated ``kills + 1`` times at most).
+        grid: the grid (a small one: it is made ``rounds`` times, with ``kills + rounds`` runs in all).
         workdir: a directory for the files and the runs' logs.
-        kills: SIGKILLs to send.
+        kills: SIGKILLs to send, each to a run still working.
         workers: worker processes of each run.
         seed: seed of the kill moments and kinds.
         timeout_s: the longest a single run may take, s.
@@ -249,35 +254,33 @@ def crash_test(
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     reference, crashed = workdir / "reference.h5", workdir / "crashed.h5"
-    for p in workdir.iterdir():  # an earlier test's files, its parts folders and logs included
-        if p.name.startswith(("reference.", "crashed.", ".reference.", ".crashed.")):
-            if p.is_dir():
-                shutil.rmtree(p)
-            else:
-                p.unlink()
+    _remove(workdir, ("reference.", "crashed.", ".reference.", ".crashed."))  # an earlier test's files and logs
     ref_wall, writes = run_in_subprocess(grid, reference, workers=workers, timeout_s=timeout_s)
     first = writes[0] if writes else ref_wall
     gap = (writes[-1] - writes[0]) / (len(writes) - 1) if len(writes) > 1 else 0.0
     horizon_s = first + gap
+    names = {t.name for t in build_tasks(grid)}
+    ref_contents = _contents(reference)
 
     rng = np.random.default_rng(seed)
     log = workdir / "crashed.log"
-    sent = group_kills = during = restarts = left_behind = 0
-    resume_error = None
+    sent = group_kills = restarts = left_behind = rounds = 0
+    damaged_copy = False
+    resume_error, check = None, None
     t0 = time.monotonic()
-    while resume_error is None:
-        proc = _start(grid, crashed, workers, log)
-        if sent < kills:
-            delay = float(rng.uniform(0.0, horizon_s))
+    while resume_error is None and (rounds == 0 or sent < kills) and rounds <= 2 * kills:
+        _remove(workdir, (crashed.name, f".{crashed.name}"))  # a round starts from no file
+        rounds += 1
+        starts = 0
+        while True:
+            proc = _start(grid, crashed, workers, log)
+            starts += 1
+            delay = float(rng.uniform(0.0, horizon_s)) if sent < kills else timeout_s
             try:
                 code = proc.wait(timeout=delay)
             except subprocess.TimeoutExpired:
                 code = None
-            if code not in (None, 0):  # the run refused to resume (or failed): nothing left to kill
-                resume_error = f"exit {code}: {log.read_text(errors='replace')[-1500:]}"
-                break
-            if code is None:
-                during += 1
+            if code is None and sent < kills:
                 whole = sent % 2 == 0
                 with contextlib.suppress(ProcessLookupError):
                     if whole:
@@ -285,39 +288,42 @@ def crash_test(
                     else:
                         os.kill(proc.pid, signal.SIGKILL)
                 proc.wait()
+                sent += 1
                 group_kills += whole
-            sent += 1
-            if not _wait_group_gone(proc.pid):
-                left_behind += 1
-                _kill_group(proc)
-                _wait_group_gone(proc.pid)
-            restarts += 1
-            continue
-        try:
-            code = proc.wait(timeout=timeout_s)
-        finally:
-            _kill_group(proc)
-        if code != 0:
-            resume_error = f"exit {code}: {log.read_text(errors='replace')[-1500:]}"
-        break
-    crash_wall = time.monotonic() - t0
-    damaged = crashed.with_name(crashed.name + ".damaged")
+                if not _wait_group_gone(proc.pid):
+                    left_behind += 1
+                    _kill_group(proc)
+                    _wait_group_gone(proc.pid)
+                continue
+            _kill_group(proc)  # ended by itself (or ran past timeout_s): this round's last run
+            if code != 0:  # the run refused to resume (or failed)
+                resume_error = f"exit {code}: {log.read_text(errors='replace')[-1500:]}"
+            break
+        restarts += starts - 1
+        damaged_copy = damaged_copy or crashed.with_name(crashed.name + ".damaged").exists()
+        if resume_error is None:
+            check = _check(crashed, names, ref_contents)
+            if not all(check[k] for k in ("present_once", "readable", "equal_to_reference", "complete")):
+                break
+            if check["leftovers"]:
+                break
     common = {
-        "rebuilt_from_parts": _count(log, "rebuilt it from its"),
-        "damaged_copy": damaged.exists(),
-        "experiments": len(build_tasks(grid)),
+        "experiments": len(names),
+        "rounds": rounds,
         "kills": sent,
         "kills_group": group_kills,
-        "kills_parent": during - group_kills,
-        "kills_during_run": during,
+        "kills_parent": sent - group_kills,
+        "kills_during_run": sent,
         "restarts": restarts,
         "workers_left_behind": left_behind,
+        "rebuilt_from_parts": _count(log, "rebuilt it from its"),
+        "damaged_copy": damaged_copy,
         "resume_error": resume_error,
         "reference_wall_s": round(ref_wall, 2),
-        "crash_wall_s": round(crash_wall, 2),
+        "crash_wall_s": round(time.monotonic() - t0, 2),
         "kill_horizon_s": round(horizon_s, 2),
     }
-    if resume_error is not None:
+    if resume_error is not None or check is None:
         return CrashReport(
             **common,
             present_once=False,
@@ -329,8 +335,21 @@ def crash_test(
             complete=False,
             leftovers=[],
         )
+    return CrashReport(**common, **check)
 
-    names = {t.name for t in build_tasks(grid)}
+
+def _remove(workdir: Path, prefixes: tuple[str, ...]) -> None:
+    """Delete the files and folders of ``workdir`` whose names start with one of ``prefixes``."""
+    for p in workdir.iterdir():
+        if p.name.startswith(prefixes):
+            if p.is_dir():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+
+
+def _check(crashed: Path, names: set[str], reference: dict[str, Any]) -> dict[str, Any]:
+    """The file checks of :class:`CrashReport` for a finished ``crashed`` file."""
     with h5py.File(crashed, "r") as f:
         present = list(f[EXPERIMENTS_GROUP])
         leftover = list(f.get(INCOMPLETE_GROUP, {}))
@@ -344,21 +363,21 @@ def crash_test(
                 ds.load(info)
     except DatasetError:
         readable = False
+    damaged = crashed.with_name(crashed.name + ".damaged")
     leftovers = sorted(
         p.name
-        for p in workdir.iterdir()
+        for p in crashed.parent.iterdir()
         if p.name.startswith((crashed.name, f".{crashed.name}")) and p not in (crashed, damaged)
     )
-    ref, got = _contents(reference), _contents(crashed)
-    differing = sorted(n for n in ref if got.get(n) != ref[n])
-    return CrashReport(
-        **common,
-        present_once=once,
-        missing=missing,
-        extra=extra,
-        readable=readable,
-        equal_to_reference=not differing and set(got) == set(ref),
-        differing=differing,
-        complete=complete,
-        leftovers=leftovers,
-    )
+    got = _contents(crashed)
+    differing = sorted(n for n in reference if got.get(n) != reference[n])
+    return {
+        "present_once": once,
+        "missing": missing,
+        "extra": extra,
+        "readable": readable,
+        "equal_to_reference": not differing and set(got) == set(reference),
+        "differing": differing,
+        "complete": complete,
+        "leftovers": leftovers,
+    }

@@ -46,7 +46,7 @@ class RunOptions:
     """How a dataset is made (none of it changes the data).
 
     Attributes:
-        out: the HDF5 file.
+        out: the HDF5 file (while it is not complete, its part files are in ``<out>.parts/``).
         workers: parallel simulations (worker processes or Ray tasks in flight).
         backend: "process" (worker processes on this machine) or "ray" (Ray tasks).
         ray_address: address for ``ray.init`` (None: start a local Ray instance; "auto": a running one).

@@ -276,9 +276,12 @@ class SkipOverridden(gym.Wrapper):
     ``info`` is the last step's, with ``skipped_steps`` (how many steps the agent did not see). A
     strategy that reaches a state of :data:`HOLDING_STATES` holds the arm for good: the episode ends
     there, terminated (nothing the agent does changes anything after it), and ``hold_penalty`` is
-    subtracted (in the human scene a hold is the expected end, a constant; elsewhere it is a failure:
-    a tool driven into the box floor is read as a contact and stopped, and without the penalty that
-    crash cost nothing against a careful stop at the place point).
+    subtracted where placing was possible (``info["success_possible"]``; absent: possible). There a
+    hold is a failure: a tool driven into the box floor is read as a contact and stopped, and without
+    the penalty that crash cost nothing against a careful stop at the place point. In the human scene
+    the hold is the right end, not the agent's failure: the agent cannot tell the scenes apart before
+    a contact, and a penalty there taught it to hover above every scene's contact height (a run of
+    60k agent steps with it placed nothing).
 
     Args:
         env: a ``reaction.ReactionWrapper`` (or above one that passes its ``info["reaction"]`` up).
@@ -306,7 +309,8 @@ class SkipOverridden(gym.Wrapper):
                 break
             if report["state"] in HOLDING_STATES:
                 terminated = True
-                total -= self.hold_penalty
+                if info.get("success_possible", True):
+                    total -= self.hold_penalty
                 break
             if skipped >= _MAX_SKIPPED_STEPS:
                 raise RuntimeError(f"a reaction strategy overrode {skipped} steps without ending: {report}")

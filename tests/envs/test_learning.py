@@ -88,6 +88,15 @@ def test_skip_overridden_ends_the_episode_on_a_hold() -> None:
     penalised.reset(seed=0)
     assert penalised.step(np.zeros(6, np.float32))[1] == 1.0 + 1.75 - 10.0
 
+    class Body(StubEnv):  # the human scene: the hold is the right end, no penalty
+        def step(self, action):
+            obs, r, term, trunc, info = super().step(action)
+            return obs, r, term, trunc, {**info, "success_possible": False}
+
+    human = SkipOverridden(Body([("retract", "retracting"), ("retract", "holding")]), hold_penalty=10.0)
+    human.reset(seed=0)
+    assert human.step(np.zeros(6, np.float32))[1] == 1.0 + 1.75
+
 
 def test_skip_overridden_needs_a_reaction_report() -> None:
     class NoReport(StubEnv):

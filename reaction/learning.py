@@ -21,7 +21,7 @@ IMU paper's classifier on the step's whole IMU block) is the other setup
 (``LearningSetup(control_dt_s=0.01, agent_step_s=0.01)``); the fused model needs the 1 kHz streams.
 
 :func:`make_learning_env` builds it (``reaction=False``: without the detection and reaction
-wrappers and without ``SkipOverridden``, the same agent interface); :func:`make_agent_env` builds the
+wrappers and without ``SkipOverridden`` and ``RetryGoal``, the same agent interface); :func:`make_agent_env` builds the
 Dict-observation stack an agent object drives (``agent.act(obs)`` -> (6,) twist), for evaluation
 and the demo; :func:`evaluate_agent` scores an agent over seeded episodes of each scene.
 

@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from envs.contract import MAX_LINEAR_SPEED_MPS, REACTION_KEY, limit_acceleration
 from envs.tasks.pack_item import SCENES
-from envs.validate import check_choice, check_non_negative, check_number, check_positive
+from envs.validate import check_choice, check_int, check_non_negative, check_number, check_positive
 
 __all__ = [
     "AGENT_SPEED_MPS",
@@ -245,9 +245,7 @@ class HoldAction(gym.Wrapper):
 
     def __init__(self, env: gym.Env, steps: int) -> None:
         super().__init__(env)
-        if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps < 1:
-            raise ValueError(f"steps must be an int >= 1 (env steps per agent step), got {steps!r}")
-        self.steps = int(steps)
+        self.steps = check_int("steps", steps, lo=1)
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Up to ``steps`` env steps of ``action``."""
@@ -482,9 +480,7 @@ class VelocityAgent:
         self._max_dv_mps = check_positive("max_accel_mps2", max_accel_mps2, unit="m/s^2") * check_positive(
             "accel_horizon_s", accel_horizon_s, unit="s"
         )
-        if isinstance(hold_steps, bool) or not isinstance(hold_steps, int | np.integer) or hold_steps < 1:
-            raise ValueError(f"hold_steps must be an int >= 1, got {hold_steps!r}")
-        self.hold_steps = int(hold_steps)
+        self.hold_steps = check_int("hold_steps", hold_steps, lo=1)
         self.reset()
 
     def reset(self) -> None:

@@ -148,15 +148,20 @@ def test_linear_velocity_action_is_the_limited_twist() -> None:
         env.step(np.array([0.0, np.nan, 0.0]))
 
 
-def test_policy_observation_and_feature_policy_agree_with_the_wrapper_stack() -> None:
-    rng = np.random.default_rng(0)
-    policy = FeaturePolicy(
+def _random_policy(seed: int, activation: str, metadata: dict[str, Any]) -> FeaturePolicy:
+    """A 6-8-3 FeaturePolicy with normal random weights (tanh output, as SAC's)."""
+    rng = np.random.default_rng(seed)
+    return FeaturePolicy(
         [rng.normal(size=(8, 6)), rng.normal(size=(3, 8))],
         [rng.normal(size=8), rng.normal(size=3)],
-        activation="relu",
+        activation=activation,
         output="tanh",
-        metadata={"control_dt_s": 0.01},
+        metadata=metadata,
     )
+
+
+def test_policy_observation_and_feature_policy_agree_with_the_wrapper_stack() -> None:
+    policy = _random_policy(0, "relu", {"control_dt_s": 0.01})
     stub = StubEnv()
     env = PolicyObservation(LinearVelocityAction(stub))
     x, _ = env.reset(seed=0)
@@ -193,14 +198,7 @@ def test_velocity_agent_holds_as_the_hold_action_does() -> None:
     # The agent on the Dict observation sends, env step by env step, what the stack sends for the same
     # policy: decisions every 4 env steps, a fresh one after the step whose report names a strategy, and
     # from the Retry's hand-back on, goal_pos shifted to where it handed back.
-    rng = np.random.default_rng(1)
-    policy = FeaturePolicy(
-        [rng.normal(size=(8, 6)), rng.normal(size=(3, 8))],
-        [rng.normal(size=8), rng.normal(size=3)],
-        activation="tanh",
-        output="tanh",
-        metadata={"control_dt_s": 0.001, "hold_steps": 4},
-    )
+    policy = _random_policy(1, "tanh", {"control_dt_s": 0.001, "hold_steps": 4})
     reactions = [None] * 5 + [("retry", "done")] + [None] * 20
     stub = StubEnv(reactions=reactions, horizon=20)
     env = PolicyObservation(HoldAction(LinearVelocityAction(RetryGoal(stub)), 4))
@@ -215,20 +213,16 @@ def test_velocity_agent_holds_as_the_hold_action_does() -> None:
     assert agent.hold_steps == 4
     obs, _ = replay.reset(seed=0)
     agent.reset()
-    truncated, decisions = False, 0
+    features: list[np.ndarray] = []  # what the agent decided on, one entry per decision
     predict = agent.predict
-    agent.predict = lambda f: (decisions_inc(), predict(f))[1]
-
-    def decisions_inc() -> None:
-        nonlocal decisions
-        decisions += 1
-
+    agent.predict = lambda f: (features.append(f), predict(f))[1]
+    truncated = False
     while not truncated:
         obs, _, _, truncated, info = replay.step(agent.act(obs))
         agent.after_step(obs, info)
     assert len(replay.actions) == len(stack_actions) == 20
     assert all(np.allclose(a, b) for a, b in zip(replay.actions, stack_actions, strict=True))
-    assert decisions == 6  # steps 1, 5 (hold of 4), 7 (after the strategy's step 6), 11, 15, 19
+    assert len(features) == 6  # steps 1, 5 (hold of 4), 7 (after the strategy's step 6), 11, 15, 19
     assert np.any(agent.goal_offset_m != 0.0)
 
 

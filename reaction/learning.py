@@ -46,6 +46,7 @@ import envs  # noqa: F401  (registers ImpactGym/PackItem-v0)
 from detection import DetectionWrapper, SpectrumDetector
 from detection.contact import ContactDetector, SpectrumEvidence, default_detector
 from envs.agents.learning import (
+    SPEED_LIMITS,
     HoldAction,
     LinearVelocityAction,
     PolicyObservation,
@@ -112,6 +113,10 @@ class LearningSetup:
         hold_penalty: when a strategy's hold ends the episode (:class:`envs.agents.learning.SkipOverridden`).
         reaction: the detection and reaction wrappers (False: the bare env under the same agent
             interface, to show what the reaction prevents).
+        speed_limit: how the action's speed is bounded (:data:`envs.agents.learning.SPEED_LIMITS`):
+            "norm", the tool's speed at most 0.25 m/s in any direction (ISO 10218-1's reduced speed,
+            the top of the detectors' training speeds); "axis", 0.25 m/s per axis (the policies
+            trained before the norm limit, up to 0.43 m/s on a diagonal).
     """
 
     control_dt_s: float = 0.001
@@ -123,6 +128,7 @@ class LearningSetup:
     time_penalty_per_s: float = 1.0
     hold_penalty: float = 10.0
     reaction: bool = True
+    speed_limit: str = "norm"
 
     def __post_init__(self) -> None:
         check_number("control_dt_s", self.control_dt_s, lo=0.001, hi=0.1, unit="s")
@@ -144,6 +150,7 @@ class LearningSetup:
             check_non_negative(name, getattr(self, name))
         if not isinstance(self.reaction, bool):
             raise ValueError(f"reaction must be a bool, got {self.reaction!r}")
+        check_choice("speed_limit", self.speed_limit, SPEED_LIMITS)
 
     @property
     def hold_steps(self) -> int:
@@ -152,10 +159,16 @@ class LearningSetup:
 
     @classmethod
     def for_policy(cls, metadata: Mapping[str, Any], **overrides: Any) -> LearningSetup:
-        """The setup a policy was trained on, from its metadata (``control_dt_s``, ``agent_step_s``;
-        a policy saved before ``agent_step_s`` existed acted every control step)."""
+        """The setup a policy was trained on, from its metadata (``control_dt_s``, ``agent_step_s``,
+        ``speed_limit``; a policy saved before ``agent_step_s`` existed acted every control step, one
+        saved before ``speed_limit`` existed was limited per axis)."""
         dt = float(metadata.get("control_dt_s", cls.control_dt_s))
-        return cls(control_dt_s=dt, agent_step_s=float(metadata.get("agent_step_s", dt)), **overrides)
+        kwargs = {
+            "control_dt_s": dt,
+            "agent_step_s": float(metadata.get("agent_step_s", dt)),
+            "speed_limit": str(metadata.get("speed_limit", "axis")),
+        }
+        return cls(**{**kwargs, **overrides})
 
     def make_kwargs(self, *, episode_s: float | None = None) -> dict[str, Any]:
         """``gym.make(ENV_ID, **kwargs)`` for this setup (``episode_s`` None: the longest scene's)."""
@@ -207,7 +220,7 @@ def make_learning_env(
     env = SceneSchedule(_reaction_stack(base, setup, detector), weights, {**EPISODE_S, **(episode_s or {})})
     if setup.reaction:
         env = RetryGoal(SkipOverridden(env, hold_penalty=setup.hold_penalty))
-    return PolicyObservation(HoldAction(LinearVelocityAction(env), setup.hold_steps))
+    return PolicyObservation(HoldAction(LinearVelocityAction(env, speed_limit=setup.speed_limit), setup.hold_steps))
 
 
 def make_agent_env(

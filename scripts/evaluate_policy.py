@@ -48,13 +48,13 @@ from reaction.learning import LearningSetup, evaluate_agent
 __all__ = ["learning_curve", "load_agent", "main"]
 
 
-def _sb3_agents(model: Any, hold_steps: int) -> Any:
-    """A factory of agents on an SB3 model's deterministic action."""
+def _sb3_agents(model: Any, setup: LearningSetup) -> Any:
+    """A factory of agents on an SB3 model's deterministic action, acting as ``setup`` says."""
 
     def predict(x: np.ndarray) -> np.ndarray:
         return model.predict(x, deterministic=True)[0]
 
-    return lambda: VelocityAgent(predict, hold_steps=hold_steps)
+    return lambda: VelocityAgent(predict, hold_steps=setup.hold_steps, speed_limit=setup.speed_limit)
 
 
 def load_agent(path: str | None) -> tuple[Any, dict[str, Any]]:
@@ -72,7 +72,7 @@ def load_agent(path: str | None) -> tuple[Any, dict[str, Any]]:
                 continue
             setup = LearningSetup()  # an SB3 file carries no setup: the training default's
             about = {"model": str(path), "algo": algo.__name__.lower(), **setup.to_dict()}
-            return _sb3_agents(model, setup.hold_steps), about
+            return _sb3_agents(model, setup), about
         raise ValueError(f"{path} is neither a SAC nor a PPO model")
     policy = FeaturePolicy.load(path)
     return policy.agent, {"model": str(path), **policy.metadata}

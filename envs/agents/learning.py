@@ -51,6 +51,7 @@ __all__ = [
     "FEATURE_SCALE",
     "HOLDING_STATES",
     "SHIPPED_POLICY",
+    "SPEED_LIMITS",
     "FeaturePolicy",
     "HoldAction",
     "LinearVelocityAction",
@@ -60,6 +61,7 @@ __all__ = [
     "SceneScore",
     "SkipOverridden",
     "VelocityAgent",
+    "linear_velocity_command",
     "policy_features",
     "score_episodes",
 ]
@@ -70,6 +72,11 @@ HOLDING_STATES: frozenset[str] = frozenset({"holding", "gave_up"})
 # The learning agent's full-scale speed per axis: the classifier was trained on impacts at 0.05-0.45 m/s
 # and PlacingPolicy descends at 0.2 m/s; the env's action scale (0.5 m/s) is twice this.
 AGENT_SPEED_MPS = 0.25
+# How a unit action's speed is bounded: "norm" (the tool's speed, any direction, at most speed_mps: ISO
+# 10218-1:2011 5.6's reduced speed for collaborative operation, 250 mm/s, and the top of the speeds the
+# detectors were trained on, 0.10-0.25 m/s) or "axis" (each axis at most speed_mps, up to sqrt(3) times
+# faster along a diagonal: the policies trained before the norm limit).
+SPEED_LIMITS: tuple[str, ...] = ("norm", "axis")
 # policy_features' scales: 0.1 m of position error and 0.1 m/s of speed read as 1.
 FEATURE_SCALE: dict[str, float] = {"goal_offset": 10.0, "ee_vel": 10.0}
 _MAX_SKIPPED_STEPS = 100_000  # a strategy that never ends within an episode is a bug: stop there
@@ -116,7 +123,9 @@ class PolicyObservation(gym.ObservationWrapper):
 class LinearVelocityAction(gym.ActionWrapper):
     """A (3,) action in [-1, 1]: the tool's linear velocity (``speed_mps`` per unit), no rotation.
 
-    The twist sent below is ``[a * speed_mps / 0.5, 0, 0, 0]`` (the env's scale is 0.5 m/s) through
+    The twist sent below is ``[a * speed_mps / 0.5, 0, 0, 0]`` (the env's scale is 0.5 m/s), under
+    the "norm" speed limit scaled down to a speed of ``speed_mps`` where ``|a| > 1``
+    (:func:`linear_velocity_command`), through
     :func:`envs.contract.limit_acceleration`
     (braking free): the command stays within ``max_accel_mps2 * accel_horizon_s`` of the last
     measured ``ee_vel`` where it would speed the tool up, as :class:`~envs.agents.PlacingPolicy`
@@ -127,6 +136,7 @@ class LinearVelocityAction(gym.ActionWrapper):
         speed_mps: the speed of a unit action per axis, m/s (at most the env's 0.5).
         max_accel_mps2: the acceleration limit, m/s^2 (PlacingPolicy's 3).
         accel_horizon_s: its look-ahead, s (PlacingPolicy's 0.02).
+        speed_limit: "norm" (the tool's speed at most ``speed_mps``) or "axis" (:data:`SPEED_LIMITS`).
     """
 
     def __init__(
@@ -136,8 +146,10 @@ class LinearVelocityAction(gym.ActionWrapper):
         speed_mps: float = AGENT_SPEED_MPS,
         max_accel_mps2: float = 3.0,
         accel_horizon_s: float = 0.02,
+        speed_limit: str = "norm",
     ) -> None:
         super().__init__(env)
+        self.speed_limit = check_choice("speed_limit", speed_limit, SPEED_LIMITS)
         space = env.action_space
         if not isinstance(space, spaces.Box) or space.shape != (6,):
             raise ValueError(f"the env's action space must be a (6,) Box (a Cartesian twist), got {space!r}")
@@ -170,7 +182,7 @@ class LinearVelocityAction(gym.ActionWrapper):
         if a.shape != (3,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be 3 finite numbers (the tool's linear velocity), got {action!r}")
         twist = np.zeros(6)
-        twist[:3] = np.clip(a, -1.0, 1.0) * self._scale
+        twist[:3] = linear_velocity_command(a, self._scale, self.speed_limit)
         return limit_acceleration(twist, self._ee_vel, self._max_dv_mps, free_braking=True)
 
 
@@ -319,6 +331,17 @@ class SkipOverridden(gym.Wrapper):
         return obs, total, bool(terminated), bool(truncated), info
 
 
+def linear_velocity_command(action: NDArray[np.floating], scale: float, speed_limit: str) -> NDArray[np.float64]:
+    """The env's (3,) linear command for a (3,) agent action: clipped to [-1, 1] per axis, times
+    ``scale``; under the "norm" limit scaled down to a norm of ``scale`` where it is longer."""
+    v = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * scale
+    if speed_limit == "norm":
+        n = float(np.linalg.norm(v))
+        if n > scale:
+            v *= scale / n
+    return v
+
+
 def _speed_scale(speed_mps: float) -> float:
     """The env action per unit of agent action for ``speed_mps`` per unit."""
     return check_number("speed_mps", speed_mps, lo=0.0, hi=MAX_LINEAR_SPEED_MPS, lo_open=True, unit="m/s") / (
@@ -464,6 +487,7 @@ class VelocityAgent:
         speed_mps: the speed of a unit action, m/s (:class:`LinearVelocityAction`'s).
         max_accel_mps2, accel_horizon_s: :class:`LinearVelocityAction`'s limit.
         hold_steps: env steps per decision (:class:`HoldAction`'s ``steps``).
+        speed_limit: :class:`LinearVelocityAction`'s.
     """
 
     def __init__(
@@ -474,8 +498,10 @@ class VelocityAgent:
         max_accel_mps2: float = 3.0,
         accel_horizon_s: float = 0.02,
         hold_steps: int = 1,
+        speed_limit: str = "norm",
     ) -> None:
         self.predict = predict
+        self.speed_limit = check_choice("speed_limit", speed_limit, SPEED_LIMITS)
         self._scale = _speed_scale(speed_mps)
         self._max_dv_mps = check_positive("max_accel_mps2", max_accel_mps2, unit="m/s^2") * check_positive(
             "accel_horizon_s", accel_horizon_s, unit="s"
@@ -504,7 +530,7 @@ class VelocityAgent:
             a = a.reshape(-1)
             if a.shape != (3,) or not np.all(np.isfinite(a)):
                 raise ValueError(f"the predictor must give 3 finite numbers, got {a!r}")
-            self._held, self._left = np.clip(a, -1.0, 1.0) * self._scale, self.hold_steps
+            self._held, self._left = linear_velocity_command(a, self._scale, self.speed_limit), self.hold_steps
         self._left -= 1
         twist = np.zeros(6)
         twist[:3] = self._held
@@ -580,7 +606,8 @@ class FeaturePolicy:
 
     def agent(self) -> VelocityAgent:
         """This policy as an agent on the Dict observation (:class:`VelocityAgent`; its hold from the
-        metadata's ``hold_steps``, 1 for a policy trained without one)."""
+        metadata's ``hold_steps``, 1 for a policy trained without one; its speed limit from
+        ``speed_limit``, "axis" for a policy trained before the norm limit)."""
         speed = float(self.metadata.get("speed_mps", AGENT_SPEED_MPS))
         return VelocityAgent(
             self.predict,
@@ -588,6 +615,7 @@ class FeaturePolicy:
             max_accel_mps2=self.max_accel_mps2,
             accel_horizon_s=self.accel_horizon_s,
             hold_steps=int(self.metadata.get("hold_steps", 1)),
+            speed_limit=str(self.metadata.get("speed_limit", "axis")),
         )
 
     def save(self, path: str | Path) -> None:

@@ -11,6 +11,7 @@ from gymnasium import spaces
 
 import envs  # noqa: F401
 from envs.agents.learning import (
+    AGENT_SPEED_MPS,
     FeaturePolicy,
     HoldAction,
     LinearVelocityAction,
@@ -19,6 +20,7 @@ from envs.agents.learning import (
     SceneSchedule,
     SkipOverridden,
     VelocityAgent,
+    linear_velocity_command,
     policy_features,
     score_episodes,
 )
@@ -148,6 +150,29 @@ def test_linear_velocity_action_is_the_limited_twist() -> None:
         env.step(np.array([0.0, np.nan, 0.0]))
 
 
+@pytest.mark.parametrize("limit", ["norm", "axis"])
+def test_linear_velocity_command_bounds_the_speed_or_each_axis(limit: str) -> None:
+    scale = AGENT_SPEED_MPS / MAX_LINEAR_SPEED_MPS
+    diagonal = linear_velocity_command(np.array([1.0, -1.0, 1.0]), scale, limit)
+    if limit == "norm":  # 0.25 m/s in any direction (ISO 10218-1's reduced speed)
+        assert np.isclose(np.linalg.norm(diagonal), scale) and np.allclose(np.abs(diagonal), scale / np.sqrt(3.0))
+    else:  # 0.25 m/s per axis: sqrt(3) x on the diagonal
+        assert np.allclose(diagonal, [scale, -scale, scale])
+    inside = np.array([0.6, 0.0, -0.7])  # |a| < 1: the same under both limits
+    assert np.allclose(linear_velocity_command(inside, scale, limit), inside * scale)
+    assert np.allclose(linear_velocity_command(np.array([3.0, 0.0, 0.0]), scale, limit), [scale, 0.0, 0.0])
+    # The wrapper and the Dict-observation agent apply the same limit.
+    stub = StubEnv()
+    env = LinearVelocityAction(stub, max_accel_mps2=1e6, speed_limit=limit)
+    env.reset(seed=0)
+    env.step(np.array([1.0, -1.0, 1.0]))
+    assert np.allclose(stub.actions[-1][:3], diagonal)
+    agent = VelocityAgent(lambda f: np.array([1.0, -1.0, 1.0]), max_accel_mps2=1e6, speed_limit=limit)
+    assert np.allclose(agent.act(stub._obs())[:3], diagonal)
+    with pytest.raises(ValueError, match="speed_limit"):
+        LinearVelocityAction(StubEnv(), speed_limit="l2")
+
+
 def _random_policy(seed: int, activation: str, metadata: dict[str, Any]) -> FeaturePolicy:
     """A 6-8-3 FeaturePolicy with normal random weights (tanh output, as SAC's)."""
     rng = np.random.default_rng(seed)
@@ -161,7 +186,7 @@ def _random_policy(seed: int, activation: str, metadata: dict[str, Any]) -> Feat
 
 
 def test_policy_observation_and_feature_policy_agree_with_the_wrapper_stack() -> None:
-    policy = _random_policy(0, "relu", {"control_dt_s": 0.01})
+    policy = _random_policy(0, "relu", {"control_dt_s": 0.01, "speed_limit": "norm"})
     stub = StubEnv()
     env = PolicyObservation(LinearVelocityAction(stub))
     x, _ = env.reset(seed=0)
@@ -198,7 +223,7 @@ def test_velocity_agent_holds_as_the_hold_action_does() -> None:
     # The agent on the Dict observation sends, env step by env step, what the stack sends for the same
     # policy: decisions every 4 env steps, a fresh one after the step whose report names a strategy, and
     # from the Retry's hand-back on, goal_pos shifted to where it handed back.
-    policy = _random_policy(1, "tanh", {"control_dt_s": 0.001, "hold_steps": 4})
+    policy = _random_policy(1, "tanh", {"control_dt_s": 0.001, "hold_steps": 4, "speed_limit": "norm"})
     reactions = [None] * 5 + [("retry", "done")] + [None] * 20
     stub = StubEnv(reactions=reactions, horizon=20)
     env = PolicyObservation(HoldAction(LinearVelocityAction(RetryGoal(stub)), 4))

@@ -26,6 +26,10 @@ def test_setup_for_a_policy_reads_its_metadata() -> None:
     old = LearningSetup.for_policy({"control_dt_s": 0.01})  # saved before the agent step existed
     assert (old.control_dt_s, old.agent_step_s, old.hold_steps) == (0.01, 0.01, 1)
     assert LearningSetup.for_policy({}, reaction=False).reaction is False
+    assert old.speed_limit == "axis"  # saved before the norm limit: as it was trained
+    assert LearningSetup.for_policy({"speed_limit": "norm"}).speed_limit == "norm" == LearningSetup().speed_limit
+    with pytest.raises(ValueError, match="speed_limit"):
+        LearningSetup(speed_limit="fast")
 
 
 def test_one_agent_step_is_twenty_env_steps_under_the_demo_detector() -> None:

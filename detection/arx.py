@@ -19,7 +19,10 @@ contact-free training data (section 4).
   the held-out one-step prediction error of blocked cross-validation on the same training series
   (``criterion="held_out"``: the BIC is an in-sample measure, and on a chirp a high ``pa`` fits
   the position dependence of one stretch of frequencies that the next stretch does not share).
-- :class:`ARDetector`: the streaming detector (a :class:`detection.base.Detector`).
+- :class:`ARDetector`: the streaming detector (a :class:`detection.base.Detector`); with
+  ``every_sample=True`` the 100 Hz model is evaluated at every raw sample, on the block means that
+  end there (the decimation's ``factor`` phases interleaved), so a detection waits for no block to
+  complete.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from detection.base import COLLISION, Detection
 from detection.streams import joint_samples, run_start
-from envs.validate import check_int, check_number, check_positive
+from envs.validate import check_bool, check_int, check_number, check_positive
 
 __all__ = ["ORDER_CRITERIA", "ARDetector", "ExternallyDependentAR", "OrderSelection", "decimate", "select_order"]
 
@@ -315,13 +318,20 @@ class ARDetector:
         sample_rate_hz: the rate of the observation's joint streams, Hz.
         model_rate_hz: the model's rate, Hz; ``sample_rate_hz / model_rate_hz`` must be an integer
             (the decimation factor: block means of that many samples).
+        every_sample: False: one model sample per completed block (the paper's decimated series, a
+            detection at most one block late); True: the model at every raw sample, its sample the
+            mean of the ``factor`` raw samples ending there and its lags the means ending ``factor``,
+            ``2 factor``, ... samples before. Each of the ``factor`` decimation phases is then a
+            series at ``model_rate_hz`` as the model was trained on, so the model is the same; only
+            the instants at which its prediction error is read differ.
 
     Observation keys: ``joint_pos`` (rad) and ``joint_torque`` (link-side, Nm), each ``(dof,)`` (one
     sample at ``info["time_s"]``) or ``(K, dof)`` (K samples at ``sample_rate_hz``, newest last); info:
     ``time_s``.
 
-    Each completed block of samples gives one model sample; the first ``na`` of an episode fill the
-    history. ``update`` returns ``Detection(label="collision")`` while the latest model sample's
+    Each completed block of samples gives one model sample (``every_sample``: each raw sample); the
+    first ``na`` of an episode (``every_sample``: its first ``(na + 1) factor - 1`` raw samples) fill
+    the history. ``update`` returns ``Detection(label="collision")`` while the latest model sample's
     ``|e|`` reaches the threshold (confidence 0.5 at the threshold, 1 at twice it), else None.
     ``error_nm`` holds the latest ``e``, ``errors_nm`` the errors of the model samples the latest
     update completed (none, one or more), ``error_times_s`` their times, ``level`` the latest ``|e| / threshold``, and
@@ -340,6 +350,7 @@ class ARDetector:
         joint: int = 0,
         sample_rate_hz: float = 500.0,
         model_rate_hz: float = MODEL_RATE_HZ,
+        every_sample: bool = False,
     ) -> None:
         if not isinstance(model, ExternallyDependentAR):
             raise ValueError(f"model must be an ExternallyDependentAR, got {type(model).__name__}")
@@ -354,6 +365,7 @@ class ARDetector:
                 f"sample_rate_hz / model_rate_hz must be an integer, got {self.sample_rate_hz} / {self.model_rate_hz}"
             )
         self.factor = round(ratio)
+        self.every_sample = check_bool("every_sample", every_sample)
         self._theta = model.projection.T  # (pa + 1, na)
         self.selection: OrderSelection | None = None
         self.reset()
@@ -372,6 +384,7 @@ class ARDetector:
         na_range: tuple[int, int] = NA_RANGE,
         pa_range: tuple[int, int] = PA_RANGE,
         criterion: str = "bic",
+        every_sample: bool = False,
     ) -> ARDetector:
         """The paper's training on contact-free motion: decimate, BIC orders, least squares, threshold = max |e|.
 
@@ -387,6 +400,11 @@ class ARDetector:
             pa_range: the power-series orders searched.
             criterion: how the orders are chosen: "bic" (the paper's) or "held_out" (blocked
                 two-fold cross-validation of the one-step prediction error; :func:`select_order`).
+            every_sample: the detector's mode (:class:`ARDetector`). The orders and the projection
+                parameters come from the series decimated from the first sample either way; with
+                ``every_sample`` the threshold is the largest ``|e|`` over every raw sample of the
+                training series (all ``factor`` decimation phases), the detector's own largest
+                contact-free training error.
 
         The BIC table, when searched, is kept as ``selection``.
         """
@@ -398,20 +416,32 @@ class ARDetector:
         ratio = fs / check_number("model_rate_hz", model_rate_hz, lo=0.0, hi=fs, lo_open=True)
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError(f"sample_rate_hz / model_rate_hz must be an integer, got {fs} / {model_rate_hz}")
-        q, tau = (decimate(x, round(ratio)) for x in _check_series(q_rad, tau_nm, 2))
+        q_raw, tau_raw = _check_series(q_rad, tau_nm, 2)
+        q, tau = (decimate(x, round(ratio)) for x in (q_raw, tau_raw))
         selection = None
         if na is None:
             selection = select_order(q, tau, na_range=na_range, pa_range=pa_range, criterion=criterion)
             na, pa = selection.na, selection.pa
         model = ExternallyDependentAR.fit(q, tau, na=na, pa=pa)
+        threshold = model.max_error_nm
+        if check_bool("every_sample", every_sample):
+            errors = _every_sample_errors(model, q_raw, tau_raw, round(ratio))
+            if errors.size:
+                threshold = max(threshold, float(np.max(np.abs(errors))))
         detector = cls(
-            model, threshold_nm=model.max_error_nm, joint=joint, sample_rate_hz=fs, model_rate_hz=model_rate_hz
+            model,
+            threshold_nm=threshold,
+            joint=joint,
+            sample_rate_hz=fs,
+            model_rate_hz=model_rate_hz,
+            every_sample=every_sample,
         )
         detector.selection = selection
         return detector
 
     def reset(self) -> None:
         """Forget the episode: the history and the partial block."""
+        self._raw = np.empty((0, 2))  # every_sample: the raw (q, tau) samples the next ones' lags reach back to
         self._tau_hist = np.empty(0)
         self._pending = np.empty((0, 2))  # raw (q, tau) samples of the incomplete block
         self._pending_t = np.empty(0)
@@ -426,6 +456,11 @@ class ARDetector:
         s, times = joint_samples(
             obs, info, ("joint_pos", "joint_torque"), joint=self.joint, sample_rate_hz=self.sample_rate_hz
         )
+        if self.every_sample:
+            self._advance_every_sample(np.column_stack([s["joint_pos"], s["joint_torque"]]), times)
+            if self.level < 1.0:
+                return None
+            return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * self.level))
         raw = np.concatenate([self._pending, np.column_stack([s["joint_pos"], s["joint_torque"]])])
         raw_t = np.concatenate([self._pending_t, times])
         m = raw.shape[0] // self.factor
@@ -455,3 +490,41 @@ class ARDetector:
         self.first_exceed_s = run_start(levels, t, self.first_exceed_s)
         self.error_nm, self.level = float(e[-1]), float(levels[-1])
         self.errors_nm, self.error_times_s = e, t
+
+    def _advance_every_sample(self, new: NDArray[np.float64], t: NDArray[np.float64]) -> None:
+        """Prediction errors at each new raw sample (``every_sample``), vectorised over them; the state after."""
+        raw = np.concatenate([self._raw, new])
+        keep = (self.model.na + 1) * self.factor - 1  # the raw samples the next sample's oldest lag reaches
+        e = _every_sample_errors(self.model, raw[:, 0], raw[:, 1], self.factor)
+        self._raw = raw[-keep:] if keep else raw[:0]
+        self.errors_nm, self.error_times_s = np.empty(0), np.empty(0)
+        e = e[max(e.size - new.shape[0], 0) :]  # the errors at the new samples (the older ones were answered)
+        if e.size == 0:
+            return
+        levels = np.abs(e) / self.threshold_nm
+        t = t[t.size - e.size :]
+        self.first_exceed_s = run_start(levels, t, self.first_exceed_s)
+        self.error_nm, self.level = float(e[-1]), float(levels[-1])
+        self.errors_nm, self.error_times_s = e, t
+
+
+def _every_sample_errors(
+    model: ExternallyDependentAR, q_raw: NDArray[np.float64], tau_raw: NDArray[np.float64], factor: int
+) -> NDArray[np.float64]:
+    """The model's one-step prediction error at every raw sample that has a full history, oldest first.
+
+    The model sample at raw sample ``j`` is the mean of the ``factor`` raw samples ending at ``j``, its
+    lags the means ending at ``j - factor``, ..., ``j - na factor``: the errors of the ``factor``
+    decimation phases of the series, interleaved. The first is at ``j = (na + 1) factor - 1``.
+    """
+    na = model.na
+    if q_raw.size < factor:
+        return np.empty(0)
+    win = np.lib.stride_tricks.sliding_window_view
+    means = np.stack([win(q_raw, factor).mean(axis=1), win(tau_raw, factor).mean(axis=1)], axis=1)  # at j >= f - 1
+    n = means.shape[0] - na * factor  # samples with every lag
+    if n <= 0:
+        return np.empty(0)
+    lags = np.stack([means[na * factor - i * factor : na * factor - i * factor + n, 1] for i in range(1, na + 1)], 1)
+    a = _powers(model.normalise(means[na * factor :, 0]), model.pa) @ model.projection.T  # (n, na)
+    return means[na * factor :, 1] + np.sum(a * lags, axis=1)

@@ -21,6 +21,7 @@ detection threshold is the largest estimation error on the contact-free motion (
 
 from __future__ import annotations
 
+import math
 import string
 from collections.abc import Mapping
 from typing import Any
@@ -31,9 +32,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from detection.base import COLLISION, Detection
 from detection.streams import joint_samples, run_start
-from envs.validate import check_int, check_positive
+from envs.validate import check_choice, check_int, check_positive
 
-__all__ = ["FUZZY_OBS_KEYS", "FuzzyDetector", "TakagiSugeno", "grid_premises"]
+__all__ = ["EPOCH_SELECTIONS", "FUZZY_OBS_KEYS", "FuzzyDetector", "TakagiSugeno", "grid_premises"]
 
 # The observation keys the detector reads: measured position and torque, and the position
 # controller's commanded position and velocity (the paper's inputs q_e = q_cmd - q, dq_cmd, tau).
@@ -41,6 +42,9 @@ FUZZY_OBS_KEYS = ("joint_pos", "joint_torque", "joint_pos_cmd", "joint_vel_cmd")
 MIN_WIDTH = 1e-3  # smallest half-width of a triangle, in normalised input units (keeps the slopes finite)
 MAX_STEP = 0.03  # largest premise step per epoch, in normalised input units
 PATIENCE = 10  # epochs without a relative improvement of tol before the training stops
+# Which of the hybrid training's epochs FuzzyDetector.train keeps: the least squared error (Jang's),
+# or the one that detects the training touches soonest at its own threshold.
+EPOCH_SELECTIONS = ("loss", "detection")
 
 
 def grid_premises(n_inputs: int, n_mfs: int = 3) -> NDArray[np.float64]:
@@ -91,7 +95,9 @@ class TakagiSugeno:
     inputs. After :meth:`fit`: ``premises_`` (n_inputs, n_mfs, 3) the triangles' (left foot, peak,
     right foot), ``consequents_`` (n_rules, n_inputs + 1) the rules' ``a_r0, a_r1, ...``,
     ``input_range_`` (n_inputs, 2) the normalisation, ``loss_history_`` the mean squared error
-    after each epoch's least squares (the fitted system is the epoch of the smallest).
+    after each epoch's least squares (the fitted system is the epoch of the smallest), and
+    ``epochs_`` each epoch's ``(premises, consequents)`` (:meth:`use_epoch` makes one of them the
+    fitted system).
 
     Raises:
         ValueError: a bad setting.
@@ -146,9 +152,11 @@ class TakagiSugeno:
         delta = np.full(premises.shape, self.step)
         last_grad = np.zeros(premises.shape)
         history, best, stall = [], (np.inf, premises, None), 0
+        self.epochs_: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
         for _ in range(self.epochs + 1):
             consequents, loss = self._least_squares(u, t, premises)  # forward pass: the consequents
             history.append(loss)
+            self.epochs_.append((premises, consequents))
             if loss < best[0]:
                 stall = stall + 1 if loss > best[0] * (1.0 - self.tol) else 0
                 best = (loss, premises, consequents)
@@ -165,6 +173,18 @@ class TakagiSugeno:
             last_grad = grad
         self.premises_, self.consequents_ = best[1], best[2]
         self.loss_history_ = np.array(history)
+        return self
+
+    def use_epoch(self, epoch: int) -> TakagiSugeno:
+        """Make the system of ``epoch`` (an index into ``epochs_`` and ``loss_history_``) the fitted one.
+
+        Raises:
+            ValueError: not fitted, or no such epoch.
+        """
+        if self.premises_ is None:
+            raise ValueError("this TakagiSugeno is not fitted; call fit(X, y) first")
+        check_int("epoch", epoch, lo=0, hi=len(self.epochs_) - 1)
+        self.premises_, self.consequents_ = self.epochs_[epoch]
         return self
 
     def _least_squares(
@@ -220,6 +240,33 @@ class TakagiSugeno:
         u = self._normalise(X)
         _, _, design = self._design(u, self.premises_)
         return np.einsum("nrc,rc->n", design, self.consequents_)
+
+
+def _epoch_row(
+    model: TakagiSugeno,
+    epoch: int,
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    free: NDArray[np.bool_],
+    onsets: NDArray[np.intp],
+    window: int,
+    sample_rate_hz: float,
+) -> dict[str, Any]:
+    """One epoch's threshold (largest contact-free error) and its detection delays of the touches at ``onsets``."""
+    est = model.predict(x)
+    thr = float(np.max(np.abs(est[free] - y[free])))
+    above = np.abs(est) >= thr
+    ends = np.minimum(onsets + window + 1, est.size)
+    first = [int(np.argmax(above[i:j])) if above[i:j].any() else -1 for i, j in zip(onsets, ends, strict=True)]
+    delays = np.array([d for d in first if d >= 0], dtype=np.float64) / sample_rate_hz
+    return {
+        "epoch": epoch,
+        "loss": float(model.loss_history_[epoch]),
+        "threshold_nm": thr,
+        "detected": int(delays.size),
+        "touches": int(onsets.size),
+        "median_delay_ms": float(1000.0 * np.median(delays)) if delays.size else math.inf,
+    }
 
 
 def _ordered(premises: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -279,6 +326,8 @@ class FuzzyDetector:
         joint: int = 0,
         sample_rate_hz: float = 500.0,
         model: TakagiSugeno | None = None,
+        epoch_selection: str = "loss",
+        detection_window_s: float = 0.3,
     ) -> FuzzyDetector:
         """The paper's training: fit on motion with and without contact, threshold = max contact-free error.
 
@@ -292,9 +341,26 @@ class FuzzyDetector:
             joint: the joint's index in the observations the detector will see.
             sample_rate_hz: the observations' sample rate, Hz.
             model: the (unfitted) system to train; None: ``TakagiSugeno()``.
+            epoch_selection: which epoch of the hybrid training is kept (:data:`EPOCH_SELECTIONS`):
+                "loss", the smallest mean squared error over all samples (Jang's), or "detection":
+                for each epoch its threshold (its largest contact-free error) and the delay from
+                each touch's first non-zero target sample to its estimate's first sample at that
+                threshold (within ``detection_window_s``); kept is the epoch that detects the most
+                touches, then the one of the smallest median delay, then the smaller loss. The
+                squared error weighs the touches' large errors (the paper's Fig. 4a) against the
+                contact-free ones, and the largest contact-free error, the threshold, moves by a
+                factor of two between epochs of nearly equal loss; this picks the epoch by what the
+                detector is for, on the training data alone. Without touches (no non-zero target
+                outside ``contact_free``) it falls back to "loss".
+            detection_window_s: a touch not detected this long after its onset counts as missed, s.
+
+        The epoch table is kept as ``epoch_table`` (None with "loss"): per epoch ``epoch``,
+        ``loss``, ``threshold_nm``, ``detected``, ``touches`` and ``median_delay_ms``; and
+        ``epoch`` the kept one.
 
         Raises:
-            ValueError: series of unequal length, a mask that is not boolean or selects nothing.
+            ValueError: series of unequal length, a mask that is not boolean or selects nothing, a
+                bad ``epoch_selection`` or window.
         """
         x = np.column_stack(
             [
@@ -306,9 +372,25 @@ class FuzzyDetector:
         free = np.asarray(contact_free)
         if free.dtype != bool or free.shape != y.shape or not free.any():
             raise ValueError(f"contact_free must be a boolean mask of {y.size} samples, some True, got {free!r}")
+        check_choice("epoch_selection", epoch_selection, EPOCH_SELECTIONS)
+        fs = check_positive("sample_rate_hz", sample_rate_hz, unit="Hz")
+        window = round(check_positive("detection_window_s", detection_window_s, unit="s") * fs)
         fitted = (TakagiSugeno() if model is None else model).fit(x, y)
+        table = None
+        touched = y != 0.0
+        onsets = np.flatnonzero(touched & ~np.concatenate([[False], touched[:-1]]) & ~free)
+        if epoch_selection == "detection" and onsets.size:
+            table = [
+                _epoch_row(fitted.use_epoch(k), k, x, y, free, onsets, window, fs) for k in range(len(fitted.epochs_))
+            ]
+            best = min(table, key=lambda r: (-r["detected"], r["median_delay_ms"], r["loss"]))
+            fitted.use_epoch(best["epoch"])
         error = np.abs(fitted.predict(x[free]) - y[free])
-        return cls(fitted, threshold_nm=float(error.max()), joint=joint, sample_rate_hz=sample_rate_hz)
+        detector = cls(fitted, threshold_nm=float(error.max()), joint=joint, sample_rate_hz=sample_rate_hz)
+        detector.epoch_table = table
+        kept = [k for k, (p, _) in enumerate(fitted.epochs_) if p is fitted.premises_]
+        detector.epoch = kept[-1] if kept else None
+        return detector
 
     def reset(self) -> None:
         """Forget the episode."""

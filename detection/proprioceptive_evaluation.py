@@ -49,7 +49,7 @@ from threadpoolctl import threadpool_limits
 
 import envs
 from detection.arx import ORDER_CRITERIA, ARDetector
-from detection.fuzzy import FuzzyDetector, TakagiSugeno
+from detection.fuzzy import EPOCH_SELECTIONS, FuzzyDetector, TakagiSugeno
 from detection.observer import ModelMismatch, MomentumObserver
 from detection.torque_window import TorqueWindowClassifier
 from envs.physics.friction import IIWA_FRICTION
@@ -59,10 +59,12 @@ from envs.validate import check_bool, check_choice, check_int, check_number, che
 __all__ = [
     "MATERIAL_CLASSES",
     "METHODS",
+    "OBSERVER_GAINS_PER_S",
     "EvaluationSettings",
     "Run",
     "Scores",
     "TrainedDetectors",
+    "choose_observer_gain",
     "detection_time_s",
     "detection_times_ms",
     "evaluate",
@@ -104,6 +106,8 @@ IMU_CLASSIFIER_REFERENCE = {
     "source": "README.md, Measured on this machine (scripts.evaluate_spectrum)",
 }
 DETECTION_WINDOW_S = 0.3  # a crossing this long after the onset still detects the collision; after it, a miss
+# The observer gains K_O (1/s) that train_detectors chooses from on the training runs (observer_gain_per_s=None).
+OBSERVER_GAINS_PER_S = (25.0, 50.0, 100.0, 200.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -119,12 +123,20 @@ class EvaluationSettings:
         speeds_radps: the evaluation speeds (the paper's 0.5 and 1.0 rad/s).
         model_error: the inexact observer's model (masses, inertias and friction off by stated
             percentages).
-        observer_gain_per_s: the observers' gain ``K_O``, 1/s.
+        observer_gain_per_s: the observers' gain ``K_O``, 1/s; None: each observer's own, chosen on
+            the training runs from :data:`OBSERVER_GAINS_PER_S` (:func:`choose_observer_gain`).
         fuzzy_epochs: the hybrid training's epochs (at most; it stops earlier when it stalls).
+        fuzzy_epoch_selection: which epoch the fuzzy system keeps: "loss" (the least squared error)
+            or "detection" (the one that detects the touched training run's touches soonest at its
+            own threshold; :meth:`detection.FuzzyDetector.train`).
         ar_order: a fixed ``(na, pa)`` of the AR model; None: chosen by ``ar_criterion``.
         ar_criterion: how the AR orders are chosen over the paper's grid (na 1-20, pa 1-10) on the
             contact-free training run: "held_out" (the one-step prediction error on each half of
             the run, fitted on the other half) or "bic" (the paper's; in-sample).
+        ar_every_sample: the AR model (at 100 Hz) is evaluated at every 500 Hz sample, on the
+            block means that end there, instead of once per completed 10 ms block
+            (:class:`detection.ARDetector`, ``every_sample``); its threshold is then the largest
+            error over every sample of the contact-free training run.
         touch: how the hand touches in the runs with collisions: "push" (the paper's: a press of
             the moving link, rising and falling over 0.3-0.6 s) or "impact" (the ISO/TS 15066
             surrogate's 8 ms transient contact).
@@ -145,10 +157,12 @@ class EvaluationSettings:
     model_error: ModelMismatch = field(
         default_factory=lambda: ModelMismatch(mass_pct=25.0, inertia_pct=25.0, friction_pct=-30.0)
     )
-    observer_gain_per_s: float = 25.0
+    observer_gain_per_s: float | None = None
     fuzzy_epochs: int = 30
+    fuzzy_epoch_selection: str = "detection"
     ar_order: tuple[int, int] | None = None
     ar_criterion: str = "held_out"
+    ar_every_sample: bool = True
     touch: str = "push"
     feedforward: bool = True
     impact_collisions: bool = True
@@ -165,9 +179,12 @@ class EvaluationSettings:
             raise ValueError(f"speeds_radps must be speeds in (0, 2] rad/s, got {self.speeds_radps!r}")
         if not isinstance(self.model_error, ModelMismatch):
             raise ValueError(f"model_error must be a ModelMismatch, got {self.model_error!r}")
-        check_number("observer_gain_per_s", self.observer_gain_per_s, lo=0.0, hi=200.0, lo_open=True, unit="1/s")
+        if self.observer_gain_per_s is not None:
+            check_number("observer_gain_per_s", self.observer_gain_per_s, lo=0.0, hi=200.0, lo_open=True, unit="1/s")
         check_int("fuzzy_epochs", self.fuzzy_epochs, lo=1)
+        check_choice("fuzzy_epoch_selection", self.fuzzy_epoch_selection, EPOCH_SELECTIONS)
         check_choice("ar_criterion", self.ar_criterion, ORDER_CRITERIA)
+        check_bool("ar_every_sample", self.ar_every_sample)
         check_choice("touch", self.touch, TOUCHES)
         check_bool("feedforward", self.feedforward)
         check_bool("impact_collisions", self.impact_collisions)
@@ -297,6 +314,7 @@ class TrainedDetectors:
     model_based: MomentumObserver
     model_based_exact: MomentumObserver
     train_s: dict[str, float]
+    observer_gains: dict[str, Any] = field(default_factory=dict)
 
     def get(self, method: str) -> Any:
         """The detector of ``method`` (a name of :data:`METHODS`)."""
@@ -356,6 +374,7 @@ def train_detectors(
             joint=0,
             sample_rate_hz=free.sample_rate_hz,
             model=TakagiSugeno(epochs=settings.fuzzy_epochs),
+            epoch_selection=settings.fuzzy_epoch_selection,
         )
         times["fuzzy"] = time.perf_counter() - t0
         say(f"fuzzy: threshold {fuzzy.threshold_nm:.3f} Nm ({times['fuzzy']:.1f} s)")
@@ -369,18 +388,71 @@ def train_detectors(
             na=na,
             pa=pa,
             criterion=settings.ar_criterion,
+            every_sample=settings.ar_every_sample,
         )
         times["time_series"] = time.perf_counter() - t0
         say(f"time series: AR({ar.model.na}){ar.model.pa}, threshold {ar.threshold_nm:.3f} Nm")
-    observers = {}
+    observers, gains = {}, {}
     for name, error in (("model_based", settings.model_error), ("model_based_exact", None)):
         t0 = time.perf_counter()
-        probe = _observer(settings.observer_gain_per_s, 1e6, error)
-        _, r = series(probe, free)
-        observers[name] = _observer(settings.observer_gain_per_s, float(np.abs(r).max()), error)
+        if settings.observer_gain_per_s is None:
+            observers[name], gains[name] = choose_observer_gain(free, touched, error)
+        else:
+            observers[name] = _trained_observer(settings.observer_gain_per_s, free, error)
+            gains[name] = {"gain_per_s": settings.observer_gain_per_s, "chosen_by": "fixed"}
         times[name] = time.perf_counter() - t0
-        say(f"{name}: threshold {observers[name].threshold_nm[0]:.3f} Nm")
-    return TrainedDetectors(fuzzy=fuzzy, time_series=ar, train_s=times, **observers)
+        say(f"{name}: K_O {observers[name].gain_per_s:g} /s, threshold {observers[name].threshold_nm[0]:.3f} Nm")
+    return TrainedDetectors(fuzzy=fuzzy, time_series=ar, train_s=times, observer_gains=gains, **observers)
+
+
+def _trained_observer(gain: float, free: Run, model_error: ModelMismatch | None) -> MomentumObserver:
+    """The observer at ``gain``, its threshold its largest ``|r|`` on the contact-free training run."""
+    _, r = series(_observer(gain, 1e6, model_error), free)
+    return _observer(gain, float(np.abs(r).max()), model_error)
+
+
+def choose_observer_gain(
+    free: Run,
+    touched: Run,
+    model_error: ModelMismatch | None,
+    gains: Sequence[float] = OBSERVER_GAINS_PER_S,
+) -> tuple[MomentumObserver, dict[str, Any]]:
+    """The observer's gain ``K_O`` chosen on the training runs alone, and the table it was chosen from.
+
+    A higher ``K_O`` follows a contact faster (the residual is the external torque through
+    ``K_O / (s + K_O)``) but passes more of the velocity sensor's noise (``r`` holds ``K_O M dq``),
+    and so needs a higher threshold. For each gain the threshold is the largest ``|r|`` on the
+    contact-free training run (the paper's rule), and the gain kept is the one that detects the
+    most of the touched training run's touches within :data:`DETECTION_WINDOW_S`, then the one of
+    the smallest median detection time (ties: the smaller gain). The test runs play no part.
+
+    Returns:
+        The observer with its threshold, and ``{"gain_per_s", "chosen_by", "candidates": [{gain,
+        threshold_nm, detected, touches, median_detection_ms}, ...]}``.
+    """
+    onsets = touched.onsets_s
+    rows, best, best_key = [], None, None
+    for gain in gains:
+        det = _trained_observer(float(gain), free, model_error)
+        thr = _threshold(det)
+        t, v = series(det, touched)
+        dts = np.array([detection_time_s(t, v, thr, float(o)) for o in onsets])
+        hit = np.isfinite(dts)
+        median = float(np.median(dts[hit])) if hit.any() else math.inf
+        rows.append(
+            {
+                "gain_per_s": float(gain),
+                "threshold_nm": thr,
+                "detected": int(hit.sum()),
+                "touches": int(onsets.size),
+                "median_detection_ms": None if math.isinf(median) else round(1000.0 * median, 1),
+            }
+        )
+        key = (-int(hit.sum()), round(median, 6))
+        if best_key is None or key < best_key:
+            best, best_key = det, key
+    assert best is not None
+    return best, {"gain_per_s": best.gain_per_s, "chosen_by": "training touches", "candidates": rows}
 
 
 def _fuzzy_inputs(run: Run) -> tuple[NDArray[np.float64], ...]:
@@ -452,7 +524,13 @@ def score(detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs:
     for method in METHODS:
         det = detectors.get(method)
         thr = _threshold(det)
-        entry: dict[str, Any] = {"threshold_nm": thr, "detection_time_ms": {}, "detected": {}}
+        entry: dict[str, Any] = {
+            "threshold_nm": thr,
+            "detection_time_ms": {},
+            "detected": {},
+            "force_sensor_at_threshold_ms": {},
+            "lag_ms": {},
+        }
         for run in collision_runs:
             key = run.name.removeprefix("eval_")
             t, v = series(det, run)
@@ -461,6 +539,11 @@ def score(detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs:
             dt = detection_time_s(t, v, thr, float(onsets[0])) if onsets.size else math.inf
             entry["detection_time_ms"][key] = None if math.isinf(dt) else round(1000.0 * dt, 1)
             entry["detected"][key] = not math.isinf(dt)
+            # The part of the detection time that no detector of this threshold can remove: the force
+            # sensor's own torque reaching the threshold. What is left is the detector's lag.
+            floor = detection_time_s(run.time_s, run.tau_ext_nm, thr, float(onsets[0])) if onsets.size else math.inf
+            entry["force_sensor_at_threshold_ms"][key] = None if math.isinf(floor) else round(1000.0 * floor, 1)
+            entry["lag_ms"][key] = None if math.isinf(dt) or math.isinf(floor) else round(1000.0 * (dt - floor), 1)
             before = t < (onsets[0] if onsets.size else math.inf) - 1e-9
             entry.setdefault("false_alarms_before_collision", {})[key] = false_alarms(v, thr, before)
         table[method] = entry
@@ -628,7 +711,12 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
         },
         "model_error_pct": {"mass": me.mass_pct, "inertia": me.inertia_pct, "friction": me.friction_pct},
         "ar_order": _ar_order(ar, settings),
-        "bed": {"touch": settings.touch, "feedforward": settings.feedforward, "ar_criterion": settings.ar_criterion},
+        "bed": {
+            "touch": settings.touch,
+            "feedforward": settings.feedforward,
+            "ar_criterion": settings.ar_criterion,
+            "ar_every_sample": settings.ar_every_sample,
+        },
         f"{other}_detection_time_ms": other_times,
         f"{other}_collisions": {
             run.name: {
@@ -641,9 +729,12 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
             run.name: {
                 "onset_s": float(run.onsets_s[0]) if run.onsets_s.size else None,
                 "peak_tau_ext_nm": float(np.abs(run.tau_ext_nm).max()),
+                "rise_nm_per_s": _rise_rate(run),
             }
             for run in collision_runs
         },
+        "observer_gains": detectors.observer_gains,
+        "fuzzy_training": _fuzzy_training(detectors.fuzzy, settings),
         "training_samples": int(free.time_s.size + touched.time_s.size),
         "free_eval_minutes": float(sum(r.duration_s for r in free_runs) / 60.0),
         "torque_window_classifier": windows,
@@ -654,6 +745,40 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
     result["_detectors"] = detectors
     result["_traces"] = scores.traces
     return result
+
+
+def _fuzzy_training(fuzzy: FuzzyDetector, settings: EvaluationSettings) -> dict[str, Any]:
+    """The fuzzy system's kept epoch, and (with "detection") the least-loss epoch beside it."""
+    model = fuzzy.model
+    out: dict[str, Any] = {
+        "epoch_selection": settings.fuzzy_epoch_selection,
+        "epochs_run": len(model.loss_history_) - 1,
+        "epoch": fuzzy.epoch,
+        "loss_nm2": float(model.loss_history_[fuzzy.epoch]) if fuzzy.epoch is not None else None,
+    }
+    table = fuzzy.epoch_table
+    if table:
+        least = min(table, key=lambda r: r["loss"])
+        kept = table[fuzzy.epoch]
+        for name, row in (("kept", kept), ("least_loss", least)):
+            out[name] = {
+                "epoch": row["epoch"],
+                "loss_nm2": row["loss"],
+                "threshold_nm": row["threshold_nm"],
+                "training_touches_detected": row["detected"],
+                "training_touches": row["touches"],
+                "median_training_delay_ms": None if math.isinf(row["median_delay_ms"]) else row["median_delay_ms"],
+            }
+    return out
+
+
+def _rise_rate(run: Run, span_s: float = 0.02) -> float | None:
+    """How fast the force sensor's torque rises over its first ``span_s`` after the onset, Nm/s (None: no touch)."""
+    if not run.onsets_s.size:
+        return None
+    on = float(run.onsets_s[0])
+    i = np.searchsorted(run.time_s, [on - 1e-9, on + span_s - 1e-9])
+    return float(abs(run.tau_ext_nm[i[1]] - run.tau_ext_nm[i[0]]) / (run.time_s[i[1]] - run.time_s[i[0]]))
 
 
 def _ar_order(ar: ARDetector, settings: EvaluationSettings) -> dict[str, Any]:

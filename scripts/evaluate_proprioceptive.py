@@ -11,10 +11,14 @@ Usage::
     python -m scripts.evaluate_proprioceptive --json --out results/proprioceptive
 
 The JSON object: ``table`` (per method ``threshold_nm``, ``detection_time_ms`` and ``detected`` at
-each speed, ``false_alarms_before_collision``), ``paper_table`` (Tab. 1), ``false_alarms_per_min``,
-``peak_false_torque_accel_nm``, ``model_error_pct``, ``ar_order`` (with the BIC's own choice),
-``bed`` (touch kind, feed-forward, AR criterion), ``collisions``, ``impact_detection_time_ms`` and
-``impact_collisions`` (the same detectors on one ISO/TS 15066 transient contact per speed),
+each speed, ``force_sensor_at_threshold_ms``: when the force sensor's own torque reached the
+threshold, ``lag_ms``: the detection time less that, ``false_alarms_before_collision``),
+``paper_table`` (Tab. 1), ``false_alarms_per_min``, ``peak_false_torque_accel_nm``,
+``model_error_pct``, ``ar_order`` (with the BIC's own choice), ``bed`` (touch kind, feed-forward,
+AR criterion and evaluation), ``observer_gains`` (each observer's ``K_O`` and the training-run
+table it was chosen from), ``fuzzy_training`` (the kept epoch, and the least-loss one beside it),
+``collisions`` (onset, peak, rise rate), ``impact_detection_time_ms``
+and ``impact_collisions`` (the same detectors on one ISO/TS 15066 transient contact per speed),
 ``torque_window_classifier`` (``accuracy``, folds, windows), ``plots``, ``wall_time_s``.
 """
 
@@ -40,12 +44,29 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--mass-error-pct", type=float, default=25.0)
     p.add_argument("--inertia-error-pct", type=float, default=25.0)
     p.add_argument("--friction-error-pct", type=float, default=-30.0)
+    p.add_argument(
+        "--observer-gain",
+        type=float,
+        default=None,
+        help="the observers' K_O, 1/s (default: each chosen on the training runs from 25, 50, 100, 200)",
+    )
     p.add_argument("--fuzzy-epochs", type=int, default=30)
+    p.add_argument(
+        "--fuzzy-epoch-selection",
+        choices=("detection", "loss"),
+        default="detection",
+        help="the fuzzy epoch kept: the one detecting the training touches soonest, or the least squared error",
+    )
     p.add_argument(
         "--ar-order", type=int, nargs=2, default=None, metavar=("NA", "PA"), help="fixed AR orders (default: BIC)"
     )
     p.add_argument(
         "--ar-criterion", choices=("held_out", "bic"), default="held_out", help="how the AR orders are chosen"
+    )
+    p.add_argument(
+        "--ar-per-block",
+        action="store_true",
+        help="the AR model once per completed 10 ms block (default: at every sample, on the block ending there)",
     )
     p.add_argument("--touch", choices=("push", "impact"), default="push", help="the hand's touches (the paper's: push)")
     p.add_argument(
@@ -70,9 +91,12 @@ def main(argv: list[str] | None = None) -> int:
             model_error=ModelMismatch(
                 mass_pct=args.mass_error_pct, inertia_pct=args.inertia_error_pct, friction_pct=args.friction_error_pct
             ),
+            observer_gain_per_s=args.observer_gain,
             fuzzy_epochs=args.fuzzy_epochs,
+            fuzzy_epoch_selection=args.fuzzy_epoch_selection,
             ar_order=None if args.ar_order is None else tuple(args.ar_order),
             ar_criterion=args.ar_criterion,
+            ar_every_sample=not args.ar_per_block,
             touch=args.touch,
             feedforward=not args.no_feedforward,
             impact_collisions=not args.no_other_touch,

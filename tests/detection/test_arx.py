@@ -148,6 +148,61 @@ def test_a_torque_step_is_detected_within_one_model_sample():
     assert first is not None and onset <= first_exceed <= onset + 0.010 and first == first_exceed
 
 
+def test_every_sample_reads_each_decimation_phase_at_its_own_samples():
+    rng = np.random.default_rng(11)
+    q, tau = _series(3000, seed=10)
+    q5, tau5 = _upsampled(q, tau)
+    tau5 = tau5 + 0.02 * rng.standard_normal(tau5.size)  # the raw samples differ within a block
+    det = ARDetector.train(q5, tau5, joint=2, na=3, pa=2, every_sample=True)
+    per_block = ARDetector.train(q5, tau5, joint=2, na=3, pa=2)
+    np.testing.assert_array_equal(det.model.projection, per_block.model.projection)  # the same model
+    q2, tau2 = _series(300, seed=12)
+    q2, tau2 = _upsampled(q2, tau2)
+    tau2 = tau2 + 0.02 * rng.standard_normal(tau2.size)
+    det.reset()
+    det.update(*next(_observations(q2, tau2, q2.size)))  # one block: the whole series
+    errors, times = det.errors_nm.copy(), det.error_times_s.copy()
+    first = (3 + 1) * 5 - 1  # the first raw sample with a full history: na + 1 blocks
+    assert errors.size == q2.size - first
+    np.testing.assert_allclose(times, np.arange(first, q2.size) / 500.0, atol=1e-12)
+    for phase in range(5):  # each phase: the paper's decimated series, started `phase` samples later
+        batch = det.model.errors(decimate(q2[phase:], 5), decimate(tau2[phase:], 5))
+        ends = phase + 5 * np.arange(3, 3 + batch.size) + 4  # each model sample's last raw sample
+        np.testing.assert_allclose(errors[ends - first], batch, atol=1e-12)
+    for block in (1, 3, 7):  # streamed: the same errors
+        det.reset()
+        stream = []
+        for obs, info in _observations(q2, tau2, block):
+            det.update(obs, info)
+            stream.extend(det.errors_nm)
+        np.testing.assert_allclose(stream, errors[: len(stream)], atol=1e-12)
+        assert len(stream) >= errors.size - block
+    # the threshold: the largest error over every raw sample of the training series, all phases
+    det.reset()
+    det.update(*next(_observations(q5, tau5, q5.size)))
+    assert det.threshold_nm == pytest.approx(np.abs(det.errors_nm).max(), rel=1e-12)
+    assert det.threshold_nm >= per_block.threshold_nm
+
+
+def test_every_sample_detects_a_step_at_its_first_raw_sample_where_one_block_waits():
+    q, tau = _series(6000, seed=5)
+    q5, tau5 = _upsampled(q, tau)
+    q2, tau2 = _series(300, seed=6)
+    q2, tau2 = _upsampled(q2, tau2)
+    onset_i = 1002  # a 500 Hz sample inside the 100 Hz block 200 (samples 1000-1004)
+    tau2 = tau2 + np.where(np.arange(tau2.size) >= onset_i, 5.0, 0.0)
+    found = {}
+    for every in (False, True):
+        det = ARDetector.train(q5, tau5, joint=2, na=3, pa=2, every_sample=every)
+        for obs, info in _observations(q2, tau2, 1):
+            if det.update(obs, info) is not None:
+                found[every] = det.first_exceed_s
+                break
+    onset = onset_i / 500.0
+    assert found[False] == pytest.approx(1004 / 500.0)  # the block that holds the onset ends at sample 1004
+    assert onset <= found[True] <= onset + 0.002  # a mean with one or two samples of the step in it
+
+
 class _ReplayEnv(gym.Env):
     """A stub env with no physics: it replays joint streams of a 7-joint arm, one 500 Hz sample a step."""
 
@@ -212,6 +267,8 @@ def test_bad_inputs_are_refused():
         select_order(q, tau, na_range=(1, 2), pa_range=(0, 1), criterion="aic")
     with pytest.raises(ValueError, match="criterion must be one of"):
         ARDetector.train(q, tau, criterion="cv")
+    with pytest.raises(ValueError, match="every_sample"):
+        ARDetector(model, threshold_nm=1.0, every_sample="yes")
     det = ARDetector(model, threshold_nm=1.0, joint=8)
     with pytest.raises(ValueError, match=r"joint_pos must have shape \(dof,\) or \(K, dof\) with dof > 8"):
         det.update({"joint_pos": np.zeros(7), "joint_torque": np.zeros(7)}, {"time_s": 0.0})

@@ -167,6 +167,58 @@ def test_the_detector_finds_a_touch_in_constant_velocity_motion_and_nothing_else
         assert 1.0 <= min(alarms) and max(alarms) < 1.2  # nothing in the ramp or after the touch
 
 
+def _training_streams() -> tuple[list[np.ndarray], np.ndarray]:
+    """The inputs and target of :func:`_trained` (free run, then the touched run) and the contact-free mask."""
+    t = np.arange(4000) / 500.0
+    velocity = 2.0 * np.sin(2 * np.pi * (0.05 * t + 0.5 * 0.03 * t**2))
+    free = _joint(t, np.zeros_like(t), velocity, seed=10)
+    touched_ext = _pulses(t, [0.7, 2.1, 3.3, 4.9, 6.4, 7.2], amplitude_nm=5.0)
+    touched = _joint(t, touched_ext, velocity, seed=11)
+    cat = {k: np.concatenate([free[k], touched[k]]) for k in free}
+    inputs = [cat["joint_pos_cmd"] - cat["joint_pos"], cat["joint_vel_cmd"], cat["joint_torque"]]
+    return [*inputs, np.concatenate([np.zeros_like(t), touched_ext])], np.arange(8000) < 4000
+
+
+def test_the_epoch_kept_for_detection_is_the_one_that_detects_the_training_touches_soonest():
+    (qe, dq, tau, ext), free = _training_streams()
+    det = FuzzyDetector.train(
+        qe, dq, tau, ext, contact_free=free, model=TakagiSugeno(epochs=6), epoch_selection="detection"
+    )
+    table = det.epoch_table
+    assert [r["epoch"] for r in table] == list(range(len(det.model.loss_history_)))
+    assert all(r["touches"] == 6 for r in table)
+    best = min(table, key=lambda r: (-r["detected"], r["median_delay_ms"], r["loss"]))
+    assert det.epoch == best["epoch"] and det.threshold_nm == pytest.approx(best["threshold_nm"])
+    # each row's threshold is that epoch's largest contact-free error, and its delays are measured from the onsets
+    x = np.column_stack([qe, dq, tau])
+    model = TakagiSugeno(epochs=6).fit(x, ext)
+    onsets = 4000 + np.round(np.array([0.7, 2.1, 3.3, 4.9, 6.4, 7.2]) * 500).astype(int)  # the touched run's
+    for row in (table[0], table[-1]):
+        est = model.use_epoch(row["epoch"]).predict(x)
+        assert row["threshold_nm"] == pytest.approx(np.abs(est[free]).max())
+        delays = []
+        for on in onsets:  # from the first non-zero target sample to the first estimate at the threshold
+            on = on if ext[on] != 0.0 else on + 1
+            hit = np.flatnonzero(np.abs(est[on : on + 151]) >= row["threshold_nm"])
+            if hit.size:
+                delays.append(hit[0] / 500.0)
+        assert row["detected"] == len(delays)
+        assert row["median_delay_ms"] == pytest.approx(1000.0 * np.median(delays))
+    # the least-loss default keeps the epoch of the smallest loss
+    plain = FuzzyDetector.train(qe, dq, tau, ext, contact_free=free, model=TakagiSugeno(epochs=6))
+    assert plain.epoch_table is None and plain.epoch == int(np.argmin(plain.model.loss_history_))
+    # without touches (no non-zero target outside the contact-free samples) it falls back to the loss
+    everywhere = np.ones(free.size, bool)  # every sample marked contact-free: no touch to time
+    none = FuzzyDetector.train(
+        qe, dq, tau, ext, contact_free=everywhere, epoch_selection="detection", model=TakagiSugeno(epochs=2)
+    )
+    assert none.epoch_table is None
+    with pytest.raises(ValueError, match="epoch_selection"):
+        FuzzyDetector.train(qe, dq, tau, ext, contact_free=free, epoch_selection="mse")
+    with pytest.raises(ValueError, match="epoch must be"):
+        model.use_epoch(99)
+
+
 class _ReplayEnv(gym.Env):
     """A stub env with no physics: it replays a joint's streams on a 7-joint arm, one 500 Hz sample a step."""
 

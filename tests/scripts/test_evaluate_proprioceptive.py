@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from scripts.evaluate_proprioceptive import main
 
 METHODS = ("fuzzy", "time_series", "model_based", "model_based_exact")
@@ -40,9 +42,16 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
         assert set(row["detection_time_ms"]) == {"1.0"}
         assert set(out["false_alarms_per_min"][method]["per_speed"]) == {"1.0"}
         assert set(out["impact_detection_time_ms"][method]) == {"1.0"}
+        floor, lag = row["force_sensor_at_threshold_ms"]["1.0"], row["lag_ms"]["1.0"]
+        dt = row["detection_time_ms"]["1.0"]
+        assert lag is None or lag == pytest.approx(dt - floor, abs=0.11)  # the detector's part of its time
+    for name in ("model_based", "model_based_exact"):  # each observer's K_O, chosen on the training runs
+        gains = out["observer_gains"][name]
+        assert gains["chosen_by"] == "training touches"
+        assert gains["gain_per_s"] in [c["gain_per_s"] for c in gains["candidates"]]
     assert set(out["peak_false_torque_accel_nm"]) >= {"model_based", "model_based_exact", "fuzzy"}
     assert out["model_error_pct"] == {"mass": 25.0, "inertia": 25.0, "friction": -30.0}
-    assert out["bed"] == {"touch": "push", "feedforward": True, "ar_criterion": "held_out"}
+    assert out["bed"] == {"touch": "push", "feedforward": True, "ar_criterion": "held_out", "ar_every_sample": True}
     assert out["ar_order"]["criterion"] == "fixed" and (out["ar_order"]["na"], out["ar_order"]["pa"]) == (4, 2)
     assert set(out["impact_collisions"]) == {"impact_1.0"}
     assert out["collisions"]["eval_1.0"]["peak_tau_ext_nm"] > 0.0  # a push touched the arm

@@ -530,6 +530,7 @@ def score(detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs:
             "detected": {},
             "force_sensor_at_threshold_ms": {},
             "lag_ms": {},
+            "joint_torque_moved_by_threshold_ms": {},
         }
         for run in collision_runs:
             key = run.name.removeprefix("eval_")
@@ -544,6 +545,10 @@ def score(detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs:
             floor = detection_time_s(run.time_s, run.tau_ext_nm, thr, float(onsets[0])) if onsets.size else math.inf
             entry["force_sensor_at_threshold_ms"][key] = None if math.isinf(floor) else round(1000.0 * floor, 1)
             entry["lag_ms"][key] = None if math.isinf(dt) or math.isinf(floor) else round(1000.0 * (dt - floor), 1)
+            # When joint 1's torque sensor itself had moved by the threshold from its level before the
+            # onset: the torque-only AR model and the fuzzy system see the contact through this signal.
+            moved = _torque_moved_s(run, thr) if onsets.size else math.inf
+            entry["joint_torque_moved_by_threshold_ms"][key] = None if math.isinf(moved) else round(1000.0 * moved, 1)
             before = t < (onsets[0] if onsets.size else math.inf) - 1e-9
             entry.setdefault("false_alarms_before_collision", {})[key] = false_alarms(v, thr, before)
         table[method] = entry
@@ -772,6 +777,15 @@ def _fuzzy_training(fuzzy: FuzzyDetector, settings: EvaluationSettings) -> dict[
     return out
 
 
+def _torque_moved_s(run: Run, threshold: float, before_s: float = 0.02) -> float:
+    """From the onset to the first sample at which joint 1's measured torque is ``threshold`` away from its
+    mean over the ``before_s`` before the onset, s (inf: not within :data:`DETECTION_WINDOW_S`)."""
+    on = float(run.onsets_s[0])
+    tau = run.joint_torque[:, 0]
+    level = float(tau[(run.time_s >= on - before_s - 1e-9) & (run.time_s < on - 1e-9)].mean())
+    return detection_time_s(run.time_s, tau - level, threshold, on)
+
+
 def _rise_rate(run: Run, span_s: float = 0.02) -> float | None:
     """How fast the force sensor's torque rises over its first ``span_s`` after the onset, Nm/s (None: no touch)."""
     if not run.onsets_s.size:
@@ -857,7 +871,51 @@ def save_plots(result: dict[str, Any], out_dir: str) -> list[str]:
             ax.legend(loc="lower left", fontsize=8)
         np.atleast_1d(axes)[-1].set_xlabel("time [s]")
         paths.append(_save(fig, out / f"{fig_name}.png"))
+    paths.append(_onset_plot(runs["collision"], det, traces, out / "fig_onset.png"))
     return paths
+
+
+ONSET_LABELS = {
+    "fuzzy": "fuzzy estimate",
+    "time_series": "AR prediction error",
+    "model_based": "observer, model error",
+    "model_based_exact": "observer, exact model",
+}
+
+
+def _onset_plot(runs_c: Sequence[Run], det: TrainedDetectors, traces: dict[str, Any], path: Any) -> str:
+    """Where each detection time goes: each method's ``|signal| / threshold`` from 20 ms before the onset to
+    150 ms after it, beside the force sensor's torque over each threshold and joint 1's torque change."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(runs_c), 1, figsize=(8, 3.2 * len(runs_c)), squeeze=False)
+    for ax, run in zip(axes[:, 0], runs_c, strict=True):
+        if not run.onsets_s.size:
+            continue
+        on = float(run.onsets_s[0])
+        ms = 1000.0 * (run.time_s - on)
+        near = (ms >= -20.0) & (ms <= 150.0)
+        before = (run.time_s >= on - 0.02 - 1e-9) & (run.time_s < on - 1e-9)
+        dtau = np.abs(run.joint_torque[:, 0] - run.joint_torque[before, 0].mean())
+        for method in METHODS:
+            thr = _threshold(det.get(method))
+            t, v = traces[f"{method}/{run.name}"]
+            tm = 1000.0 * (t - on)
+            keep = (tm >= -20.0) & (tm <= 150.0)
+            line = ax.plot(tm[keep], np.abs(v[keep]) / thr, lw=1.0, label=f"{ONSET_LABELS[method]} ({thr:.2f} Nm)")[0]
+            ax.plot(ms[near], np.abs(run.tau_ext_nm[near]) / thr, lw=0.7, ls=":", c=line.get_color())
+            ax.plot(ms[near], dtau[near] / thr, lw=0.7, ls="--", c=line.get_color())
+        ax.axhline(1.0, c="k", lw=0.8)
+        ax.set_ylim(0.0, 3.0)
+        ax.set_title(
+            f"speed {run.name.removeprefix('eval_')} rad/s: solid the detector, dotted the force sensor, "
+            "dashed joint 1's torque change, each over its threshold",
+            fontsize=8,
+        )
+        ax.set_ylabel("|signal| / threshold")
+        ax.legend(loc="upper left", fontsize=7)
+    axes[-1, 0].set_xlabel("time from the force sensor's onset [ms]")
+    return _save(fig, path)
 
 
 def _save(fig: Any, path: Any) -> str:

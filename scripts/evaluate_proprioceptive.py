@@ -12,7 +12,8 @@ Usage::
 
 The JSON object: ``table`` (per method ``threshold_nm``, ``detection_time_ms`` and ``detected`` at
 each speed, ``force_sensor_at_threshold_ms``: when the force sensor's own torque reached the
-threshold, ``lag_ms``: the detection time less that, ``false_alarms_before_collision``),
+threshold, ``lag_ms``: the detection time less that, ``joint_torque_moved_by_threshold_ms``: when
+joint 1's torque sensor had moved by the threshold, ``false_alarms_before_collision``),
 ``paper_table`` (Tab. 1), ``false_alarms_per_min``, ``peak_false_torque_accel_nm``,
 ``model_error_pct``, ``ar_order`` (with the BIC's own choice), ``bed`` (touch kind, feed-forward,
 AR criterion and evaluation), ``observer_gains`` (each observer's ``K_O`` and the training-run

@@ -45,6 +45,7 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
         floor, lag = row["force_sensor_at_threshold_ms"]["1.0"], row["lag_ms"]["1.0"]
         dt = row["detection_time_ms"]["1.0"]
         assert lag is None or lag == pytest.approx(dt - floor, abs=0.11)  # the detector's part of its time
+        assert "1.0" in row["joint_torque_moved_by_threshold_ms"]
     for name in ("model_based", "model_based_exact"):  # each observer's K_O, chosen on the training runs
         gains = out["observer_gains"][name]
         assert gains["chosen_by"] == "training touches"
@@ -60,6 +61,7 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
         "fig7_ar_training.png",
         "fig8_fuzzy_model.png",
         "fig9_time_series.png",
+        "fig_onset.png",
     }
     assert all((tmp_path / p.split("/")[-1]).stat().st_size > 1000 for p in out["plots"])
 

@@ -13,6 +13,8 @@ premises (the triangles' feet and peaks) with the consequents fixed, its step re
 size per parameter, adapted to the gradient's sign, as RPROP), keeping the best epoch. The
 targets are the external torques a force sensor measured, on motions with and without contact; the
 detection threshold is the largest estimation error on the contact-free motion (section 3.1: 0.4 Nm).
+:meth:`FuzzyDetector.train` keeps the epoch of least squared error, or (``epoch_selection="detection"``)
+the epoch that detects the training touches soonest at its own such threshold.
 
 - :class:`TakagiSugeno`: the fuzzy system (any number of inputs and of membership functions per
   input), :meth:`TakagiSugeno.fit` the hybrid training, :meth:`TakagiSugeno.predict`.
@@ -312,6 +314,8 @@ class FuzzyDetector:
         self.threshold_nm = check_positive("threshold_nm", threshold_nm, unit="Nm")
         self.joint = check_int("joint", joint, lo=0)
         self.sample_rate_hz = check_positive("sample_rate_hz", sample_rate_hz, unit="Hz")
+        self.epoch_table: list[dict[str, Any]] | None = None  # train(epoch_selection="detection")'s table
+        self.epoch: int | None = None  # the kept epoch of the model's hybrid training (set by train)
         self.reset()
 
     @classmethod

@@ -35,7 +35,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -47,6 +47,7 @@ from detection import DetectionWrapper, SpectrumDetector
 from detection.contact import ContactDetector, SpectrumEvidence, default_detector
 from envs.agents.learning import (
     SPEED_LIMITS,
+    ApproachGuard,
     HoldAction,
     LinearVelocityAction,
     PolicyObservation,
@@ -117,6 +118,8 @@ class LearningSetup:
             "norm", the tool's speed at most 0.25 m/s in any direction (ISO 10218-1's reduced speed,
             the top of the detectors' training speeds); "axis", 0.25 m/s per axis (the policies
             trained before the norm limit, up to 0.43 m/s on a diagonal).
+        approach_guard: the sideways speed cap low in the box's column
+            (:class:`envs.agents.learning.ApproachGuard`), or None (the policies trained before it).
     """
 
     control_dt_s: float = 0.001
@@ -129,6 +132,7 @@ class LearningSetup:
     hold_penalty: float = 10.0
     reaction: bool = True
     speed_limit: str = "norm"
+    approach_guard: ApproachGuard | None = field(default_factory=ApproachGuard)
 
     def __post_init__(self) -> None:
         check_number("control_dt_s", self.control_dt_s, lo=0.001, hi=0.1, unit="s")
@@ -151,6 +155,8 @@ class LearningSetup:
         if not isinstance(self.reaction, bool):
             raise ValueError(f"reaction must be a bool, got {self.reaction!r}")
         check_choice("speed_limit", self.speed_limit, SPEED_LIMITS)
+        if self.approach_guard is not None and not isinstance(self.approach_guard, ApproachGuard):
+            raise ValueError(f"approach_guard must be an ApproachGuard or None, got {self.approach_guard!r}")
 
     @property
     def hold_steps(self) -> int:
@@ -160,13 +166,15 @@ class LearningSetup:
     @classmethod
     def for_policy(cls, metadata: Mapping[str, Any], **overrides: Any) -> LearningSetup:
         """The setup a policy was trained on, from its metadata (``control_dt_s``, ``agent_step_s``,
-        ``speed_limit``; a policy saved before ``agent_step_s`` existed acted every control step, one
-        saved before ``speed_limit`` existed was limited per axis)."""
+        ``speed_limit``, ``approach_guard``; a policy saved before ``agent_step_s`` existed acted every
+        control step, one saved before ``speed_limit`` existed was limited per axis, one saved before
+        ``approach_guard`` had none)."""
         dt = float(metadata.get("control_dt_s", cls.control_dt_s))
         kwargs = {
             "control_dt_s": dt,
             "agent_step_s": float(metadata.get("agent_step_s", dt)),
             "speed_limit": str(metadata.get("speed_limit", "axis")),
+            "approach_guard": ApproachGuard.from_dict(metadata.get("approach_guard")),
         }
         return cls(**{**kwargs, **overrides})
 
@@ -183,8 +191,10 @@ class LearningSetup:
         }
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-simple dict (the constructor's kwargs)."""
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        """JSON-simple dict (the constructor's kwargs; the guard as its dict, or None)."""
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        out["approach_guard"] = None if self.approach_guard is None else self.approach_guard.to_dict()
+        return out
 
 
 def _reaction_stack(base: gym.Env, setup: LearningSetup, detector: Any | None) -> gym.Env:
@@ -220,7 +230,8 @@ def make_learning_env(
     env = SceneSchedule(_reaction_stack(base, setup, detector), weights, {**EPISODE_S, **(episode_s or {})})
     if setup.reaction:
         env = RetryGoal(SkipOverridden(env, hold_penalty=setup.hold_penalty))
-    return PolicyObservation(HoldAction(LinearVelocityAction(env, speed_limit=setup.speed_limit), setup.hold_steps))
+    action = LinearVelocityAction(env, speed_limit=setup.speed_limit, guard=setup.approach_guard)
+    return PolicyObservation(HoldAction(action, setup.hold_steps))
 
 
 def make_agent_env(

@@ -54,7 +54,9 @@ def _sb3_agents(model: Any, setup: LearningSetup) -> Any:
     def predict(x: np.ndarray) -> np.ndarray:
         return model.predict(x, deterministic=True)[0]
 
-    return lambda: VelocityAgent(predict, hold_steps=setup.hold_steps, speed_limit=setup.speed_limit)
+    return lambda: VelocityAgent(
+        predict, hold_steps=setup.hold_steps, speed_limit=setup.speed_limit, guard=setup.approach_guard
+    )
 
 
 def load_agent(path: str | None) -> tuple[Any, dict[str, Any]]:

@@ -46,7 +46,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from envs.agents.learning import AGENT_SPEED_MPS, FeaturePolicy
+from envs.agents.learning import AGENT_SPEED_MPS, SPEED_LIMITS, ApproachGuard, FeaturePolicy
 from reaction.learning import (
     DETECTOR_NAME,
     LearningSetup,
@@ -58,7 +58,7 @@ from reaction.learning import (
 __all__ = ["EpisodeStrategies", "TrainingLog", "WallClockLimit", "export_policy", "main"]
 
 ALGOS = {"sac": SAC, "ppo": PPO}
-DEFAULT_CURRICULUM = "0:free=1,packaging=1,human=0.5;15000:free=1,packaging=1,closed_box=1.5,human=0.5"
+DEFAULT_CURRICULUM = "0:free=1;30000:free=1,packaging=1.5,human=0.5;50000:free=1,packaging=1.5,closed_box=1,human=0.5"
 INFO_KEYWORDS = ("is_success", "scene", "peak_force_n", "body_peak_force_n", "strategies", "retries")
 _STRATEGIES = ("retry", "open_lid", "stop", "retract", "continue")
 
@@ -237,6 +237,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--control-dt-s", type=float, default=0.001, help="the env's control step, s (default 0.001)")
     parser.add_argument("--agent-step-s", type=float, default=0.02, help="the policy's step, s (default 0.02)")
+    parser.add_argument(
+        "--speed-limit",
+        choices=SPEED_LIMITS,
+        default="norm",
+        help="norm: the tool's speed at most 0.25 m/s (default); axis: 0.25 m/s per axis",
+    )
+    parser.add_argument(
+        "--no-approach-guard",
+        action="store_true",
+        help="no sideways speed cap low in the box's column (envs.agents.learning.ApproachGuard)",
+    )
     parser.add_argument("--curriculum", default=DEFAULT_CURRICULUM, help="'STEP:scene=w,...;STEP:...'")
     parser.add_argument("--net-arch", default="64,64", help="hidden layer widths (default 64,64)")
     parser.add_argument("--learning-rate", type=float, default=1e-3)
@@ -256,7 +267,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--steps, --n-envs and --checkpoint-every must be at least 1")
     try:
         phases = parse_curriculum(args.curriculum)
-        setup = LearningSetup(control_dt_s=args.control_dt_s, agent_step_s=args.agent_step_s)
+        setup = LearningSetup(
+            control_dt_s=args.control_dt_s,
+            agent_step_s=args.agent_step_s,
+            speed_limit=args.speed_limit,
+            approach_guard=None if args.no_approach_guard else ApproachGuard(),
+        )
         net_arch = [int(w) for w in args.net_arch.split(",") if w.strip()]
         episode_s = _episode_limits(args.episode_s)
     except ValueError as exc:
@@ -368,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
         "agent_step_s": setup.agent_step_s,
         "hold_steps": setup.hold_steps,
         "speed_mps": AGENT_SPEED_MPS,
+        "speed_limit": setup.speed_limit,
+        "approach_guard": setup.to_dict()["approach_guard"],
         "steps": int(model.num_timesteps),
         "seed": args.seed,
     }

@@ -31,6 +31,7 @@ Scoring many episodes: :class:`SceneScore` and :func:`score_episodes`.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -52,6 +53,7 @@ __all__ = [
     "HOLDING_STATES",
     "SHIPPED_POLICY",
     "SPEED_LIMITS",
+    "ApproachGuard",
     "FeaturePolicy",
     "HoldAction",
     "LinearVelocityAction",
@@ -77,6 +79,71 @@ AGENT_SPEED_MPS = 0.25
 # detectors were trained on, 0.10-0.25 m/s) or "axis" (each axis at most speed_mps, up to sqrt(3) times
 # faster along a diagonal: the policies trained before the norm limit).
 SPEED_LIMITS: tuple[str, ...] = ("norm", "axis")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ApproachGuard:
+    """A guarded approach: no sideways motion where the tool meets the insert or the lid.
+
+    In the column over the box's opening (within ``half_width_m`` of ``goal_pos`` in x and y), the
+    x-y part of the command is capped at ``lateral_speed_mps`` times ``(dz - bottom_m) / (top_m -
+    bottom_m)``, clipped to [0, 1], where ``dz`` is the tool's height above ``goal_pos``: no cap above
+    ``top_m``, none sideways below ``bottom_m``, a linear taper between (the sideways speed is braked
+    over the taper, not stopped at once: a velocity step rings the IMU like a contact). The vertical
+    part is left as it is. Why: a Retry re-approaches along the first approach's direction, and the
+    detectors were trained on straight approaches at 0.10-0.25 m/s; ``python -m scripts.probe_approach``
+    measured that any sideways component on the insert, even 0.05 m/s beside 0.2 m/s down, makes
+    its cardboard read as a lid (OpenLid in 3 of 3 cardboard episodes; straight down at 0.1, 0.2 and
+    0.24 m/s: a Retry in 6 of 6). ``PlacingPolicy`` never moves sideways below its approach height
+    either; the policy decides everything else.
+
+    Attributes:
+        top_m: height above ``goal_pos`` where the taper begins, m (60 mm above PackItem's rim).
+        bottom_m: height above ``goal_pos`` below which the tool does not move sideways, m (the sphere
+            first touches an insert or a lid at about 117 mm above the place point).
+        half_width_m: half width of the column, m (PackItem's box interior half width).
+        lateral_speed_mps: the cap at ``top_m``, m/s (the agent's top speed).
+    """
+
+    top_m: float = 0.17
+    bottom_m: float = 0.12
+    half_width_m: float = 0.1
+    lateral_speed_mps: float = AGENT_SPEED_MPS
+
+    def __post_init__(self) -> None:
+        check_positive("bottom_m", self.bottom_m, unit="m")
+        check_number("top_m", self.top_m, lo=self.bottom_m, lo_open=True, unit="m")
+        check_positive("half_width_m", self.half_width_m, unit="m")
+        check_positive("lateral_speed_mps", self.lateral_speed_mps, unit="m/s")
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-simple dict (the constructor's kwargs)."""
+        return {k: float(getattr(self, k)) for k in ("top_m", "bottom_m", "half_width_m", "lateral_speed_mps")}
+
+    def lateral_cap_mps(self, ee_pos: NDArray[np.floating], goal_pos: NDArray[np.floating]) -> float:
+        """The sideways speed allowed at ``ee_pos``, m/s (inf outside the column or above ``top_m``)."""
+        d = np.asarray(ee_pos, dtype=np.float64) - np.asarray(goal_pos, dtype=np.float64)
+        if abs(d[0]) >= self.half_width_m or abs(d[1]) >= self.half_width_m or d[2] >= self.top_m:
+            return math.inf
+        return self.lateral_speed_mps * min(max((d[2] - self.bottom_m) / (self.top_m - self.bottom_m), 0.0), 1.0)
+
+    def apply(
+        self, v_mps: NDArray[np.floating], ee_pos: NDArray[np.floating], goal_pos: NDArray[np.floating]
+    ) -> NDArray[np.float64]:
+        """``v_mps`` (3,), its x-y part scaled down to :meth:`lateral_cap_mps` where faster (a new array)."""
+        v = np.array(v_mps, dtype=np.float64)
+        cap = self.lateral_cap_mps(ee_pos, goal_pos)
+        lateral = float(np.hypot(v[0], v[1]))
+        if lateral > cap:
+            v[:2] *= cap / lateral
+        return v
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> ApproachGuard | None:
+        """The guard a policy's metadata names (None: no guard, as policies saved before it)."""
+        return None if data is None else cls(**{k: float(v) for k, v in dict(data).items()})
+
+
 # policy_features' scales: 0.1 m of position error and 0.1 m/s of speed read as 1.
 FEATURE_SCALE: dict[str, float] = {"goal_offset": 10.0, "ee_vel": 10.0}
 _MAX_SKIPPED_STEPS = 100_000  # a strategy that never ends within an episode is a bug: stop there
@@ -137,6 +204,8 @@ class LinearVelocityAction(gym.ActionWrapper):
         max_accel_mps2: the acceleration limit, m/s^2 (PlacingPolicy's 3).
         accel_horizon_s: its look-ahead, s (PlacingPolicy's 0.02).
         speed_limit: "norm" (the tool's speed at most ``speed_mps``) or "axis" (:data:`SPEED_LIMITS`).
+        guard: an :class:`ApproachGuard` applied before the acceleration limit (on the last observed
+            ``ee_pos`` and ``goal_pos``), or None.
     """
 
     def __init__(
@@ -147,9 +216,14 @@ class LinearVelocityAction(gym.ActionWrapper):
         max_accel_mps2: float = 3.0,
         accel_horizon_s: float = 0.02,
         speed_limit: str = "norm",
+        guard: ApproachGuard | None = None,
     ) -> None:
         super().__init__(env)
         self.speed_limit = check_choice("speed_limit", speed_limit, SPEED_LIMITS)
+        if guard is not None and not isinstance(guard, ApproachGuard):
+            raise ValueError(f"guard must be an ApproachGuard or None, got {guard!r}")
+        self.guard = guard
+        self._ee_pos = self._goal_pos = np.zeros(3)
         space = env.action_space
         if not isinstance(space, spaces.Box) or space.shape != (6,):
             raise ValueError(f"the env's action space must be a (6,) Box (a Cartesian twist), got {space!r}")
@@ -163,14 +237,20 @@ class LinearVelocityAction(gym.ActionWrapper):
     def reset(self, **kwargs: Any):
         """Reset; the limit starts from the reset's ``ee_vel``."""
         obs, info = self.env.reset(**kwargs)
-        self._ee_vel = np.asarray(obs["ee_vel"], dtype=np.float64)
+        self._remember(obs)
         return obs, info
 
     def step(self, action: Any):
-        """Step with the limited twist; remember the measured velocity."""
+        """Step with the limited twist; remember the measured velocity (and the guard's positions)."""
         obs, reward, terminated, truncated, info = self.env.step(self.action(action))
-        self._ee_vel = np.asarray(obs["ee_vel"], dtype=np.float64)
+        self._remember(obs)
         return obs, reward, terminated, truncated, info
+
+    def _remember(self, obs: Mapping[str, Any]) -> None:
+        self._ee_vel = np.asarray(obs["ee_vel"], dtype=np.float64)
+        if self.guard is not None:
+            self._ee_pos = np.asarray(obs["ee_pos"], dtype=np.float64)
+            self._goal_pos = np.asarray(obs["goal_pos"], dtype=np.float64)
 
     def action(self, action: Any) -> NDArray[np.float32]:
         """The (6,) twist for a (3,) action (clipped to [-1, 1]).
@@ -183,6 +263,10 @@ class LinearVelocityAction(gym.ActionWrapper):
             raise ValueError(f"action must be 3 finite numbers (the tool's linear velocity), got {action!r}")
         twist = np.zeros(6)
         twist[:3] = linear_velocity_command(a, self._scale, self.speed_limit)
+        if self.guard is not None:
+            twist[:3] = self.guard.apply(twist[:3] * MAX_LINEAR_SPEED_MPS, self._ee_pos, self._goal_pos) / (
+                MAX_LINEAR_SPEED_MPS
+            )
         return limit_acceleration(twist, self._ee_vel, self._max_dv_mps, free_braking=True)
 
 
@@ -487,7 +571,8 @@ class VelocityAgent:
         speed_mps: the speed of a unit action, m/s (:class:`LinearVelocityAction`'s).
         max_accel_mps2, accel_horizon_s: :class:`LinearVelocityAction`'s limit.
         hold_steps: env steps per decision (:class:`HoldAction`'s ``steps``).
-        speed_limit: :class:`LinearVelocityAction`'s.
+        speed_limit, guard: :class:`LinearVelocityAction`'s (the guard on each step's ``ee_pos`` and
+            the believed ``goal_pos``).
     """
 
     def __init__(
@@ -499,9 +584,13 @@ class VelocityAgent:
         accel_horizon_s: float = 0.02,
         hold_steps: int = 1,
         speed_limit: str = "norm",
+        guard: ApproachGuard | None = None,
     ) -> None:
         self.predict = predict
         self.speed_limit = check_choice("speed_limit", speed_limit, SPEED_LIMITS)
+        if guard is not None and not isinstance(guard, ApproachGuard):
+            raise ValueError(f"guard must be an ApproachGuard or None, got {guard!r}")
+        self.guard = guard
         self._scale = _speed_scale(speed_mps)
         self._max_dv_mps = check_positive("max_accel_mps2", max_accel_mps2, unit="m/s^2") * check_positive(
             "accel_horizon_s", accel_horizon_s, unit="s"
@@ -525,8 +614,9 @@ class VelocityAgent:
 
     def act(self, obs: Mapping[str, NDArray[np.floating]]) -> NDArray[np.float32]:
         """The (6,) twist action (acceleration-limited, no rotation)."""
+        believed = shifted_goal(obs, self.goal_offset_m)
         if self._left <= 0:
-            a = np.asarray(self.predict(policy_features(shifted_goal(obs, self.goal_offset_m))), dtype=np.float64)
+            a = np.asarray(self.predict(policy_features(believed)), dtype=np.float64)
             a = a.reshape(-1)
             if a.shape != (3,) or not np.all(np.isfinite(a)):
                 raise ValueError(f"the predictor must give 3 finite numbers, got {a!r}")
@@ -534,6 +624,10 @@ class VelocityAgent:
         self._left -= 1
         twist = np.zeros(6)
         twist[:3] = self._held
+        if self.guard is not None:
+            twist[:3] = self.guard.apply(twist[:3] * MAX_LINEAR_SPEED_MPS, obs["ee_pos"], believed["goal_pos"]) / (
+                MAX_LINEAR_SPEED_MPS
+            )
         return limit_acceleration(twist, obs["ee_vel"], self._max_dv_mps, free_braking=True)
 
 
@@ -616,6 +710,7 @@ class FeaturePolicy:
             accel_horizon_s=self.accel_horizon_s,
             hold_steps=int(self.metadata.get("hold_steps", 1)),
             speed_limit=str(self.metadata.get("speed_limit", "axis")),
+            guard=ApproachGuard.from_dict(self.metadata.get("approach_guard")),
         )
 
     def save(self, path: str | Path) -> None:

@@ -12,6 +12,7 @@ from gymnasium import spaces
 import envs  # noqa: F401
 from envs.agents.learning import (
     AGENT_SPEED_MPS,
+    ApproachGuard,
     FeaturePolicy,
     HoldAction,
     LinearVelocityAction,
@@ -35,12 +36,14 @@ class StubEnv(gym.Env):
     the reward of step k is k + 1; ``time_s`` advances 10 ms a step.
     """
 
-    def __init__(self, reactions: list[tuple[str, str] | None] | None = None, horizon: int = 50) -> None:
+    def __init__(
+        self, reactions: list[tuple[str, str] | None] | None = None, horizon: int = 50, start_z: float = 0.41
+    ) -> None:
         self.observation_space = spaces.Dict(
             {k: spaces.Box(-np.inf, np.inf, (3,), np.float32) for k in ("goal_pos", "ee_pos", "ee_vel")}
         )
         self.action_space = spaces.Box(-1.0, 1.0, (6,), np.float32)
-        self.reactions, self.horizon = reactions or [], horizon
+        self.reactions, self.horizon, self.start_z = reactions or [], horizon, start_z
         self.actions: list[np.ndarray] = []
         self.options: list[dict[str, Any]] = []
 
@@ -54,7 +57,7 @@ class StubEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         self.options.append(dict(options or {}))
-        self.k, self.pos, self.vel = 0, np.array([0.5, 0.0, 0.41], np.float32), np.zeros(3, np.float32)
+        self.k, self.pos, self.vel = 0, np.array([0.5, 0.0, self.start_z], np.float32), np.zeros(3, np.float32)
         return self._obs(), {"time_s": 0.0, "reaction": {"strategy": None, "state": None}}
 
     def step(self, action):
@@ -171,6 +174,38 @@ def test_linear_velocity_command_bounds_the_speed_or_each_axis(limit: str) -> No
     assert np.allclose(agent.act(stub._obs())[:3], diagonal)
     with pytest.raises(ValueError, match="speed_limit"):
         LinearVelocityAction(StubEnv(), speed_limit="l2")
+
+
+def test_approach_guard_tapers_the_sideways_speed_low_in_the_column() -> None:
+    guard = ApproachGuard(top_m=0.17, bottom_m=0.12, half_width_m=0.1, lateral_speed_mps=0.25)
+    goal = np.array([0.5, 0.0, 0.16])
+    assert guard.lateral_cap_mps(goal + [0.0, 0.0, 0.20], goal) == np.inf  # above the taper
+    assert guard.lateral_cap_mps(goal + [0.12, 0.0, 0.13], goal) == np.inf  # beside the column
+    assert guard.lateral_cap_mps(goal + [0.0, 0.05, 0.145], goal) == pytest.approx(0.125)  # half-way down
+    assert guard.lateral_cap_mps(goal + [0.02, 0.0, 0.10], goal) == 0.0  # below the bottom: none
+    v = guard.apply(np.array([0.2, -0.2, -0.15]), goal + [0.0, 0.0, 0.145], goal)
+    assert np.isclose(np.hypot(v[0], v[1]), 0.125) and v[0] == -v[1] and v[2] == -0.15  # x-y scaled, z kept
+    assert np.allclose(guard.apply(np.array([0.01, 0.0, -0.2]), goal + [0.0, 0.0, 0.145], goal), [0.01, 0.0, -0.2])
+    assert ApproachGuard.from_dict(guard.to_dict()) == guard and ApproachGuard.from_dict(None) is None
+    with pytest.raises(ValueError, match="top_m"):
+        ApproachGuard(top_m=0.1, bottom_m=0.12)
+    with pytest.raises(ValueError, match="half_width_m"):
+        ApproachGuard(half_width_m=0.0)
+    # The wrapper and the Dict-observation agent apply it the same way: straight down at the bottom.
+    stub = StubEnv(start_z=0.16 + 0.11)
+    env = LinearVelocityAction(stub, max_accel_mps2=1e6, guard=guard)
+    obs, _ = env.reset(seed=0)
+    env.step(np.array([0.8, 0.3, -1.0]))
+    assert np.allclose(stub.actions[-1][:2], 0.0) and stub.actions[-1][2] < 0.0
+    agent = VelocityAgent(lambda f: np.array([0.8, 0.3, -1.0]), max_accel_mps2=1e6, guard=guard)
+    assert np.allclose(agent.act(obs), stub.actions[-1])
+    unguarded = LinearVelocityAction(StubEnv(start_z=0.27), max_accel_mps2=1e6)
+    unguarded.reset(seed=0)
+    assert np.all(unguarded.action(np.array([0.8, 0.3, -1.0]))[:2] > 0.0)
+    policy = FeaturePolicy([np.zeros((3, 6))], [np.zeros(3)], activation="relu", output="tanh")
+    assert policy.agent().guard is None  # saved before the guard: none
+    policy.metadata["approach_guard"] = guard.to_dict()
+    assert policy.agent().guard == guard
 
 
 def _random_policy(seed: int, activation: str, metadata: dict[str, Any]) -> FeaturePolicy:

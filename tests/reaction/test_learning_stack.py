@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from detection.contact import ContactDetector
+from envs.agents.learning import ApproachGuard
 from reaction.learning import LearningSetup, learning_detector, make_learning_env
 
 
@@ -30,6 +31,11 @@ def test_setup_for_a_policy_reads_its_metadata() -> None:
     assert LearningSetup.for_policy({"speed_limit": "norm"}).speed_limit == "norm" == LearningSetup().speed_limit
     with pytest.raises(ValueError, match="speed_limit"):
         LearningSetup(speed_limit="fast")
+    assert old.approach_guard is None and LearningSetup().approach_guard == ApproachGuard()
+    again = LearningSetup.for_policy(LearningSetup().to_dict())
+    assert again == LearningSetup() and again.to_dict()["approach_guard"] == ApproachGuard().to_dict()
+    with pytest.raises(ValueError, match="approach_guard"):
+        LearningSetup(approach_guard={"top_m": 0.2})
 
 
 def test_one_agent_step_is_twenty_env_steps_under_the_demo_detector() -> None:

@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from envs.agents.learning import FeaturePolicy
+from envs.agents.learning import ApproachGuard, FeaturePolicy
 from scripts import evaluate_policy, train_policy
 
 _TINY = ["--net-arch", "8", "--learning-starts", "50", "--batch-size", "32", "--no-progress", "--json"]
@@ -36,6 +36,8 @@ def test_train_resume_and_evaluate(tmp_path, capsys) -> None:
     policy = FeaturePolicy.load(run / "policy.npz")
     assert [w.shape for w in policy.weights] == [(8, 6), (3, 8)] and policy.metadata["steps"] == 600
     assert policy.metadata["hold_steps"] == 20 and policy.agent().hold_steps == 20
+    assert policy.metadata["speed_limit"] == "norm" == policy.agent().speed_limit == saved["setup"]["speed_limit"]
+    assert policy.metadata["approach_guard"] == saved["setup"]["approach_guard"] == ApproachGuard().to_dict()
     rows = evaluate_policy._monitor_rows(run)
     assert len(rows) >= 2 and {"is_success", "scene", "body_peak_force_n", "strategies", "retries"} <= set(rows[0])
 

@@ -64,6 +64,7 @@ from reaction.wrapper import ReactionWrapper
 
 __all__ = [
     "DETECTOR_NAME",
+    "RIGHT_STRATEGIES",
     "SUCCESS_SCENES",
     "Agent",
     "LearningSetup",
@@ -77,6 +78,14 @@ __all__ = [
 ]
 
 SUCCESS_SCENES: tuple[str, ...] = tuple(s for s in SCENES if s != "human")  # where placing is possible
+# The strategies each scene's obstacle calls for (reaction.policy.ReactionPolicy's mapping of its
+# materials: the soft inserts Retry, the lids OpenLid, the body parts Retract or Stop); the free
+# scene has no obstacle.
+RIGHT_STRATEGIES: dict[str, tuple[str, ...]] = {
+    "packaging": ("retry",),
+    "closed_box": ("open_lid",),
+    "human": ("retract", "stop"),
+}
 DETECTOR_NAME = "contact events + evidence rule: the fused model at 1 ms steps, the IMU paper's model at longer ones"
 
 
@@ -120,6 +129,10 @@ class LearningSetup:
             trained before the norm limit, up to 0.43 m/s on a diagonal).
         approach_guard: the sideways speed cap low in the box's column
             (:class:`envs.agents.learning.ApproachGuard`), or None (the policies trained before it).
+        charge_misreads: False: a hold by a strategy that the scene's obstacle does not call for
+            (:data:`RIGHT_STRATEGIES`: the detector misread it) costs the episode but not
+            ``hold_penalty`` (:class:`envs.agents.learning.SkipOverridden`); True: every hold where
+            placing was possible is charged (the policies trained before the option).
     """
 
     control_dt_s: float = 0.001
@@ -133,6 +146,7 @@ class LearningSetup:
     reaction: bool = True
     speed_limit: str = "norm"
     approach_guard: ApproachGuard | None = field(default_factory=ApproachGuard)
+    charge_misreads: bool = False
 
     def __post_init__(self) -> None:
         check_number("control_dt_s", self.control_dt_s, lo=0.001, hi=0.1, unit="s")
@@ -152,8 +166,9 @@ class LearningSetup:
             "hold_penalty",
         ):
             check_non_negative(name, getattr(self, name))
-        if not isinstance(self.reaction, bool):
-            raise ValueError(f"reaction must be a bool, got {self.reaction!r}")
+        for name in ("reaction", "charge_misreads"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         check_choice("speed_limit", self.speed_limit, SPEED_LIMITS)
         if self.approach_guard is not None and not isinstance(self.approach_guard, ApproachGuard):
             raise ValueError(f"approach_guard must be an ApproachGuard or None, got {self.approach_guard!r}")
@@ -229,7 +244,13 @@ def make_learning_env(
     base = gym.make(ENV_ID, **setup.make_kwargs(), render_mode=render_mode)
     env = SceneSchedule(_reaction_stack(base, setup, detector), weights, {**EPISODE_S, **(episode_s or {})})
     if setup.reaction:
-        env = RetryGoal(SkipOverridden(env, hold_penalty=setup.hold_penalty))
+        env = RetryGoal(
+            SkipOverridden(
+                env,
+                hold_penalty=setup.hold_penalty,
+                right_strategies=RIGHT_STRATEGIES if setup.charge_misreads is False else None,
+            )
+        )
     action = LinearVelocityAction(env, speed_limit=setup.speed_limit, guard=setup.approach_guard)
     return PolicyObservation(HoldAction(action, setup.hold_steps))
 

@@ -377,14 +377,40 @@ class SkipOverridden(gym.Wrapper):
     a contact, and a penalty there taught it to hover above every scene's contact height (a run of
     60k agent steps with it placed nothing).
 
+    With ``right_strategies`` (scene -> the strategies its obstacle calls for), a hold by a strategy
+    that is not among its scene's is the detector's misreading (a Retract on the packaging insert
+    read as a body part, an OpenLid on it read as a lid): it ends the episode, and with it the
+    success and the rest of the way, but is not charged; a scene not in the mapping (the free
+    scene, whose only contacts are the box's walls and floor) charges every hold. Charging the
+    detector's misreadings taught the policy to hover: it cannot tell the scenes apart before a
+    contact, and while packaging's holds were mostly misreadings (Retract or OpenLid on the insert in
+    36 of 60 packaging episodes at 40 000-50 000 agent steps of one run), the descent into every
+    scene's box looked worse than hovering (docs/training.md).
+
     Args:
         env: a ``reaction.ReactionWrapper`` (or above one that passes its ``info["reaction"]`` up).
         hold_penalty: subtracted from the reward when a hold ends the episode.
+        right_strategies: scene -> the strategy names its obstacle calls for (``info["scene"]``);
+            None: every hold where placing was possible is charged.
     """
 
-    def __init__(self, env: gym.Env, *, hold_penalty: float = 0.0) -> None:
+    def __init__(
+        self,
+        env: gym.Env,
+        *,
+        hold_penalty: float = 0.0,
+        right_strategies: Mapping[str, Sequence[str]] | None = None,
+    ) -> None:
         super().__init__(env)
         self.hold_penalty = check_non_negative("hold_penalty", hold_penalty)
+        if right_strategies is not None and (
+            not isinstance(right_strategies, Mapping)
+            or any(isinstance(v, str) or not all(isinstance(n, str) for n in v) for v in right_strategies.values())
+        ):
+            raise ValueError(
+                f"right_strategies must map a scene to a sequence of strategy names, got {right_strategies!r}"
+            )
+        self.right_strategies = None if right_strategies is None else {k: tuple(v) for k, v in right_strategies.items()}
         self._zero = np.zeros(env.action_space.shape, dtype=np.float32)
 
     def reset(self, **kwargs: Any):
@@ -403,7 +429,7 @@ class SkipOverridden(gym.Wrapper):
                 break
             if report["state"] in HOLDING_STATES:
                 terminated = True
-                if info.get("success_possible", True):
+                if info.get("success_possible", True) and not self._misread(info, str(report["strategy"])):
                     total -= self.hold_penalty
                 break
             if skipped >= _MAX_SKIPPED_STEPS:
@@ -413,6 +439,13 @@ class SkipOverridden(gym.Wrapper):
             skipped += 1
         info["skipped_steps"] = skipped
         return obs, total, bool(terminated), bool(truncated), info
+
+    def _misread(self, info: Mapping[str, Any], strategy: str) -> bool:
+        """Whether a hold by ``strategy`` is not what the scene's obstacle calls for (not charged)."""
+        if self.right_strategies is None:
+            return False
+        right = self.right_strategies.get(str(info.get("scene")))
+        return right is not None and strategy not in right
 
 
 def linear_velocity_command(action: NDArray[np.floating], scale: float, speed_limit: str) -> NDArray[np.float64]:

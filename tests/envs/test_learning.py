@@ -103,6 +103,37 @@ def test_skip_overridden_ends_the_episode_on_a_hold() -> None:
     assert human.step(np.zeros(6, np.float32))[1] == 1.0 + 1.75
 
 
+def test_skip_overridden_does_not_charge_a_hold_the_scene_does_not_call_for() -> None:
+    class Scene(StubEnv):  # a PackItem-like info with the scene's name
+        def __init__(self, reactions, scene: str) -> None:
+            super().__init__(reactions)
+            self.scene = scene
+
+        def step(self, action):
+            obs, r, term, trunc, info = super().step(action)
+            return obs, r, term, trunc, {**info, "scene": self.scene, "success_possible": True}
+
+    right = {"packaging": ("retry",), "closed_box": ("open_lid",)}
+
+    def reward(strategy: str, scene: str) -> float:
+        env = SkipOverridden(
+            Scene([(strategy, "backing_off"), (strategy, "gave_up")], scene), hold_penalty=10.0, right_strategies=right
+        )
+        env.reset(seed=0)
+        _, r, term, _, _ = env.step(np.zeros(6, np.float32))
+        assert term
+        return float(r)
+
+    base = 1.0 + 1.75
+    assert reward("retry", "packaging") == base - 10.0  # the right strategy gave up: charged
+    assert reward("open_lid", "packaging") == base  # the insert read as a lid: the detector's error
+    assert reward("retract", "closed_box") == base  # the lid read as a body part
+    assert reward("open_lid", "closed_box") == base - 10.0
+    assert reward("open_lid", "free") == base - 10.0  # no obstacle: a box wall or floor, charged
+    with pytest.raises(ValueError, match="right_strategies"):
+        SkipOverridden(StubEnv(), right_strategies={"packaging": "retry"})
+
+
 def test_skip_overridden_needs_a_reaction_report() -> None:
     class NoReport(StubEnv):
         def step(self, action):

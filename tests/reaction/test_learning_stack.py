@@ -7,7 +7,9 @@ import pytest
 
 from detection.contact import ContactDetector
 from envs.agents.learning import ApproachGuard
-from reaction.learning import LearningSetup, learning_detector, make_learning_env
+from envs.tasks.pack_item import BODIES, LID_MATERIALS, PACKAGING_MATERIALS
+from reaction.learning import RIGHT_STRATEGIES, SUCCESS_SCENES, LearningSetup, learning_detector, make_learning_env
+from reaction.policy import ReactionPolicy
 
 
 def test_setup_checks_the_agent_step_against_the_control_step() -> None:
@@ -36,6 +38,16 @@ def test_setup_for_a_policy_reads_its_metadata() -> None:
     assert again == LearningSetup() and again.to_dict()["approach_guard"] == ApproachGuard().to_dict()
     with pytest.raises(ValueError, match="approach_guard"):
         LearningSetup(approach_guard={"top_m": 0.2})
+    with pytest.raises(ValueError, match="charge_misreads"):
+        LearningSetup(charge_misreads=1)
+
+
+def test_right_strategies_are_what_the_reaction_policy_starts_for_each_scenes_obstacle() -> None:
+    policy = ReactionPolicy()
+    assert {policy.label_strategy(m) for m in PACKAGING_MATERIALS} == set(RIGHT_STRATEGIES["packaging"])
+    assert {policy.label_strategy(m) for m in LID_MATERIALS} == set(RIGHT_STRATEGIES["closed_box"])
+    assert {policy.label_strategy(b) for b in BODIES} <= set(RIGHT_STRATEGIES["human"])
+    assert set(RIGHT_STRATEGIES) == set(SUCCESS_SCENES) - {"free"} | {"human"}
 
 
 def test_one_agent_step_is_twenty_env_steps_under_the_demo_detector() -> None:

@@ -126,9 +126,11 @@ class EvaluationSettings:
         observer_gain_per_s: the observers' gain ``K_O``, 1/s; None: each observer's own, chosen on
             the training runs from :data:`OBSERVER_GAINS_PER_S` (:func:`choose_observer_gain`).
         fuzzy_epochs: the hybrid training's epochs (at most; it stops earlier when it stalls).
-        fuzzy_epoch_selection: which epoch the fuzzy system keeps: "loss" (the least squared error)
-            or "detection" (the one that detects the touched training run's touches soonest at its
-            own threshold; :meth:`detection.FuzzyDetector.train`).
+        fuzzy_epoch_selection: which epoch the fuzzy system keeps: "loss" (the least squared error,
+            Jang's) or "detection" (the one that detects the touched training run's touches soonest
+            at its own threshold; :meth:`detection.FuzzyDetector.train`). Not "detection" by
+            default: chosen for its low largest training error, that threshold is optimistic (seed
+            100: 0.41 Nm instead of 0.61, and 2 false alarms in the minute at 1.0 rad/s).
         ar_order: a fixed ``(na, pa)`` of the AR model; None: chosen by ``ar_criterion``.
         ar_criterion: how the AR orders are chosen over the paper's grid (na 1-20, pa 1-10) on the
             contact-free training run: "held_out" (the one-step prediction error on each half of
@@ -159,7 +161,7 @@ class EvaluationSettings:
     )
     observer_gain_per_s: float | None = None
     fuzzy_epochs: int = 30
-    fuzzy_epoch_selection: str = "detection"
+    fuzzy_epoch_selection: str = "loss"
     ar_order: tuple[int, int] | None = None
     ar_criterion: str = "held_out"
     ar_every_sample: bool = True

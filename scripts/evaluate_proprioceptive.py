@@ -54,9 +54,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fuzzy-epochs", type=int, default=30)
     p.add_argument(
         "--fuzzy-epoch-selection",
-        choices=("detection", "loss"),
-        default="detection",
-        help="the fuzzy epoch kept: the one detecting the training touches soonest, or the least squared error",
+        choices=("loss", "detection"),
+        default="loss",
+        help="the fuzzy epoch kept: the least squared error, or the one detecting the training touches soonest",
     )
     p.add_argument(
         "--ar-order", type=int, nargs=2, default=None, metavar=("NA", "PA"), help="fixed AR orders (default: BIC)"

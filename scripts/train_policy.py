@@ -248,6 +248,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="no sideways speed cap low in the box's column (envs.agents.learning.ApproachGuard)",
     )
+    parser.add_argument(
+        "--charge-misreads",
+        action="store_true",
+        help="charge the hold penalty for holds the detector's misreadings started too",
+    )
     parser.add_argument("--curriculum", default=DEFAULT_CURRICULUM, help="'STEP:scene=w,...;STEP:...'")
     parser.add_argument("--net-arch", default="64,64", help="hidden layer widths (default 64,64)")
     parser.add_argument("--learning-rate", type=float, default=1e-3)
@@ -272,6 +277,7 @@ def main(argv: list[str] | None = None) -> int:
             agent_step_s=args.agent_step_s,
             speed_limit=args.speed_limit,
             approach_guard=None if args.no_approach_guard else ApproachGuard(),
+            charge_misreads=args.charge_misreads,
         )
         net_arch = [int(w) for w in args.net_arch.split(",") if w.strip()]
         episode_s = _episode_limits(args.episode_s)

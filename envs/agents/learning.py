@@ -14,7 +14,9 @@ stack; nothing here imports ``detection`` or ``reaction``: the reaction is read 
   the arm for good (a Stop or Retract "holding", a Retry or OpenLid that "gave_up") ends the
   episode (terminated).
 * :class:`LinearVelocityAction`: the agent's action is the tool's linear velocity, ``Box(-1, 1,
-  (3,))`` at :data:`AGENT_SPEED_MPS` (0.25 m/s) per unit (no rotation), through the acceleration limit that
+  (3,))`` at :data:`AGENT_SPEED_MPS` (0.25 m/s) per unit (no rotation), its speed capped at that in
+  any direction (:data:`SPEED_LIMITS`), optionally without sideways motion where the tool meets an
+  insert or a lid (:class:`ApproachGuard`), through the acceleration limit that
   :class:`~envs.agents.PlacingPolicy` uses (a velocity step rings the IMU like a contact).
 * :class:`RetryGoal`: the agent's belief of the place point: where a Retry found the way in and
   handed back, ``goal_pos`` moves to (in x-y), as the scripted agent, which stops realigning below
@@ -71,8 +73,9 @@ __all__ = [
 # A strategy in one of these states holds the arm still for the rest of the episode
 # (reaction.strategies: Stop and Retract "holding", Retry and OpenLid "gave_up").
 HOLDING_STATES: frozenset[str] = frozenset({"holding", "gave_up"})
-# The learning agent's full-scale speed per axis: the classifier was trained on impacts at 0.05-0.45 m/s
-# and PlacingPolicy descends at 0.2 m/s; the env's action scale (0.5 m/s) is twice this.
+# The learning agent's full-scale speed (per axis; in any direction under the "norm" limit): the
+# classifier was trained on impacts at 0.05-0.45 m/s and PlacingPolicy descends at 0.2 m/s; the env's
+# action scale (0.5 m/s) is twice this.
 AGENT_SPEED_MPS = 0.25
 # How a unit action's speed is bounded: "norm" (the tool's speed, any direction, at most speed_mps: ISO
 # 10218-1:2011 5.6's reduced speed for collaborative operation, 250 mm/s, and the top of the speeds the
@@ -734,7 +737,8 @@ class FeaturePolicy:
     def agent(self) -> VelocityAgent:
         """This policy as an agent on the Dict observation (:class:`VelocityAgent`; its hold from the
         metadata's ``hold_steps``, 1 for a policy trained without one; its speed limit from
-        ``speed_limit``, "axis" for a policy trained before the norm limit)."""
+        ``speed_limit``, "axis" for a policy trained before the norm limit; its guard from
+        ``approach_guard``, none for a policy trained before the guard)."""
         speed = float(self.metadata.get("speed_mps", AGENT_SPEED_MPS))
         return VelocityAgent(
             self.predict,

@@ -120,20 +120,8 @@ def _pulses(t: np.ndarray, onsets, amplitude_nm: float = 4.0, duration_s: float 
 @functools.cache
 def _trained() -> FuzzyDetector:
     # the paper's training motion: a sine of rising frequency, up to 2 rad/s; once free, once with touches
-    t = np.arange(4000) / 500.0
-    velocity = 2.0 * np.sin(2 * np.pi * (0.05 * t + 0.5 * 0.03 * t**2))
-    free = _joint(t, np.zeros_like(t), velocity, seed=10)
-    touched_ext = _pulses(t, [0.7, 2.1, 3.3, 4.9, 6.4, 7.2], amplitude_nm=5.0)
-    touched = _joint(t, touched_ext, velocity, seed=11)
-    cat = {k: np.concatenate([free[k], touched[k]]) for k in free}
-    return FuzzyDetector.train(
-        cat["joint_pos_cmd"] - cat["joint_pos"],
-        cat["joint_vel_cmd"],
-        cat["joint_torque"],
-        np.concatenate([np.zeros_like(t), touched_ext]),
-        contact_free=np.arange(8000) < 4000,
-        model=TakagiSugeno(epochs=10),
-    )
+    (*inputs, target), contact_free = _training_streams()
+    return FuzzyDetector.train(*inputs, target, contact_free=contact_free, model=TakagiSugeno(epochs=10))
 
 
 def _observations(streams: dict[str, np.ndarray], block: int, joint: int = 0):

@@ -29,9 +29,10 @@ from envs.model.rigid_body import mass_matrix, rnea
 from envs.world.sensing import add_axis_motion, read_block, sense_rigid
 from envs.world.structure import structure_step
 
-# Callee revision 4 (see the module docstring): 2, MemsKernel.fused_t (mems_block reads it transposed);
+# Callee revision 5 (see the module docstring): 2, MemsKernel.fused_t (mems_block reads it transposed);
 # 3, structure_step drives the joint modes with the gears' kinematic error (takes q, dq); 4, the rigid-body
-# mass_matrix keeps the composite body in compact form (mass, first moment, inertia).
+# mass_matrix keeps the composite body in compact form (mass, first moment, inertia); 5, StructureState's
+# link-side readings (joint_phi, link_tau, link_damp, link_read, link_side; structure.link_readings).
 
 __all__ = [
     "DriveKernel",
@@ -212,7 +213,9 @@ def sense_world_step(
 
     Returns:
         The packed float32 readings (see :func:`~envs.world.sensing.pack_readings`), or an empty
-        array without ``read``.
+        array without ``read``. The joint readings are of ``q``, ``dq`` and ``tau`` plus the structure's
+        ringing torque; with ``StructureSpec.reads_link_side`` of the link side's position and velocity
+        (``q + Phi eta``, ``dq + Phi eta'``) and the transmission's torque on the link (docs/physics.md 7.6).
     """
     frames, tones, rigid, imu_true, mems, joints, broadband_per_radps = sensing
     force, tool_acc, normal, flags = contact
@@ -227,6 +230,21 @@ def sense_world_step(
     ring = structure_step(structure, force, hit, rot, read and not ran, q, dq, out)
     if not read:
         return np.empty(0, np.float32)
+    if structure[23]:  # StructureState.link_side: the encoders read the link side (structure_step's link_read)
+        link = structure[22]
+        return read_block(
+            imu_true,
+            mems,
+            imu_noise,
+            broadband_per_radps,
+            link[0],
+            link[1],
+            tau + ring,
+            joints,
+            joint_noise,
+            frames[0][1],
+            rigid[2],
+        )
     return read_block(
         imu_true,
         mems,

@@ -48,7 +48,15 @@ from envs.validate import check_bool
 from envs.world.modes import ModalBank, ModalKernel, elastic_joint_modes, modal_sensor_block
 from envs.world.timing import BIN_DT_S
 
-__all__ = ["RING_FLOOR_MPS2", "Structure", "StructureSpec", "StructureState", "mesh_block", "structure_step"]
+__all__ = [
+    "RING_FLOOR_MPS2",
+    "Structure",
+    "StructureSpec",
+    "StructureState",
+    "link_readings",
+    "mesh_block",
+    "structure_step",
+]
 
 RING_FLOOR_MPS2 = 1e-4  # a bank below this (and undriven) stops: about 1/300 of the accelerometer noise
 
@@ -67,11 +75,20 @@ class StructureSpec:
         local_damping_ratio: damping ratio of the local modes [R].
         frequency_spread: per-episode relative spread of every structural frequency.
         gear_error: drive the gears' kinematic error through the joint modes (docs/physics.md section 7.3).
-            Off by default: the joint encoders do not yet read the modes' displacement, so the momentum
-            observer takes the mesh ripple, which the rigid links do not answer, for an external torque
-            (2.2 Nm on the Panda's joint 2 in free motion: docs/physics.md, "Why the kinematic error is
-            off by default"). Off, the drive prior's meshing tone (``envs.physics.drive_vibration``)
-            stands in for it at the flange, as before.
+            Off by default: the shipped detectors were trained without it, and with the old joint readings
+            (``link_side_readings=False``) the momentum observer takes the mesh ripple, which the rigid links
+            do not answer, for an external torque (2.2 Nm on the Panda's joint 2 in free motion:
+            docs/physics.md, "Why the kinematic error is off by default"). Off, the drive prior's meshing
+            tone (``envs.physics.drive_vibration``) stands in for it at the flange, as before.
+        link_side_readings: the joint readings of a link-side instrumented joint (docs/physics.md section
+            7.6): the encoders read ``q + Phi eta`` and ``dq + Phi eta'`` (the modes' deflection and rate on
+            the rigid arm's state) and the torque sensors the transmission's torque on the link,
+            ``tau - K' Phi (eta - eta_static) - D Phi eta' = tau + M Phi eta''`` (``K' Phi = M Phi Omega^2``, the
+            frequency spread taken as a spread of the joint stiffness), so the link's momentum balances
+            and the observer sees no mode. False: the rigid arm's ``q``, ``dq`` and the ringing torque
+            ``+K Phi (eta - eta_static)``, whose sign is the opposite of the transmission's (the default's
+            readings, kept bit for bit). None (default): as ``gear_error`` (a kinematic error without them
+            is a known artefact; ``gear_error=True, link_side_readings=False`` reproduces it).
     """
 
     joint_damping_ratio: float = 0.05
@@ -83,9 +100,17 @@ class StructureSpec:
     local_damping_ratio: float = 0.02
     frequency_spread: float = 0.05
     gear_error: bool = False
+    link_side_readings: bool | None = None
 
     def __post_init__(self) -> None:
         check_bool("gear_error", self.gear_error)
+        if self.link_side_readings is not None:
+            check_bool("link_side_readings", self.link_side_readings)
+
+    @property
+    def reads_link_side(self) -> bool:
+        """Whether the joint readings are the link side's (``link_side_readings``, None: as ``gear_error``)."""
+        return self.gear_error if self.link_side_readings is None else self.link_side_readings
 
 
 class StructureState(NamedTuple):
@@ -112,6 +137,13 @@ class StructureState(NamedTuple):
         mesh_ratio: the gear ratio ``N``.
         mesh_scratch: (4, dof) the sine and cosine of each gear's angle and of its increment per bin.
         mesh_force: (m,) scratch: the kinematic error's modal force at the latest step's end.
+        joint_phi: (dof, m) the joint modes' shapes ``Phi`` (mass-normalised), rad per unit modal displacement.
+        link_tau: (dof, m) ``M Phi Omega^2``: the link-side torque per unit modal displacement from its static
+            share, Nm (read with ``link_side``).
+        link_damp: (dof, m) ``M Phi 2 zeta Omega``: the link-side torque per unit modal velocity, Nm s.
+        link_read: (2, dof) the link side's joint position and velocity of the latest step (written with
+            ``link_side``), rad and rad/s.
+        link_side: whether the joint readings are the link side's (``StructureSpec.reads_link_side``).
     """
 
     joint: ModalKernel
@@ -133,6 +165,11 @@ class StructureState(NamedTuple):
     mesh_ratio: float
     mesh_scratch: NDArray[np.float64]
     mesh_force: NDArray[np.float64]
+    joint_phi: NDArray[np.float64]
+    link_tau: NDArray[np.float64]
+    link_damp: NDArray[np.float64]
+    link_read: NDArray[np.float64]
+    link_side: bool
 
 
 class Structure:
@@ -169,6 +206,8 @@ class Structure:
         self.mesh_phase_rad = np.zeros(dof)
         self._mesh_ratio = float(self.transmission.gear_ratio) if self.transmission is not None else 1.0
         self._mesh_scratch = np.zeros((4, dof))
+        self.link_side = spec.reads_link_side  # the joint readings carry the modes (docs/physics.md section 7.6)
+        self._link_read = np.zeros((2, dof))
         self._phi: NDArray[np.float64] | None = None  # the joint modes' shapes (None: idle placeholder)
         self._idle_joint = (
             tuple(ModalKernel(np.zeros((1, 2, 2)), np.zeros((1, 2)), np.zeros((1, 2)), BIN_DT_S)),
@@ -200,6 +239,11 @@ class Structure:
             self._mesh_ratio,
             self._mesh_scratch,
             np.zeros(1),
+            np.zeros((self.dof, 1)),
+            np.zeros((self.dof, 1)),
+            np.zeros((self.dof, 1)),
+            self._link_read,
+            self.link_side,
         )
 
     def draw_spread(self, rng: np.random.Generator) -> None:
@@ -269,6 +313,27 @@ class Structure:
         """Whether the elastic-joint modes of a contact still ring."""
         return bool(self._active[0])
 
+    def joint_readings(
+        self, q: NDArray[np.float64], dq: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The joint position and velocity the encoders read, given the rigid arm's ``q``, ``dq`` (rad, rad/s).
+
+        With :attr:`link_side` the link side's ``q + Phi eta``, ``dq + Phi eta'`` of the modes' present state
+        (the contact's while it rings, the kinematic error's while it drives; docs/physics.md section 7.6), as
+        :func:`structure_step` writes them into ``link_read`` for the compiled read; else ``q`` and ``dq``.
+        For a read outside the compiled step (pair it with :attr:`ring_torque`).
+        """
+        if not self.link_side:
+            return q, dq
+        st = self.state
+        eta = np.zeros((st.joint_phi.shape[1], 2))
+        if self._active[0]:
+            eta += st.joint[2]
+        if self._active[2]:
+            eta += st.mesh_state
+        x = st.joint_phi @ eta
+        return np.asarray(q, dtype=float) + x[:, 0], np.asarray(dq, dtype=float) + x[:, 1]
+
     @property
     def ring_torque(self) -> NDArray[np.float64]:
         """(dof,) the link-side ringing torque of the latest step, Nm (zeros while the joint bank is idle)."""
@@ -322,6 +387,14 @@ class Structure:
             freqs[keep] * self.freq_scale, self.spec.joint_damping_ratio, bin_dt_s=BIN_DT_S
         )
         m = phi.shape[1]
+        # Modal force of the error: Phi^T K e, with e_j = a_j sin(2 N q_j + phase_j).
+        mesh_gain = phi.T * (stiffness * self.mesh_amplitude_rad)[None, :]
+        m_phi = mass_matrix @ phi
+        if self.link_side:
+            # The banks' frequencies carry the episode's spread: taken as the joint stiffness's, K' Phi = M Phi
+            # Omega^2 (= K Phi without a spread), so that the error's static deflection is e and the link's
+            # momentum balances (docs/physics.md section 7.6).
+            mesh_gain = bank.omega2[:, None] * m_phi.T * self.mesh_amplitude_rad[None, :]
         self._set(
             self.state._replace(
                 joint=bank.args,
@@ -331,9 +404,11 @@ class Structure:
                 joint_tau=np.ascontiguousarray(stiffness[:, None] * phi),
                 joint_omega2=bank.omega2,
                 mesh_state=np.zeros((m, 2)),
-                # Modal force of the error: Phi^T K e, with e_j = a_j sin(2 N q_j + phase_j).
-                mesh_gain=np.ascontiguousarray(phi.T * (stiffness * self.mesh_amplitude_rad)[None, :]),
+                mesh_gain=np.ascontiguousarray(mesh_gain),
                 mesh_force=np.zeros(m),
+                joint_phi=phi,
+                link_tau=np.ascontiguousarray(m_phi * bank.omega2[None, :]),
+                link_damp=np.ascontiguousarray(m_phi * (2.0 * self.spec.joint_damping_ratio * np.sqrt(bank.omega2))),
             )
         )
 
@@ -356,10 +431,61 @@ def structure_step(structure, force, hit, rot, keep_release_ring, q, dq, out):  
 
     Returns:
         The ring torque array (the state's, updated in place): the contact's ringing plus the kinematic
-        error's transmitted torque, less their static shares.
+        error's transmitted torque, less their static shares. With ``link_side`` (``StructureSpec.reads_link_side``)
+        it is the transmission's torque on the link less the drive torque, ``-K' Phi (eta - eta_static) - D Phi
+        eta'`` of both, and ``link_read`` holds the link side's ``q + Phi eta``, ``dq + Phi eta'``
+        (:func:`link_readings`); without it, ``+K Phi (eta - eta_static)`` (the default's readings).
     """
     (joint, j_gain, j_lin, j_ang, j_tau, j_omega2, local, l_gain, l_dirs, l_rate, eye, active, ring) = structure[:13]
-    mesh_state, mesh_gain, mesh_phase, mesh_ratio, mesh_scratch, mesh_force = structure[13:]
+    mesh_state, mesh_gain, mesh_phase, mesh_ratio, mesh_scratch, mesh_force = structure[13:19]
+    phi, link_tau, link_damp, link_read, link_side = structure[19:]
+    if link_side:
+        contact = False  # whether the contact's modes are read this step
+        if active[0]:
+            added = modal_sensor_block(joint, force, j_gain, j_lin, j_ang, rot, out)
+            contact = True
+            if not hit and added < RING_FLOOR_MPS2:
+                active[0] = False
+                contact = keep_release_ring
+        if active[2]:
+            mesh_block(
+                joint[0],
+                joint[1],
+                joint[3],
+                mesh_state,
+                mesh_gain,
+                mesh_phase,
+                mesh_ratio,
+                q,
+                dq,
+                j_lin,
+                j_ang,
+                rot,
+                mesh_scratch,
+                mesh_force,
+                out,
+            )
+        link_readings(
+            joint[2],
+            j_gain,
+            force[-1],
+            contact,
+            mesh_state,
+            mesh_force,
+            active[2],
+            j_omega2,
+            phi,
+            link_tau,
+            link_damp,
+            q,
+            dq,
+            ring,
+            link_read,
+        )
+        if hit or active[1]:
+            added = modal_sensor_block(local, force, l_gain, l_dirs, l_rate, eye, out)
+            active[1] = hit or added >= RING_FLOOR_MPS2
+        return ring
     if active[0]:
         added = modal_sensor_block(joint, force, j_gain, j_lin, j_ang, rot, out)
         # Link-side torque sensors feel the transmission's ringing, not its static share.
@@ -467,3 +593,61 @@ def mesh_block(
         for j in range(dof):
             u += gain[i, j] * scratch[0, j]
         force[i] = u
+
+
+@njit(cache=True)
+def link_readings(
+    contact_state,
+    contact_gain,
+    contact_force,
+    contact,
+    mesh_state,
+    mesh_force,
+    mesh,
+    omega2,
+    phi,
+    tau_map,
+    damp_map,
+    q,
+    dq,
+    ring,
+    link,
+):  # pragma: no cover - compiled
+    """The link side's joint readings of the modes at the step's end (docs/physics.md section 7.6); no allocation.
+
+    With ``eta`` the modal displacement (the contact's bank where ``contact``, plus the kinematic error's
+    response where ``mesh``), ``eta_static`` its static share under the present force (``contact_gain F /
+    omega^2``, ``mesh_force / omega^2``): ``ring = -tau_map (eta - eta_static) - damp_map eta'`` (the
+    transmission's torque on the link less the drive torque: ``M Phi eta''``), ``link[0] = q + Phi eta`` and
+    ``link[1] = dq + Phi eta'``.
+
+    Args:
+        contact_state: (m, 2) the contact bank's state; contact_gain: (m,) its modal force per newton;
+            contact_force: the latest bin's normal force, N; contact: whether the contact's modes are read.
+        mesh_state: (m, 2) the kinematic error's response; mesh_force: (m,) its modal force at the step's end;
+            mesh: whether it is read.
+        omega2: (m,) the modes' squared frequencies; phi, tau_map, damp_map: (dof, m) ``Phi``, ``M Phi Omega^2``,
+            ``M Phi 2 zeta Omega``.
+        q, dq: the rigid arm's joint state at the step's end.
+        ring: (dof,) the torque, written; link: (2, dof) the link side's position and velocity, written.
+    """
+    m = omega2.size
+    for r in range(q.size):
+        x = 0.0
+        v = 0.0
+        t = 0.0
+        if contact:
+            for i in range(m):
+                eta, rate = contact_state[i, 0], contact_state[i, 1]
+                x += phi[r, i] * eta
+                v += phi[r, i] * rate
+                t -= tau_map[r, i] * (eta - contact_gain[i] * contact_force / omega2[i]) + damp_map[r, i] * rate
+        if mesh:
+            for i in range(m):
+                eta, rate = mesh_state[i, 0], mesh_state[i, 1]
+                x += phi[r, i] * eta
+                v += phi[r, i] * rate
+                t -= tau_map[r, i] * (eta - mesh_force[i] / omega2[i]) + damp_map[r, i] * rate
+        ring[r] = t
+        link[0, r] = q[r] + x
+        link[1, r] = dq[r] + v

@@ -4,8 +4,9 @@ One elastic joint (inertia ``J``, stiffness ``K(tau)``, modal damping ``zeta``) 
 ``e(q) = a sin(2 N q + phase)`` in series with its gear: ``J x'' + 2 zeta w J x' + K x = K e`` with
 ``w^2 = K / J``. At constant joint speed ``dq`` the source is a sine at ``W = 2 N dq`` and, in steady state,
 the link deflection is ``x = H e`` with ``H = w^2 / (w^2 - W^2 + 2 i zeta w W)``; the link-side torque less
-its static share is ``K (x - e)``, of amplitude ``K a |H - 1|``, and the IMU on a lever ``r`` feels
-``r W^2 a |H|``.
+its static share is ``K (x - e)`` in the old readings (``link_side_readings=False``), of amplitude
+``K a |H - 1|``, and the transmission's torque on the link ``J x''`` in the link side's (docs/physics.md
+section 7.6), of amplitude ``J W^2 a |H|``; the IMU on a lever ``r`` feels ``r W^2 a |H|``.
 """
 
 from __future__ import annotations
@@ -20,7 +21,8 @@ from envs.physics.transmission import TRANSMISSIONS, JointTransmission
 from envs.world.structure import Structure, StructureSpec, structure_step
 from envs.world.timing import BIN_DT_S, BINS_PER_STEP
 
-SPEC = StructureSpec(frequency_spread=0.0, gear_error=True)
+SPEC = StructureSpec(frequency_spread=0.0, gear_error=True, link_side_readings=False)  # the old readings
+LINK_SIDE = StructureSpec(frequency_spread=0.0, gear_error=True)  # gear_error implies the link side's readings
 GEAR = JointTransmission(gear_sizes=(20,), gear_ratio=100.0, nominal_stiffness_nm_per_rad=(1.5e4,))
 INERTIA = 0.3  # kg m^2: f_n = sqrt(K / J) / 2 pi, about 30 Hz free and 36 Hz on K3
 LEVER = 0.5  # m: the IMU's distance from the joint axis
@@ -28,9 +30,9 @@ STEP_S = BINS_PER_STEP * BIN_DT_S
 FREE, PRESSED = np.array([0.0]), np.array([40.0])  # joint torque: the gear on K1, and on K3 (T2 = 25 Nm)
 
 
-def _joint(seed: int, tau: np.ndarray, q0: float = 0.2) -> Structure:
+def _joint(seed: int, tau: np.ndarray, q0: float = 0.2, spec: StructureSpec = SPEC) -> Structure:
     robot = SimpleNamespace(name="one-joint", dof=1, joint_elasticity_nm_per_rad=(1.5e4,))
-    st = Structure(SPEC, robot, transmission=GEAR)
+    st = Structure(spec, robot, transmission=GEAR)
     jac_imu = np.zeros((6, 1))
     jac_imu[1, 0] = LEVER  # tangential velocity per rad/s (the sensor frame is the world frame here)
     jac_imu[5, 0] = 1.0
@@ -80,6 +82,21 @@ def test_the_transmitted_mesh_torque_and_the_imu_follow_the_single_joint_transfe
     tail = ring.size - round(1.0 / STEP_S)
     np.testing.assert_allclose(_tone(ring[tail:], STEP_S, omega), k * a * abs(h - 1.0), rtol=2e-3)
     acc = imu[tail:].ravel()  # bins of 25 us, the first bin's midpoint half a bin in
+    np.testing.assert_allclose(_tone(acc, BIN_DT_S, omega), LEVER * omega**2 * a * abs(h), rtol=2e-3)
+
+
+@pytest.mark.parametrize("dq", [0.3, 2.0])
+def test_the_link_side_reads_the_link_s_momentum_change_of_the_mesh_tone(dq: float) -> None:
+    assert LINK_SIDE.reads_link_side
+    st = _joint(3, FREE, spec=LINK_SIDE)
+    a = st.mesh_amplitude_rad[0]
+    k = float(GEAR.stiffness_at(FREE)[0])
+    omega = 2.0 * GEAR.gear_ratio * abs(dq)
+    h, w = _closed_form(k, omega)
+    ring, imu = _run(st, dq, 8.0 / (SPEC.joint_damping_ratio * w) + 1.0)
+    tail = ring.size - round(1.0 / STEP_S)
+    np.testing.assert_allclose(_tone(ring[tail:], STEP_S, omega), INERTIA * omega**2 * a * abs(h), rtol=2e-3)
+    acc = imu[tail:].ravel()  # the IMU as with the old readings
     np.testing.assert_allclose(_tone(acc, BIN_DT_S, omega), LEVER * omega**2 * a * abs(h), rtol=2e-3)
 
 

@@ -305,7 +305,8 @@ class ImpactWorld:
         in_contact = False
         wrote = False
         packed = None
-        drive = twist if isinstance(twist, JointDrive) else None
+        # An array is a twist (checked first: isinstance against the ABC costs about half a microsecond).
+        drive = None if type(twist) is np.ndarray or not isinstance(twist, JointDrive) else twist
         fused = False  # the controller and the friction in one compiled call (drive_torques)
         if drive is None:
             twist = _as_twist(twist)
@@ -318,21 +319,22 @@ class ImpactWorld:
                 ):
                     self._drive_kernel()  # the controller was reset: its arrays are new
         drive_call, step_call, dof = self._drive_call.call, self._step_call.call, self.robot.dof
+        jac_tool, jac_lin = sensing.jac_tool, sensing.jac_tool_lin  # views of the frames' buffer (updated in place)
         for k in range(self.n_world):
             q, dq = self._q, self._dq
             if fused:
                 tau, tau_link = np.empty(dof), np.empty(dof)  # fresh: handed on as this step's torques
-                drive_call(self._drive, sensing.jac_tool, twist, q, dq, coupling.last_normal_n, tau, tau_link)
+                drive_call(self._drive, jac_tool, twist, q, dq, coupling.last_normal_n, tau, tau_link)
             elif drive is None:
-                tau = self.controller.torque(q, dq, twist, sensing.jac_tool)
+                tau = self.controller.torque(q, dq, twist, jac_tool)
                 # Link-side friction (docs/physics.md 7.2): the link gets tau_J - tau_f(dq), the sensors read tau_J.
-                tau_link = tau if self.friction is None else self._link_torque(q, dq, tau, sensing.jac_tool[:3])
+                tau_link = tau if self.friction is None else self._link_torque(q, dq, tau, jac_lin)
             else:
                 tau = drive.torque(self.time_s, q, dq)
                 drive.external(self.time_s, q, dq)
                 # The compiled exchange takes float64 arrays of the hot loop's own layout.
                 tau_link = np.ascontiguousarray(drive.link_torque(tau, dq), dtype=np.float64)
-            ran = coupling.exchange(q, dq, tau_link, sensing.tool_pos, sensing.tool_vel, sensing.jac_tool[:3])
+            ran = coupling.exchange(q, dq, tau_link, sensing.tool_pos, sensing.tool_vel, jac_lin)
             self._set_torques(tau_link)
             self._pyb_step()
             self.time_s += WORLD_DT_S
@@ -357,9 +359,8 @@ class ImpactWorld:
                 self._kernel_structure = structure.args
                 set_step_structure(self._kernel, structure.args)
             packed = step_call(self._kernel, q, dq, tau, k, compiled_read, imu_noise, joint_noise)
-            sl = slice(k * BINS_PER_STEP, (k + 1) * BINS_PER_STEP)
             if ran:
-                sensing.forces[sl] = contact.force
+                sensing.forces[k * BINS_PER_STEP : (k + 1) * BINS_PER_STEP] = contact.force
                 wrote = True
                 if math.isnan(first):
                     above = contact.force > 0.0
@@ -367,7 +368,7 @@ class ImpactWorld:
                     if above[i]:
                         first = self.time_s - WORLD_DT_S + i * BIN_DT_S
             elif sensing.forces_dirty:
-                sensing.forces[sl] = 0.0
+                sensing.forces[k * BINS_PER_STEP : (k + 1) * BINS_PER_STEP] = 0.0
         sensing.forces_dirty = wrote  # the force buffer holds this step's subsystem output
         if compiled_read:
             return sensing.unpack(packed, in_contact, first)

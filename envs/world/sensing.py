@@ -87,12 +87,15 @@ class RigidInput(NamedTuple):
         prev: (6,) the IMU input on the last bin (specific force m/s^2, rate rad/s; sensor frame).
         tool_vel: (3,) the sphere centre's velocity, world frame, m/s.
         dt: the world step, s.
+        scratch: (18,) :func:`sense_rigid`'s working space (the drives' tones, the IMU's twist, the
+            step's end values), so that a world step allocates nothing.
     """
 
     vel_before: NDArray[np.float64]
     prev: NDArray[np.float64]
     tool_vel: NDArray[np.float64]
     dt: float
+    scratch: NDArray[np.float64]
 
 
 class SensingState(NamedTuple):
@@ -171,7 +174,8 @@ class Sensing:
         # Views: the IMU frame (index 0) and the sphere centre (index 1).
         self.imu_rot, self.jac_imu = self.frames.rot[0], self.frames.jac[0]
         self.tool_pos, self.jac_tool = self.frames.pos[1], self.frames.jac[1]
-        self.rigid = RigidInput(np.zeros(3), np.zeros(6), np.zeros(3), WORLD_DT_S)
+        self.jac_tool_lin = self.jac_tool[:3]  # the sphere centre's linear Jacobian (3, n)
+        self.rigid = RigidInput(np.zeros(3), np.zeros(6), np.zeros(3), WORLD_DT_S, np.zeros(18))
         self.tool_vel = self.rigid.tool_vel
         self.imu_true = np.zeros((BINS_PER_STEP * world_steps, 6))
         self.forces = np.zeros(BINS_PER_STEP * world_steps)  # the contact force on the bins of the step
@@ -352,30 +356,30 @@ def sense_rigid(q, dq, chain, frames, tones, rigid, out):  # pragma: no cover - 
         chain: the :class:`~envs.model.kinematics.ChainModel`.
         frames: the :class:`~envs.model.kinematics.Frames` to fill (frame 0 the IMU, 1 the sphere).
         tones: the drives' :class:`~envs.physics.drive_vibration.DriveTones` (phases advanced).
-        rigid: the :class:`RigidInput` (updated in place).
+        rigid: the :class:`RigidInput` (updated in place; its scratch used).
         out: (n, 6) the IMU input on this step's bins.
 
     The step's end values are the mean acceleration over the step (velocity difference, world) plus
     the drive tones minus gravity, and the angular rate, rotated into the sensor frame; the bins ramp
-    linearly from ``rigid.prev`` (the last step's end) to them.
+    linearly from ``rigid.prev`` (the last step's end) to them. The products with the Jacobians are
+    ``numpy``'s (the BLAS ``J @ dq``, bit for bit) into the scratch, and nothing is allocated.
     """
-    vel_before, prev, tool_vel, dt = rigid
+    vel_before, prev, tool_vel, dt, scratch = rigid
     forward_kinematics(q, chain, frames)
     _, frame_rot, frame_jac = frames
-    tones_acc = np.empty(3)
+    tones_acc, twist, end = scratch[0:3], scratch[3:9], scratch[9:15]
     drive_tones(tones, dq, dt, tones_acc)
-    twist = frame_jac[0] @ dq
-    tool_vel[:] = frame_jac[1, :3] @ dq
+    np.dot(frame_jac[0], dq, twist)
+    np.dot(frame_jac[1, :3], dq, tool_vel)
     rot = frame_rot[0]
-    acc = np.empty(3)
-    for i in range(3):
-        acc[i] = (twist[i] - vel_before[i]) / dt + tones_acc[i]
-        vel_before[i] = twist[i]
-    acc[2] += 9.81
-    end = np.empty(6)
+    a0 = (twist[0] - vel_before[0]) / dt + tones_acc[0]
+    a1 = (twist[1] - vel_before[1]) / dt + tones_acc[1]
+    a2 = (twist[2] - vel_before[2]) / dt + tones_acc[2] + 9.81
+    vel_before[0], vel_before[1], vel_before[2] = twist[0], twist[1], twist[2]
+    w0, w1, w2 = twist[3], twist[4], twist[5]
     for c in range(3):
-        end[c] = acc[0] * rot[0, c] + acc[1] * rot[1, c] + acc[2] * rot[2, c]
-        end[3 + c] = twist[3] * rot[0, c] + twist[4] * rot[1, c] + twist[5] * rot[2, c]
+        end[c] = a0 * rot[0, c] + a1 * rot[1, c] + a2 * rot[2, c]
+        end[3 + c] = w0 * rot[0, c] + w1 * rot[1, c] + w2 * rot[2, c]
     n = out.shape[0]
     for k in range(n):
         w = (k + 1.0) / n

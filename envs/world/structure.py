@@ -3,7 +3,7 @@
 A contact starts the elastic-joint modes of the configuration it meets (``envs.world.modes``: the
 generalised eigenproblem of the joint stiffness and Pinocchio's ``M(q)``), driven by the contact
 force through the sphere's Jacobian and felt by the IMU through its own; the link-side torque
-sensors feel the transmission's ringing ``K Phi (eta - eta_static)``. ``K`` follows the joint-torque load
+sensors feel the transmission's ringing (see "The joint readings" below). ``K`` follows the joint-torque load
 at the contact's start: the strain-wave gears' three-segment stiffness in series with the rest of the
 joint (``envs.physics.transmission.TRANSMISSIONS[robot].stiffness_at(tau_J)``, docs/physics.md section 7.3),
 so a lightly loaded joint rings lower than a pressing one; a robot without a transmission model keeps
@@ -17,8 +17,8 @@ gear (Tuttle & Seering 1996): with the motor held by its loop the joint's deflec
 ``M x'' + D x' + K (x - e) = J^T F``, so the modes feel the modal force ``Phi^T K e(q)`` on top of the
 contact's. Its response is integrated in a second state of the same modes (linear: it superposes on
 the contact's ringing, which keeps its own stop rule), felt by the IMU through its Jacobian like the
-contact's, and the link-side torque sensors read ``K Phi (eta - eta_static)`` of it too: the
-transmitted torque less its static share, so a link at rest reads none, a free link moving well below
+contact's, and the link-side torque sensors read its transmitted torque less its static share
+too (see "The joint readings" below), so a link at rest reads none, a free link moving well below
 its joint resonance (it follows ``e``) reads little, and the tone approaches ``K e`` near and above the
 resonance; its frequency is ``2 N |dq| / 2 pi`` and its amplitude follows the load through ``K(tau)``.
 The mesh runs from the episode's start (the modes of the start configuration under its gravity load,
@@ -28,6 +28,14 @@ physical state (``Phi eta``) carries over when the modes are rebuilt. The flange
 directions of the sensor frame, drawn per episode. A bank starts with a contact and stops once no
 force drives it and what it adds to the sensor is below 1e-4 m/s^2 (about 1/300 of the
 accelerometer's noise). Every structural frequency carries a per-episode spread.
+
+**The joint readings** (docs/physics.md section 7.6). By default the encoders read the rigid arm's ``q``,
+``dq`` and the torque sensors ``tau + K Phi (eta - eta_static)``: the ringing with the opposite sign of the
+transmission's torque on the link (kept bit for bit: the shipped detectors were trained on it). With
+``StructureSpec.reads_link_side`` (``link_side_readings=True``, or ``gear_error=True`` without it set)
+they are a link-side instrumented joint's: ``q + Phi eta``, ``dq + Phi eta'`` and
+``tau - K' Phi (eta - eta_static) - D Phi eta' = tau + M Phi eta''`` (:func:`link_readings`), which balance
+the link's momentum, so the momentum observer sees the external torque and none of the modes.
 
 :class:`Structure` owns that state; :class:`StructureState` is the layout of what
 :func:`structure_step` takes (``Structure.args``, plain tuples).

@@ -2,18 +2,42 @@
 
 The generalised-momentum observer (:class:`detection.MomentumObserver`, docs/physics.md section 5)
 gives the external joint torque through a first-order lag. :class:`ContactEvents` turns its
-residual stream into contacts with two thresholds (hysteresis) and a minimum gap:
+residual stream into contacts with two thresholds (hysteresis), a minimum gap and a mean over the
+arm's ringing period:
 
 * a contact **starts** at the first sample at which any watched joint's ``|r_j|`` exceeds its
   start threshold (``start_nm``, per joint; the observer's default 2 Nm);
-* it **ends** once every ``|r_j|`` has stayed at or below ``end_fraction`` of that threshold for
-  ``min_gap_s``; its end time is the last sample above that lower threshold. A residual that
-  rises above the start threshold again within the gap continues the same contact (the ringing of
-  a hit, a bounce), so one physical contact is one event.
+* it **ends** once every joint's residual, averaged over the last ``ring_period_s`` (since the
+  contact's start, if that is shorter), has stayed at or below ``end_fraction`` of that threshold
+  for ``min_gap_s``; its end time is the last sample at which that mean was above the lower
+  threshold. A mean that rises above it again within the gap continues the same contact (a
+  bounce), so one physical contact is one event;
+* after an end, while the raw residual still rings (some ``|r_j|`` above the end threshold within
+  the last ``ring_period_s``), a new contact starts only when a joint's *mean* passes its start
+  threshold, or its ``|r_j|`` rises more than the start threshold above the largest ``|r_j|`` of
+  the last period (a free ringing decays; a swing beyond the last one is new energy: a new hit);
+  once the ringing has died, the raw residual starts contacts again.
+
+Why the mean: a hit rings the arm's elastic-joint modes (docs/physics.md section 3: the link-side
+torque sensors feel ``K Phi (eta - eta_static)``; damping ratio 0.05), which the observer's rigid
+model reads as an external torque. After the release that ringing is a free, decaying oscillation
+about zero: on the training grid's validation experiments it is strongest on joints 2 and 4 at
+11.3-13.3 Hz (5-95 %; median 12.3 Hz, an 81 ms period), 1-4 Nm just after the release and decaying
+with a time constant of about 0.3 s (``1 / (zeta omega)`` = 0.26 s at 12.3 Hz), so the raw
+residual stays above the 0.5 Nm end level for up to 0.45 s after the contact has ended. A contact
+force, by contrast, only pushes: the torque it gives has the sign of ``J^T n`` on every joint, so
+its mean over a ringing period stays away from zero while it lasts. A mean over one period
+removes the ringing (a moving average has a zero at ``1 / ring_period_s``) and keeps the contact.
+``ring_period_s = 0`` tests the raw residual (the rule before it: the ringing holds the contact).
+
+Why a 0.2 s gap: the struck body surrogates (hand, lower and upper arm) bounce on the tool. On the
+validation experiments a hit on one gives a median of 5 bursts of contact force, separated by up to
+0.23 s (median 45-63 ms, 90 % within 0.19 s); the gap makes them one contact, one object. With the
+raw residual the ringing bridged them (and the contact's end came up to 0.45 s late).
 
 The object is a small streaming state machine fed one residual sample (or one step's block of
 samples) at a time; it imports no simulator, and one compiled call per update (:func:`walk`) checks
-the samples and advances the state, which lives in one preallocated array.
+the samples and advances the state, which lives in preallocated arrays.
 
 Example:
     >>> ev = ContactEvents(ContactEventSettings(start_nm=2.0), dof=1)
@@ -39,11 +63,30 @@ IDLE, STARTED, ACTIVE, ENDED = "idle", "started", "active", "ended"  # what Cont
 _SAID = (IDLE, STARTED, ACTIVE, ENDED)  # by :func:`walk`'s return code
 
 # :func:`walk`'s state array, by slot: the phase (no contact, one lasts, one just ended), contacts
-# begun, the current contact's index, start, end (NaN while it lasts) and peak, the last sample above
-# the end threshold, the last sample's time, the latest level, and a counter bumped whenever the
-# contact (what :attr:`ContactEvents.contact` shows) changes.
-_PHASE, _COUNT, _INDEX, _START_S, _END_S, _PEAK_NM, _LAST_ABOVE_S, _LAST_T, _LEVEL, _VERSION = range(10)
-_STATE_SIZE = 10
+# begun, the current contact's index, start, end (NaN while it lasts) and peak, the last sample whose
+# tested value (the mean) was above the end threshold, the last sample's time, the latest level, a
+# counter bumped whenever the contact (what :attr:`ContactEvents.contact` shows) changes, whether a
+# ring-down follows an ended contact, the last sample whose raw residual was above the end threshold,
+# and the running mean's window: the newest sample's row in the buffer and the samples it holds.
+(
+    _PHASE,
+    _COUNT,
+    _INDEX,
+    _START_S,
+    _END_S,
+    _PEAK_NM,
+    _LAST_ABOVE_S,
+    _LAST_T,
+    _LEVEL,
+    _VERSION,
+    _RINGING,
+    _LAST_LOUD_S,
+    _HEAD,
+    _N_WINDOW,
+) = range(14)
+_STATE_SIZE = 14
+# the fastest residual stream the mean's window is sized for (the IMU's 10 kHz; control steps are >= 1 ms)
+_MIN_STEP_S = 1e-4
 _NONE, _LASTS, _JUST_ENDED = 0.0, 1.0, 2.0  # phases
 _NOT_FINITE, _NOT_INCREASING = -1, -2  # walk's error codes (nothing changed)
 
@@ -59,13 +102,22 @@ class ContactEventSettings:
             after its onset (README, "Detection and reaction").
         end_fraction: a contact may end once every ``|r_j|`` is at or below this fraction of its
             start threshold, in (0, 1].
-        min_gap_s: how long the residual must stay below the end threshold before the contact ends;
-            a new crossing within it continues the contact, s (>= 0).
+        min_gap_s: how long the (mean) residual must stay below the end threshold before the contact
+            ends; a new crossing within it continues the contact, s (>= 0). Default 0.2 s: the struck
+            body surrogates' bursts of contact lie up to 0.23 s apart (module docstring).
+        ring_period_s: the period of the arm's ringing that the end test averages over, s (0 to 1;
+            0: the raw residual, as before this setting). Default 0.08 s: the lowest elastic-joint
+            mode the Panda's hits ring, 12.3 Hz median (11.3-13.3 Hz, 5-95 %) in the residual after
+            the release on the training grid's validation experiments (module docstring). On that
+            split's labelled windows (docs/contact_detection.md) 0.08 s put no report on a window
+            without contact; 0.06 and 0.1 s (notches at 16.7 and 10 Hz) let the ringing through
+            (upper arm precision 0.908 and 0.971).
     """
 
     start_nm: float | tuple[float, ...] = 2.0
     end_fraction: float = 0.5
-    min_gap_s: float = 0.05
+    min_gap_s: float = 0.2
+    ring_period_s: float = 0.08
 
     def __post_init__(self) -> None:
         raw = self.start_nm
@@ -77,6 +129,7 @@ class ContactEventSettings:
         object.__setattr__(self, "start_nm", float(v) if v.ndim == 0 else tuple(float(x) for x in v))
         check_number("end_fraction", self.end_fraction, lo=0.0, hi=1.0, lo_open=True)
         check_number("min_gap_s", self.min_gap_s, lo=0.0, hi=10.0, unit="s")
+        check_number("ring_period_s", self.ring_period_s, lo=0.0, hi=1.0, unit="s")
 
     def thresholds(self, dof: int) -> NDArray[np.float64]:
         """The start threshold of each of ``dof`` joints, Nm.
@@ -143,6 +196,12 @@ class ContactEvents:
         self._consts[1, self._watched] = self._end
         self._consts[2, self._watched] = 1.0
         self._gap_s = float(self.settings.min_gap_s)
+        self._ring_s = float(self.settings.ring_period_s)
+        # the running mean's window: (time, residual) rows, room for one ring period at _MIN_STEP_S
+        # (a faster stream's mean covers its last rows), and the per-joint sums over the window
+        rows = int(self._ring_s / _MIN_STEP_S + 1e-9) + 1 if self._ring_s > 0.0 else 1
+        self._window = np.zeros((rows, dof + 1))
+        self._sums = np.zeros(dof)
         self._state = np.zeros(_STATE_SIZE)
         self._one_time = np.zeros(1)  # a single sample's time, as walk takes it
         self._sample_shape = (dof,)
@@ -155,6 +214,8 @@ class ContactEvents:
         st[_END_S] = np.nan
         st[_LAST_ABOVE_S] = -np.inf  # the last sample above the end threshold in the current contact
         st[_LAST_T] = -np.inf
+        st[_LAST_LOUD_S] = -np.inf
+        self._sums[:] = 0.0
         self._contact: Contact | None = None
         self._contact_version = 0.0
 
@@ -186,6 +247,14 @@ class ContactEvents:
     def active(self) -> bool:
         """Whether a contact lasts (started and not ended)."""
         return bool(self._state[_PHASE] == _LASTS)
+
+    @property
+    def ringing(self) -> bool:
+        """Whether the last update ended in an ended contact's ring-down (new contacts start on the mean)."""
+        st = self._state
+        return bool(
+            st[_PHASE] != _LASTS and st[_RINGING] != 0.0 and st[_LAST_T] - st[_LAST_LOUD_S] < self._ring_s - 1e-9
+        )
 
     def update(self, time_s: float | ArrayLike, residual: ArrayLike) -> str:
         """Take one sample (``residual`` (dof,) at ``time_s``) or a block ((K, dof) at times (K,)).
@@ -220,7 +289,7 @@ class ContactEvents:
                 )
             if r.shape[0] == 0:
                 raise ValueError(f"a block must hold at least one sample (K >= 1), got shape {r.shape}")
-        code = walk(t, r, self._consts, self._gap_s, self._state)
+        code = walk(t, r, self._consts, self._gap_s, self._ring_s, self._state, self._window, self._sums)
         if code == _NOT_FINITE:
             raise ValueError(f"residual and time_s must be finite, got {r.tolist()} at {t.tolist()}")
         if code == _NOT_INCREASING:
@@ -229,7 +298,23 @@ class ContactEvents:
 
 
 @njit(cache=True)
-def walk(t, r, consts, gap_s, state):  # pragma: no cover - compiled
+def _fresh(x, j, start, window, head, n):  # pragma: no cover - compiled
+    """Whether ``|x|`` rises more than ``start`` above joint ``j``'s largest ``|r_j|`` in the window before it.
+
+    A free ringing decays: its next swing stays within the last period's largest one. A rise of more
+    than the start threshold above that is new energy, a new contact.
+    """
+    if abs(x) <= start:
+        return False
+    rows = window.shape[0]
+    envelope = 0.0
+    for back in range(1, n):
+        envelope = max(envelope, abs(window[(head - back) % rows, 1 + j]))
+    return abs(x) > envelope + start
+
+
+@njit(cache=True)
+def walk(t, r, consts, gap_s, ring_s, state, window, sums):  # pragma: no cover - compiled
     """Advance :class:`ContactEvents`' state machine over the samples ``r`` (K, dof) at times ``t`` (K,).
 
     Args:
@@ -237,7 +322,10 @@ def walk(t, r, consts, gap_s, state):  # pragma: no cover - compiled
         r: the residual samples, Nm.
         consts: (3, dof): per joint the start and end thresholds (Nm) and 1 where it is watched.
         gap_s: ``min_gap_s``, s.
+        ring_s: ``ring_period_s``, s (0: the raw residual is tested, no window is kept).
         state: the state array (the module's slots), updated in place.
+        window: (rows, 1 + dof) the running mean's samples (time, residual), a ring buffer.
+        sums: (dof,) the residual's sum over the window's samples.
 
     Returns:
         The index in ``(IDLE, STARTED, ACTIVE, ENDED)`` of what the update says, or -1 (a sample or
@@ -256,6 +344,7 @@ def walk(t, r, consts, gap_s, state):  # pragma: no cover - compiled
             return _NOT_INCREASING
         previous = t[k]
     start, end, watched = consts[0], consts[1], consts[2]
+    rows = window.shape[0]
     level = 0.0
     for j in range(dof):
         if watched[j] != 0.0:
@@ -274,16 +363,60 @@ def walk(t, r, consts, gap_s, state):  # pragma: no cover - compiled
                 above_start = above_start or m > start[j]
                 above_end = above_end or m > end[j]
                 peak = max(peak, m)
+        if above_end:
+            state[_LAST_LOUD_S] = ti
+        n = 0
+        if ring_s > 0.0:  # the sample joins the window; samples older than one period leave it
+            n = int(state[_N_WINDOW])
+            head = (int(state[_HEAD]) + 1) % rows
+            if n == rows:  # full (a stream faster than _MIN_STEP_S): the oldest row is overwritten
+                for j in range(dof):
+                    sums[j] -= window[head, 1 + j]
+                n -= 1
+            window[head, 0] = ti
+            for j in range(dof):
+                window[head, 1 + j] = r[k, j]
+                sums[j] += r[k, j]
+            n += 1
+            while n > 1:
+                tail = (head - n + 1) % rows
+                if window[tail, 0] > ti - ring_s + 1e-9:
+                    break
+                for j in range(dof):
+                    sums[j] -= window[tail, 1 + j]
+                n -= 1
+            state[_HEAD], state[_N_WINDOW] = head, n
         if state[_PHASE] != _LASTS:
-            if above_start:
+            begins = above_start
+            if ring_s > 0.0 and state[_RINGING] != 0.0:
+                if ti - state[_LAST_LOUD_S] < ring_s - 1e-9:  # the ended contact still rings: test the mean
+                    begins = False
+                    for j in range(dof):
+                        if watched[j] != 0.0 and (
+                            abs(sums[j]) > start[j] * n or _fresh(r[k, j], j, start[j], window, head, n)
+                        ):
+                            begins = True
+                else:  # quiet for a whole period: the ring-down is over
+                    state[_RINGING] = 0.0
+            if begins:
                 state[_INDEX] = state[_COUNT]
                 state[_COUNT] += 1.0
                 state[_START_S], state[_END_S], state[_PEAK_NM] = ti, np.nan, peak
                 state[_LAST_ABOVE_S] = ti
                 state[_PHASE] = _LASTS
+                state[_RINGING] = 0.0
                 state[_VERSION] += 1.0
+                if ring_s > 0.0:  # the contact's mean starts with its first sample
+                    state[_N_WINDOW] = 1.0
+                    for j in range(dof):
+                        sums[j] = r[k, j]
                 said = 1  # STARTED
             continue
+        if ring_s > 0.0:  # the end test reads the mean over the window (since the start, if shorter)
+            above_end = False
+            for j in range(dof):
+                if watched[j] != 0.0 and abs(sums[j]) > end[j] * n:
+                    above_end = True
         if above_end:
             state[_LAST_ABOVE_S] = ti
         if peak > state[_PEAK_NM]:
@@ -292,6 +425,7 @@ def walk(t, r, consts, gap_s, state):  # pragma: no cover - compiled
         if ti - state[_LAST_ABOVE_S] >= gap_s - 1e-12 and not above_end:
             state[_END_S] = state[_LAST_ABOVE_S]
             state[_PHASE] = _JUST_ENDED
+            state[_RINGING] = 1.0 if ring_s > 0.0 else 0.0
             state[_VERSION] += 1.0
             if said != 1:
                 said = 3  # ENDED

@@ -23,6 +23,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +81,11 @@ FUSED_LABELLINGS: tuple[str, ...] = ("onset", "contact")
 #   strategy 0.950 -> 0.967 against upper arm 60 alone; seed 200: the lid failure gone) cost the
 #   protocol scenes 4.5 ms of median delay on the upper arm (16.9 -> 21.4) and 2.3 ms on plastic,
 #   with every first report still right.
+# * The contact's end (ContactEventSettings.ring_period_s 0.08 s, min_gap_s 0.2 s, their defaults; the
+#   shipped model saves only the start, so it takes them) was chosen on the validation split's
+#   labelled windows (deployed_test_precision(part="val")): the residual's mean over the arm's 12 Hz
+#   ringing ends a contact 0.08 s (median) after its force, where the raw residual took 0.30 s
+#   (up to 0.82 s); docs/contact_detection.md, "The contact's end".
 SHIPPED_EVENTS: dict[str, Any] = {"start_nm": 1.0}
 SHIPPED_DECISION: dict[str, Any] = {
     "default_margin_nats": 20.0,
@@ -516,7 +522,7 @@ def deployed_test_precision(
             "free_windows": free_windows,
         },
         "decision": None if decision is None else decision.to_dict(),
-        "events": None if events is None else {"start_nm": events.start_nm},
+        "events": None if events is None else asdict(events),
         "seconds": round(time.perf_counter() - t0, 1),
     }
 

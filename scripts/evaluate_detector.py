@@ -9,6 +9,7 @@ one update (``--benchmark``)::
     python -m scripts.evaluate_detector --model m.pt --recordings rec/ --json
     python -m scripts.evaluate_detector --detector spectrum --json      # the paper's model on contact events
     python -m scripts.evaluate_detector --seeds 7101,7102 --start-nm 1 --margins default=20,metal=5 --json
+    python -m scripts.evaluate_detector --dataset grid.h5 --part val --ring-period-s 0.08 --min-gap-s 0.2 --json
 
 The last scores other decision settings on other seeds: the shipped model's settings were chosen
 so, on seeds 7101 and 7102 (``detection.fused_training.SHIPPED_DECISION``), and are scored on the
@@ -24,6 +25,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from dataclasses import asdict, replace
 from pathlib import Path
 
 __all__ = ["main"]
@@ -44,12 +46,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", default="7001,7002", help="comma-separated reset seeds of the off-grid scenes")
     p.add_argument("--workers", type=int, default=1, help="recording processes (default 1)")
     p.add_argument("--start-nm", type=float, default=None, help="contact-event start, Nm (default: the model's)")
+    p.add_argument(
+        "--ring-period-s",
+        type=float,
+        default=None,
+        help="period the contact's end test averages the residual over, s (0: the raw residual; default: the model's)",
+    )
+    p.add_argument("--min-gap-s", type=float, default=None, help="gap before a contact ends, s (default: the model's)")
     p.add_argument("--margins", default=None, help="decision table, e.g. default=20,metal=5 (default: the model's)")
     p.add_argument(
         "--dataset",
         default=None,
         help="the model's training dataset (HDF5): also stream the detector over its test split and score what it "
         "reports at each labelled test window (deployed_test_precision)",
+    )
+    p.add_argument(
+        "--part",
+        choices=("test", "val"),
+        default="test",
+        help="with --dataset: the split scored (val: the one to choose settings on; default test)",
     )
     p.add_argument("--benchmark", action="store_true", help="also time one update per step (us)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -65,9 +80,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     from detection.decision import DecisionSettings, decision_from_text
     from detection.events import ContactEventSettings
 
+    given = {
+        k: v
+        for k, v in (("start_nm", args.start_nm), ("ring_period_s", args.ring_period_s), ("min_gap_s", args.min_gap_s))
+        if v is not None
+    }
     try:
         decision = None if args.margins is None else DecisionSettings(**decision_from_text(args.margins))
-        events = None if args.start_nm is None else ContactEventSettings(start_nm=args.start_nm)
+        events = None
+        if given:  # the given fields over the model's own settings
+            base = default_detector("panda", model=args.model).events.settings if args.detector == "default" else None
+            events = replace(base, **given) if base is not None else ContactEventSettings(**given)
     except ValueError as exc:
         p.error(str(exc))
     from detection.detector_evaluation import (
@@ -106,11 +129,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         shipped = Path(__file__).resolve().parents[1] / "detection" / "weights" / DEFAULT_MODELS["panda"]
         path = args.model or str(shipped)
-        deployed = deployed_test_precision(args.dataset, path, decision=decision, events=events, workers=args.workers)
+        deployed = deployed_test_precision(
+            args.dataset, path, decision=decision, events=events, part=args.part, workers=args.workers
+        )
         out.update(deployed_summary(deployed))
         out["deployed"] = deployed
     out["decision"] = det.decision.to_dict()
-    out["events"] = {"start_nm": det.events.settings.start_nm}
+    out["events"] = asdict(det.events.settings)
     out["detector"] = args.detector
     if args.benchmark and recs:
         out["cycle"] = benchmark_cycle(det, recs[0])

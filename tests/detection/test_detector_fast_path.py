@@ -170,9 +170,14 @@ def same_state(new: ContactEvents, ref: ReferenceEvents) -> None:
 @pytest.mark.parametrize(
     ("settings", "joints"),
     [
-        (ContactEventSettings(), None),
-        (ContactEventSettings(start_nm=(2.0, 2.0, 3.0, 2.5, 2.0, 4.0, 2.0), end_fraction=0.3), None),
-        (ContactEventSettings(min_gap_s=0.0), (1, 2, 3)),
+        (ContactEventSettings(ring_period_s=0.0, min_gap_s=0.05), None),  # the reference's raw-residual rule
+        (
+            ContactEventSettings(
+                start_nm=(2.0, 2.0, 3.0, 2.5, 2.0, 4.0, 2.0), end_fraction=0.3, ring_period_s=0.0, min_gap_s=0.05
+            ),
+            None,
+        ),
+        (ContactEventSettings(min_gap_s=0.0, ring_period_s=0.0), (1, 2, 3)),
     ],
 )
 def test_one_sample_per_update_gives_the_reference_strings_and_contacts(settings, joints):
@@ -191,7 +196,7 @@ def test_one_sample_per_update_gives_the_reference_strings_and_contacts(settings
 @pytest.mark.parametrize("seed", [0, 1])
 def test_blocks_give_the_reference_strings_and_contacts(seed):
     # a 4 ms gap: inside 12-sample blocks a contact ends and the next begins
-    settings = ContactEventSettings(min_gap_s=0.004)
+    settings = ContactEventSettings(min_gap_s=0.004, ring_period_s=0.0)
     r = residual_stream(seed=seed)
     r[1400:1460:20, 4] = 6.0  # single-sample spikes 20 ms apart: separate contacts
     new, ref = ContactEvents(settings), ReferenceEvents(settings)
@@ -206,7 +211,8 @@ def test_blocks_give_the_reference_strings_and_contacts(seed):
 
 
 def test_bad_updates_raise_the_reference_errors_and_change_nothing():
-    new, ref = ContactEvents(), ReferenceEvents(ContactEventSettings())
+    raw = ContactEventSettings(ring_period_s=0.0, min_gap_s=0.05)  # the reference's raw-residual rule
+    new, ref = ContactEvents(raw), ReferenceEvents(raw)
     new.update(0.0, np.full(7, 5.0))
     ref.update(0.0, np.full(7, 5.0))
     bad = [
@@ -328,8 +334,9 @@ def test_the_detector_gives_the_reference_reports_on_known_contacts():
     r = residual_stream()
     lp = log_prob_stream(r.shape[0], seed=4)
     settings = DecisionSettings(default_margin_nats=6.0, unknown_after_s=0.03, revise=True)  # as the reference
-    det = ContactDetector(ScriptedClassifier(lp), observer=ScriptedObserver(r), decision=settings)
-    events, rule = ReferenceEvents(ContactEventSettings()), ReferenceRule(settings, classes=CLASSES)
+    raw = ContactEventSettings(ring_period_s=0.0, min_gap_s=0.05)  # the reference's raw-residual rule
+    det = ContactDetector(ScriptedClassifier(lp), observer=ScriptedObserver(r), decision=settings, events=raw)
+    events, rule = ReferenceEvents(raw), ReferenceRule(settings, classes=CLASSES)
     source = ScriptedClassifier(lp)
     got, want = [], []
     for i in range(r.shape[0]):

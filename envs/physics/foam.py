@@ -544,12 +544,78 @@ def _t_int(e, d, tables):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _laws_at(e, d, tables):  # pragma: no cover - compiled
+    """``(sigma(e), S(e), T(e))`` as :func:`_sigma`, :func:`_s_int` and :func:`_t_int` give them, bit for bit.
+
+    The three share the grid position ``t = e / d``, its cell ``i`` and the Hermite basis at ``s = t - i``
+    (computed here once, not three times); each keeps its own branches (below the grid, past it) and its
+    own sums in their order.
+    """
+    n = tables.shape[1]
+    y, dy, s_tab, t_tab = tables[0], tables[1], tables[2], tables[3]
+    last = (n - 1) * d
+    t = e / d
+    i = int(t)
+    s = t - i
+    s2 = s * s
+    s3 = s2 * s
+    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
+    h10 = s3 - 2.0 * s2 + s
+    h01 = -2.0 * s3 + 3.0 * s2
+    h11 = s3 - s2
+    # _sigma: _hermite(e, d, y, dy)
+    if e <= 0.0:
+        sigma = y[0] + dy[0] * e
+    elif i >= n - 1:
+        sigma = y[n - 1] + dy[n - 1] * (e - (n - 1) * d)
+    else:
+        sigma = h00 * y[i] + h10 * d * dy[i] + h01 * y[i + 1] + h11 * d * dy[i + 1]
+    if e >= last:  # _s_int and _t_int past the grid
+        x = e - last
+        s_int = s_tab[n - 1] + y[n - 1] * x + 0.5 * dy[n - 1] * x * x
+        s0, s1 = y[n - 1], dy[n - 1]
+        t_int = t_tab[n - 1] + last * s0 * x + 0.5 * (last * s1 + s0) * x * x + s1 * x * x * x / 3.0
+        return sigma, s_int, t_int
+    # _s_int: _hermite(e, d, s_tab, y)
+    if e <= 0.0:
+        s_int = s_tab[0] + y[0] * e
+    elif i >= n - 1:
+        s_int = s_tab[n - 1] + y[n - 1] * (e - (n - 1) * d)
+    else:
+        s_int = h00 * s_tab[i] + h10 * d * y[i] + h01 * s_tab[i + 1] + h11 * d * y[i + 1]
+    e0, e1 = i * d, (i + 1) * d
+    t_int = h00 * t_tab[i] + h10 * d * e0 * y[i] + h01 * t_tab[i + 1] + h11 * d * e1 * y[i + 1]
+    return sigma, s_int, t_int
+
+
+@njit(cache=True)
 def foam_static_force(delta, params, tables):  # pragma: no cover - compiled
     """Loading-curve force of the layer at indentation ``delta`` (m) and its tangent: ``(F N, dF/ddelta N/m)``.
 
     ``params`` and ``tables`` are :attr:`FoamLayer.params` and :attr:`FoamLayer.tables`. Zero for
-    ``delta <= 0``.
+    ``delta <= 0``. The table reads at each strain go through :func:`_laws_at` (one Hermite basis for
+    the stress and its two integrals there).
     """
+    if delta <= 0.0:
+        return 0.0, 0.0
+    h, r, profile, d = params[0], params[1], int(params[2]), params[3]
+    ep = delta / h
+    sigma_p, s_p, t_p = _laws_at(ep, d, tables)
+    if profile == 0:  # paraboloid
+        return 2.0 * math.pi * r * h * s_p, 2.0 * math.pi * r * sigma_p
+    if profile == 1:  # sphere
+        e0 = max(0.0, (delta - r) / h)
+        _, s_0, t_0 = _laws_at(e0, d, tables)
+        f = 2.0 * math.pi * h * ((r - delta) * (s_p - s_0) + h * (t_p - t_0))
+        k = 2.0 * math.pi * (r * sigma_p - h * (s_p - s_0))
+        return f, k
+    area = math.pi * r * r  # flat punch
+    return area * sigma_p, area * _dsigma(ep, d, tables) / h
+
+
+@njit(cache=True)
+def _static_force_reference(delta, params, tables):  # pragma: no cover - compiled
+    """:func:`foam_static_force` on :func:`_sigma`, :func:`_s_int` and :func:`_t_int` one by one (tests' reference)."""
     if delta <= 0.0:
         return 0.0, 0.0
     h, r, profile, d = params[0], params[1], int(params[2]), params[3]

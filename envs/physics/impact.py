@@ -51,7 +51,8 @@ from envs.physics.foam import FoamLayer, FoamSpec, foam_substep
 from envs.physics.materials import Specimen
 from envs.validate import check_positive
 
-# Callee revision 1 (see the module docstring): 1, the compiled step.
+# Callee revision 2 (see the module docstring): 1, the compiled step; 2, foam_static_force reads its tables
+# through foam._laws_at (one Hermite basis per strain).
 
 __all__ = [
     "ImpactResult",

@@ -52,7 +52,8 @@ from envs.physics.materials import Specimen
 from envs.world.fastcall import BoundKernel
 from envs.world.timing import BIN_DT_S, BINS_PER_STEP, WORLD_DT_S
 
-# Callee revision 2 (see the module docstring): 1, the compiled exchange; 2, the compact CRBA (rigid_body).
+# Callee revision 3 (see the module docstring): 1, the compiled exchange; 2, the compact CRBA (rigid_body);
+# 3, foam_static_force through foam._laws_at (impact_step's foam).
 
 if TYPE_CHECKING:
     from envs.tasks.scenario import ProtocolPlan

@@ -18,7 +18,10 @@ The protocol, as the paper's:
    grid by the held-out prediction error of the run's two halves, or by the paper's BIC), the
    momentum observer exact and with a stated model error; each threshold is the largest error on
    the contact-free training run (section 3.1: the fuzzy system's estimate, section 3.2: the AR
-   prediction error, and for the observers their residual).
+   prediction error, and for the observers their residual). With ``threshold_rule="extreme_value"``
+   (a stated deviation, :func:`extreme_value_factor`) every method's largest contact-free error is
+   scaled by the same closed-form factor, so that it bounds the noise of hours of motion, not of the
+   70 s it was measured on.
 3. **Scoring.** Each trained detector streams the recorded runs offline, as the paper's did
    (section 4: "we record the data ... and provide them to the trained systems"): a collision is
    detected at the first sample at or above the threshold after the force sensor's first non-zero
@@ -60,6 +63,7 @@ __all__ = [
     "MATERIAL_CLASSES",
     "METHODS",
     "OBSERVER_GAINS_PER_S",
+    "THRESHOLD_RULES",
     "EvaluationSettings",
     "Run",
     "Scores",
@@ -68,7 +72,9 @@ __all__ = [
     "detection_time_s",
     "detection_times_ms",
     "evaluate",
+    "extreme_value_factor",
     "false_alarms",
+    "first_order_ramp_delay_s",
     "record_run",
     "save_plots",
     "series",
@@ -108,6 +114,59 @@ IMU_CLASSIFIER_REFERENCE = {
 DETECTION_WINDOW_S = 0.3  # a crossing this long after the onset still detects the collision; after it, a miss
 # The observer gains K_O (1/s) that train_detectors chooses from on the training runs (observer_gain_per_s=None).
 OBSERVER_GAINS_PER_S = (25.0, 50.0, 100.0, 200.0)
+# How each threshold is set from the contact-free training run: "max", the paper's (section 4: the maximum
+# training error), or "extreme_value", that maximum times extreme_value_factor (a stated deviation).
+THRESHOLD_RULES = ("max", "extreme_value")
+
+
+def extreme_value_factor(n_train: int, *, sample_rate_hz: float, operation_h: float) -> float:
+    """The factor that scales a largest training error of ``n_train`` samples to ``operation_h`` hours of motion.
+
+    The paper's threshold, the largest of ``n`` contact-free errors, is itself a random variable: for
+    errors that are Gaussian with standard deviation ``sigma`` it sits near ``z_n sigma`` with
+    ``z_n = Q^-1(1 / (2 n))`` (``Q`` the normal tail; the level that ``|e|`` exceeds about once in ``n``
+    samples). Another run of as many samples exceeds it about half the time, and a run of ``m`` samples
+    with probability ``m / (n + m)``: 63 % for the evaluation's 2 min against one 70 s training run. The
+    level exceeded about once in ``operation_h`` hours at ``sample_rate_hz`` is ``z_op sigma`` with
+    ``z_op = Q^-1(1 / (2 * 3600 operation_h * sample_rate_hz))``; so ``z_op / z_n`` times the largest
+    training error bounds that long a motion's noise, whatever ``sigma`` is (no estimate of it needed).
+    For 35 000 samples at 500 Hz and 8 h it is 1.289. It is conservative where the largest error is
+    deterministic (an inexact model's inertia error, which does not grow with the motion's length).
+
+    Raises:
+        ValueError: ``n_train`` < 2 or a rate or duration that is not positive.
+    """
+    from scipy.stats import norm
+
+    n = check_int("n_train", n_train, lo=2)
+    fs = check_number("sample_rate_hz", sample_rate_hz, lo=0.0, lo_open=True, unit="Hz")
+    hours = check_number("operation_h", operation_h, lo=0.0, lo_open=True, unit="h")
+    z_op = float(norm.isf(0.5 / (3600.0 * hours * fs)))
+    z_n = float(norm.isf(0.5 / n))
+    return max(1.0, z_op / z_n)
+
+
+def first_order_ramp_delay_s(threshold: float, gain_per_s: float, rise_nm_per_s: float) -> float:
+    """When a ramp of ``rise_nm_per_s`` from zero, through ``K / (s + K)``, reaches ``threshold``, s.
+
+    The exact observer's residual is the external torque through that filter (``K`` = ``K_O``), so this
+    is its noise-free detection time on a push that rises at that rate: the response
+    ``rise (t - (1 - exp(-K t)) / K)`` solved for ``threshold``. For ``K t`` small it is
+    ``sqrt(2 threshold / (K rise))``; since the threshold is ``c K M sigma_v`` for a residual whose
+    noise is the velocity sensor's through ``K M``, that is ``sqrt(2 c M sigma_v / rise)`` whatever
+    ``K`` is (docs/proprioceptive_detection.md).
+
+    Raises:
+        ValueError: a value that is not positive.
+    """
+    from scipy.optimize import brentq
+
+    thr = check_number("threshold", threshold, lo=0.0, lo_open=True, unit="Nm")
+    k = check_number("gain_per_s", gain_per_s, lo=0.0, lo_open=True, unit="1/s")
+    rise = check_number("rise_nm_per_s", rise_nm_per_s, lo=0.0, lo_open=True, unit="Nm/s")
+    f = lambda t: rise * (t - (-math.expm1(-k * t)) / k) - thr
+    hi = thr / rise + 1.0 / k  # the ramp's response is at least rise (t - 1/K)
+    return float(brentq(f, 0.0, hi + 1e-12, xtol=1e-9))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -118,6 +177,14 @@ class EvaluationSettings:
         seed: the first episode seed (the others follow it).
         train_s: each training run's length (contact-free and with touches), s; 70 s gives the
             paper's 70 000 samples at 500 Hz over both.
+        training_pairs: how many pairs of training runs (one contact-free, one with touches) are
+            recorded: 1, the paper's; more (a deviation, 2 by default) trains the fuzzy system on all
+            of them and takes every method's threshold as the largest error over all the
+            contact-free ones. The largest error of a fitted model on the one run it was fitted to
+            is not a bound on other motion: the fuzzy system's, set by the chirp's fast end, was
+            0.38 and 1.43 Nm on seeds 100 and 0 with one pair, and seed 100's evaluation
+            speed-ups exceeded it 21 times a minute; with two pairs it was 0.84 and 1.00 Nm
+            (docs/proprioceptive_detection.md).
         free_eval_s: the contact-free constant-velocity motion at each speed, s (>= 60 for the
             false-alarm rate the paper's Tab. 1 implies).
         speeds_radps: the evaluation speeds (the paper's 0.5 and 1.0 rad/s).
@@ -147,6 +214,12 @@ class EvaluationSettings:
         feedforward: whether the position controller adds ``M(q) ddq_ref`` (the reference
             acceleration through the robot's model), so that the position error carries friction
             and contact but not the link's inertia.
+        threshold_rule: how each method's threshold comes from its errors on the contact-free
+            training run (:data:`THRESHOLD_RULES`): "max", the paper's (the largest), or
+            "extreme_value", the largest times :func:`extreme_value_factor` for ``operation_h`` (a
+            deviation from the paper, the same factor for every method; the result then also holds
+            the paper's rule's figures, ``paper_rule``).
+        operation_h: the motion the "extreme_value" threshold is to bound, h (8: one shift).
         windows_per_material: ImpactProtocol impacts per material for the torque windows.
         window_before_s, window_after_s: the torque window around the onset, s.
         folds: the cross-validation's folds.
@@ -154,6 +227,7 @@ class EvaluationSettings:
 
     seed: int = 0
     train_s: float = 70.0
+    training_pairs: int = 2
     free_eval_s: float = 60.0
     speeds_radps: tuple[float, ...] = (0.5, 1.0)
     model_error: ModelMismatch = field(
@@ -168,6 +242,8 @@ class EvaluationSettings:
     touch: str = "push"
     feedforward: bool = True
     impact_collisions: bool = True
+    threshold_rule: str = "max"
+    operation_h: float = 8.0
     windows_per_material: int = 15
     window_before_s: float = 0.02
     window_after_s: float = 0.1
@@ -176,6 +252,7 @@ class EvaluationSettings:
     def __post_init__(self) -> None:
         check_seed(self.seed)
         check_number("train_s", self.train_s, lo=2.0, hi=3600.0, unit="s")
+        check_int("training_pairs", self.training_pairs, lo=1, hi=4)  # seeds seed + 2k, + 2k + 1 stay below + 10
         check_number("free_eval_s", self.free_eval_s, lo=1.0, hi=3600.0, unit="s")
         if not self.speeds_radps or not all(0.0 < float(v) <= 2.0 for v in self.speeds_radps):
             raise ValueError(f"speeds_radps must be speeds in (0, 2] rad/s, got {self.speeds_radps!r}")
@@ -190,6 +267,8 @@ class EvaluationSettings:
         check_choice("touch", self.touch, TOUCHES)
         check_bool("feedforward", self.feedforward)
         check_bool("impact_collisions", self.impact_collisions)
+        check_choice("threshold_rule", self.threshold_rule, THRESHOLD_RULES)
+        check_number("operation_h", self.operation_h, lo=0.0, hi=1e5, lo_open=True, unit="h")
         check_int("windows_per_material", self.windows_per_material, lo=0)
         check_number("window_before_s", self.window_before_s, lo=0.0, hi=1.0, unit="s")
         check_number("window_after_s", self.window_after_s, lo=0.02, hi=1.0, unit="s")
@@ -317,6 +396,10 @@ class TrainedDetectors:
     model_based_exact: MomentumObserver
     train_s: dict[str, float]
     observer_gains: dict[str, Any] = field(default_factory=dict)
+    # each method's threshold by the paper's rule (its largest contact-free training error), Nm, and the factor
+    # the thresholds in force are that times (1 with threshold_rule="max")
+    paper_thresholds_nm: dict[str, float] = field(default_factory=dict)
+    threshold_factor: float = 1.0
 
     def get(self, method: str) -> Any:
         """The detector of ``method`` (a name of :data:`METHODS`)."""
@@ -356,89 +439,135 @@ def series(detector: Any, run: Run) -> tuple[NDArray[np.float64], NDArray[np.flo
     return run.time_s, out
 
 
+def _runs(runs: Run | Sequence[Run]) -> tuple[Run, ...]:
+    out = (runs,) if isinstance(runs, Run) else tuple(runs)
+    if not out or not all(isinstance(r, Run) for r in out):
+        raise ValueError(f"expected a Run or a non-empty sequence of Runs, got {runs!r}")
+    return out
+
+
 def train_detectors(
-    free: Run, touched: Run, settings: EvaluationSettings, *, log: Callable[[str], None] | None = None
+    free: Run | Sequence[Run],
+    touched: Run | Sequence[Run],
+    settings: EvaluationSettings,
+    *,
+    log: Callable[[str], None] | None = None,
 ) -> TrainedDetectors:
-    """The paper's training: the fuzzy system on both runs, the AR model on the contact-free one,
-    each threshold the largest contact-free training error (the observers': their residual's)."""
+    """The paper's training: the fuzzy system on all runs, the AR model on the (first) contact-free one,
+    each threshold the largest error on the contact-free runs (the observers': their residual's).
+
+    With several contact-free runs (``free`` a sequence) every method's threshold is its largest error
+    over all of them, the AR model's included (it is fitted on the first only).
+    """
     say = log or (lambda _m: None)
+    frees, toucheds = _runs(free), _runs(touched)
     times: dict[str, float] = {}
+    factor = 1.0
+    if settings.threshold_rule == "extreme_value":
+        factor = extreme_value_factor(
+            sum(r.time_s.size for r in frees), sample_rate_hz=frees[0].sample_rate_hz, operation_h=settings.operation_h
+        )
+    paper: dict[str, float] = {}
     with threadpool_limits(1):
         t0 = time.perf_counter()
-        both = [
-            np.concatenate([free_x, touched_x])
-            for free_x, touched_x in zip(_fuzzy_inputs(free), _fuzzy_inputs(touched), strict=True)
-        ]
-        mask = np.concatenate([np.ones(free.time_s.size, bool), np.zeros(touched.time_s.size, bool)])
+        both = [np.concatenate(parts) for parts in zip(*(_fuzzy_inputs(r) for r in frees + toucheds), strict=True)]
+        mask = np.concatenate([np.full(r.time_s.size, i < len(frees)) for i, r in enumerate(frees + toucheds)])
         fuzzy = FuzzyDetector.train(
             *both,
             contact_free=mask,
             joint=0,
-            sample_rate_hz=free.sample_rate_hz,
+            sample_rate_hz=frees[0].sample_rate_hz,
             model=TakagiSugeno(epochs=settings.fuzzy_epochs),
             epoch_selection=settings.fuzzy_epoch_selection,
         )
+        paper["fuzzy"] = fuzzy.threshold_nm
+        fuzzy.threshold_nm = factor * fuzzy.threshold_nm
         times["fuzzy"] = time.perf_counter() - t0
         say(f"fuzzy: threshold {fuzzy.threshold_nm:.3f} Nm ({times['fuzzy']:.1f} s)")
         t0 = time.perf_counter()
         na, pa = (None, None) if settings.ar_order is None else settings.ar_order
         ar = ARDetector.train(
-            free.joint_pos[:, 0],
-            free.joint_torque[:, 0],
+            frees[0].joint_pos[:, 0],
+            frees[0].joint_torque[:, 0],
             joint=0,
-            sample_rate_hz=free.sample_rate_hz,
+            sample_rate_hz=frees[0].sample_rate_hz,
             na=na,
             pa=pa,
             criterion=settings.ar_criterion,
             every_sample=settings.ar_every_sample,
         )
+        for run in frees[1:]:
+            ar.threshold_nm = max(ar.threshold_nm, float(np.abs(series(ar, run)[1]).max()))
+        paper["time_series"] = ar.threshold_nm
+        ar.threshold_nm = factor * ar.threshold_nm
         times["time_series"] = time.perf_counter() - t0
         say(f"time series: AR({ar.model.na}){ar.model.pa}, threshold {ar.threshold_nm:.3f} Nm")
     observers, gains = {}, {}
     for name, error in (("model_based", settings.model_error), ("model_based_exact", None)):
         t0 = time.perf_counter()
         if settings.observer_gain_per_s is None:
-            observers[name], gains[name] = choose_observer_gain(free, touched, error)
+            observers[name], gains[name] = choose_observer_gain(frees, toucheds, error, threshold_factor=factor)
         else:
-            observers[name] = _trained_observer(settings.observer_gain_per_s, free, error)
+            observers[name] = _trained_observer(settings.observer_gain_per_s, frees, error, factor)
             gains[name] = {"gain_per_s": settings.observer_gain_per_s, "chosen_by": "fixed"}
+        paper[name] = _threshold(observers[name]) / factor
         times[name] = time.perf_counter() - t0
         say(f"{name}: K_O {observers[name].gain_per_s:g} /s, threshold {observers[name].threshold_nm[0]:.3f} Nm")
-    return TrainedDetectors(fuzzy=fuzzy, time_series=ar, train_s=times, observer_gains=gains, **observers)
+    return TrainedDetectors(
+        fuzzy=fuzzy,
+        time_series=ar,
+        train_s=times,
+        observer_gains=gains,
+        paper_thresholds_nm=paper,
+        threshold_factor=factor,
+        **observers,
+    )
 
 
-def _trained_observer(gain: float, free: Run, model_error: ModelMismatch | None) -> MomentumObserver:
-    """The observer at ``gain``, its threshold its largest ``|r|`` on the contact-free training run."""
-    _, r = series(_observer(gain, 1e6, model_error), free)
-    return _observer(gain, float(np.abs(r).max()), model_error)
+def _trained_observer(
+    gain: float, free: Run | Sequence[Run], model_error: ModelMismatch | None, threshold_factor: float = 1.0
+) -> MomentumObserver:
+    """The observer at ``gain``, its threshold its largest ``|r|`` on the contact-free training run(s) (times
+    ``threshold_factor``)."""
+    probe = _observer(gain, 1e6, model_error)
+    largest = max(float(np.abs(series(probe, run)[1]).max()) for run in _runs(free))
+    return _observer(gain, threshold_factor * largest, model_error)
 
 
 def choose_observer_gain(
-    free: Run,
-    touched: Run,
+    free: Run | Sequence[Run],
+    touched: Run | Sequence[Run],
     model_error: ModelMismatch | None,
     gains: Sequence[float] = OBSERVER_GAINS_PER_S,
+    *,
+    threshold_factor: float = 1.0,
 ) -> tuple[MomentumObserver, dict[str, Any]]:
     """The observer's gain ``K_O`` chosen on the training runs alone, and the table it was chosen from.
 
     A higher ``K_O`` follows a contact faster (the residual is the external torque through
     ``K_O / (s + K_O)``) but passes more of the velocity sensor's noise (``r`` holds ``K_O M dq``),
     and so needs a higher threshold. For each gain the threshold is the largest ``|r|`` on the
-    contact-free training run (the paper's rule), and the gain kept is the one that detects the
+    contact-free training run (the paper's rule; times ``threshold_factor``, the evaluation's
+    ``threshold_rule``), and the gain kept is the one that detects the
     most of the touched training run's touches within :data:`DETECTION_WINDOW_S`, then the one of
-    the smallest median detection time (ties: the smaller gain). The test runs play no part.
+    the smallest median detection time (ties: the smaller gain). The test runs play no part. With
+    several runs (sequences), the threshold is the largest ``|r|`` over the contact-free ones and the
+    touches are those of every touched one.
 
     Returns:
         The observer with its threshold, and ``{"gain_per_s", "chosen_by", "candidates": [{gain,
         threshold_nm, detected, touches, median_detection_ms}, ...]}``.
     """
-    onsets = touched.onsets_s
+    toucheds = _runs(touched)
     rows, best, best_key = [], None, None
     for gain in gains:
-        det = _trained_observer(float(gain), free, model_error)
+        det = _trained_observer(float(gain), free, model_error, threshold_factor)
         thr = _threshold(det)
-        t, v = series(det, touched)
-        dts = np.array([detection_time_s(t, v, thr, float(o)) for o in onsets])
+        dts_list = []
+        for run in toucheds:
+            t, v = series(det, run)
+            dts_list += [detection_time_s(t, v, thr, float(o)) for o in run.onsets_s]
+        dts = np.array(dts_list)
         hit = np.isfinite(dts)
         median = float(np.median(dts[hit])) if hit.any() else math.inf
         rows.append(
@@ -446,7 +575,7 @@ def choose_observer_gain(
                 "gain_per_s": float(gain),
                 "threshold_nm": thr,
                 "detected": int(hit.sum()),
-                "touches": int(onsets.size),
+                "touches": int(dts.size),
                 "median_detection_ms": None if math.isinf(median) else round(1000.0 * median, 1),
             }
         )
@@ -498,6 +627,8 @@ class Scores:
     false_alarms_per_min: dict[str, Any]
     peak_false_torque_accel_nm: dict[str, float]
     traces: dict[str, Any]
+    model_error_part_accel_nm: float | None = None
+    paper_rule: dict[str, Any] | None = None
 
 
 def detection_times_ms(
@@ -568,7 +699,64 @@ def score(detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs:
                 peak = max(peak, float(np.abs(v[accel]).max()))
         alarms[method] = {"all": count / minutes, "per_speed": per_speed, "minutes": minutes}
         accel_peak[method] = peak
-    return Scores(table=table, false_alarms_per_min=alarms, peak_false_torque_accel_nm=accel_peak, traces=traces)
+    exact = table["model_based_exact"]
+    gain = detectors.model_based_exact.gain_per_s
+    exact["filter_on_ramp_ms"] = {}  # the exact observer's noise-free time on a ramp of the push's first 20 ms
+    for run in collision_runs:
+        rise = _rise_rate(run)
+        delay = first_order_ramp_delay_s(exact["threshold_nm"], gain, rise) if rise else None
+        exact["filter_on_ramp_ms"][run.name.removeprefix("eval_")] = None if delay is None else round(1000 * delay, 1)
+    return Scores(
+        table=table,
+        false_alarms_per_min=alarms,
+        peak_false_torque_accel_nm=accel_peak,
+        traces=traces,
+        model_error_part_accel_nm=_model_error_part(detectors, free_runs, traces),
+        paper_rule=_paper_rule(detectors, collision_runs, free_runs, traces),
+    )
+
+
+def _model_error_part(detectors: TrainedDetectors, free_runs: Sequence[Run], traces: dict[str, Any]) -> float | None:
+    """The largest false torque in the acceleration phases that the model error itself makes, Nm: the inexact
+    observer's residual less the exact model's at the same ``K_O`` on the same samples (both observers filter
+    the same measurements, so the difference is ``K_O / (s + K_O)`` of the model's errors alone, no noise)."""
+    if not free_runs:
+        return None
+    exact = _observer(detectors.model_based.gain_per_s, 1e6, None)
+    peak = 0.0
+    for run in free_runs:
+        t, r_exact = series(exact, run)
+        r_error = traces[f"model_based/{run.name}"][1]
+        accel = np.interp(t, run.time_s, np.abs(run.accel_radps2)) > 0.0
+        if accel.any():
+            peak = max(peak, float(np.abs(r_error - r_exact)[accel].max()))
+    return peak
+
+
+def _paper_rule(
+    detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs: Sequence[Run], traces: dict[str, Any]
+) -> dict[str, Any] | None:
+    """With a threshold rule other than the paper's: each method's threshold by the paper's rule (its largest
+    contact-free training error), with its detection times (ms) and false alarms per minute on the same runs."""
+    if detectors.threshold_factor == 1.0:
+        return None
+    out: dict[str, Any] = {}
+    for method in METHODS:
+        thr = detectors.paper_thresholds_nm[method]
+        times, count, minutes = {}, 0, 0.0
+        for run in collision_runs:
+            t, v = traces[f"{method}/{run.name}"]
+            dt = detection_time_s(t, v, thr, float(run.onsets_s[0])) if run.onsets_s.size else math.inf
+            times[run.name.removeprefix("eval_")] = None if math.isinf(dt) else round(1000.0 * dt, 1)
+        for run in free_runs:
+            count += false_alarms(traces[f"{method}/{run.name}"][1], thr)
+            minutes += run.duration_s / 60.0
+        out[method] = {
+            "threshold_nm": thr,
+            "detection_time_ms": times,
+            "false_alarms_per_min": count / minutes if minutes else None,
+        }
+    return out
 
 
 def torque_windows(
@@ -650,10 +838,30 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
     t0 = time.perf_counter()
     seed = settings.seed
     bed = {"touch": settings.touch, "feedforward": settings.feedforward}
-    free = record_run("train_free", motion="sine", collisions=False, seed=seed, episode_s=settings.train_s, **bed)
-    touched = record_run(
-        "train_touched", motion="sine", collisions=True, seed=seed + 1, episode_s=settings.train_s, **bed
-    )
+    frees, toucheds = [], []
+    for k in range(settings.training_pairs):
+        suffix = "" if k == 0 else f"_{k + 1}"
+        frees.append(
+            record_run(
+                f"train_free{suffix}",
+                motion="sine",
+                collisions=False,
+                seed=seed + 2 * k,
+                episode_s=settings.train_s,
+                **bed,
+            )
+        )
+        toucheds.append(
+            record_run(
+                f"train_touched{suffix}",
+                motion="sine",
+                collisions=True,
+                seed=seed + 2 * k + 1,
+                episode_s=settings.train_s,
+                **bed,
+            )
+        )
+    free, touched = frees[0], toucheds[0]
     collision_runs, free_runs = [], []
     for i, v in enumerate(settings.speeds_radps):
         collision_runs.append(
@@ -688,7 +896,7 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
     wall["simulation"] = time.perf_counter() - t0
     say(f"simulated {wall['simulation']:.0f} s")
     t0 = time.perf_counter()
-    detectors = train_detectors(free, touched, settings, log=say)
+    detectors = train_detectors(frees, toucheds, settings, log=say)
     wall["training"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     scores = score(detectors, collision_runs, free_runs)
@@ -717,6 +925,13 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
             "time_series": scores.peak_false_torque_accel_nm["time_series"],
         },
         "model_error_pct": {"mass": me.mass_pct, "inertia": me.inertia_pct, "friction": me.friction_pct},
+        "model_error_part_accel_nm": scores.model_error_part_accel_nm,
+        "threshold_rule": {
+            "rule": settings.threshold_rule,
+            "factor": detectors.threshold_factor,
+            "operation_h": settings.operation_h if settings.threshold_rule == "extreme_value" else None,
+        },
+        "paper_rule": scores.paper_rule,
         "ar_order": _ar_order(ar, settings),
         "bed": {
             "touch": settings.touch,
@@ -742,7 +957,8 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
         },
         "observer_gains": detectors.observer_gains,
         "fuzzy_training": _fuzzy_training(detectors.fuzzy, settings),
-        "training_samples": int(free.time_s.size + touched.time_s.size),
+        "training_samples": int(sum(r.time_s.size for r in frees + toucheds)),
+        "training_pairs": settings.training_pairs,
         "free_eval_minutes": float(sum(r.duration_s for r in free_runs) / 60.0),
         "torque_window_classifier": windows,
         "imu_classifier_reference": IMU_CLASSIFIER_REFERENCE,

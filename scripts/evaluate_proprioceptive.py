@@ -76,6 +76,21 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-other-touch", action="store_true", help="skip the detection times on collisions of the other touch kind"
     )
+    p.add_argument(
+        "--threshold-rule",
+        choices=("max", "extreme_value"),
+        default="max",
+        help="max: the paper's (largest contact-free training error); extreme_value: that times the Gaussian "
+        "extreme-value factor for --operation-h hours (a deviation; the paper's figures are reported beside)",
+    )
+    p.add_argument(
+        "--training-pairs",
+        type=int,
+        default=2,
+        help="pairs of training runs (contact-free, touched); 1: the paper's; 2 (default) or more: a deviation, "
+        "every threshold the largest error over all the contact-free runs",
+    )
+    p.add_argument("--operation-h", type=float, default=8.0, help="hours the extreme_value threshold is to bound")
     p.add_argument("--windows-per-material", type=int, default=15, help="ImpactProtocol impacts per material (0: skip)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
@@ -87,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         settings = EvaluationSettings(
             seed=args.seed,
             train_s=args.train_s,
+            training_pairs=args.training_pairs,
             free_eval_s=args.free_eval_s,
             speeds_radps=tuple(args.speeds),
             model_error=ModelMismatch(
@@ -101,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
             touch=args.touch,
             feedforward=not args.no_feedforward,
             impact_collisions=not args.no_other_touch,
+            threshold_rule=args.threshold_rule,
+            operation_h=args.operation_h,
             windows_per_material=args.windows_per_material,
         )
     except ValueError as err:

@@ -8,7 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from detection.proprioceptive_evaluation import Run, choose_observer_gain, detection_time_s
+from detection.proprioceptive_evaluation import (
+    Run,
+    choose_observer_gain,
+    detection_time_s,
+    extreme_value_factor,
+    first_order_ramp_delay_s,
+)
 
 FS = 500.0
 
@@ -77,3 +83,75 @@ def test_the_detection_time_runs_from_the_onset_to_the_first_sample_at_the_thres
     assert detection_time_s(t, v, 0.099, 0.05) == pytest.approx(0.01)  # 0.1 Nm at 60 ms: the 5th sample on
     assert detection_time_s(t, -v, 0.099, 0.05) == pytest.approx(0.01)  # |value|
     assert math.isinf(detection_time_s(t, v, 5.0, 0.05))  # never within the window: a miss
+
+
+def test_with_several_training_runs_each_threshold_is_the_largest_over_the_free_ones_and_all_touches_count():
+    n = 1500
+    free_a, free_b = _run("train_free", np.zeros(n), seed=0), _run("train_free_2", np.zeros(n), seed=2, noise_nm=0.06)
+    touched_a = _run("train_touched", _ramps(n, [0.8], 40.0), seed=1)
+    touched_b = _run("train_touched_2", _ramps(n, [1.2, 2.2], 40.0), seed=3)
+    gains = (20.0, 80.0)
+    _, one_a = choose_observer_gain(free_a, touched_a, None, gains)
+    _, one_b = choose_observer_gain(free_b, touched_a, None, gains)
+    det, both = choose_observer_gain([free_a, free_b], [touched_a, touched_b], None, gains)
+    for row, ra, rb in zip(both["candidates"], one_a["candidates"], one_b["candidates"], strict=True):
+        assert row["threshold_nm"] == max(ra["threshold_nm"], rb["threshold_nm"])
+        assert row["touches"] == 3  # one touch in the first touched run, two in the second
+    kept = next(r for r in both["candidates"] if r["gain_per_s"] == det.gain_per_s)
+    assert float(det.threshold_nm[0]) == kept["threshold_nm"]
+    assert both["candidates"][0]["threshold_nm"] > one_a["candidates"][0]["threshold_nm"]  # run b is noisier
+    # the same threshold, scaled: the factor of the extreme-value rule multiplies every gain's largest |r|
+    _, scaled = choose_observer_gain([free_a, free_b], [touched_a, touched_b], None, gains, threshold_factor=1.5)
+    for row, base in zip(scaled["candidates"], both["candidates"], strict=True):
+        assert row["threshold_nm"] == pytest.approx(1.5 * base["threshold_nm"], rel=1e-12)
+    with pytest.raises(ValueError, match="Run"):
+        choose_observer_gain([], touched_a, None, gains)
+
+
+def test_the_extreme_value_factor_is_the_ratio_of_two_gaussian_tail_levels():
+    from scipy.stats import norm
+
+    factor = extreme_value_factor(35_000, sample_rate_hz=500.0, operation_h=8.0)
+    expected = norm.isf(0.5 / (8 * 3600 * 500.0)) / norm.isf(0.5 / 35_000)
+    assert factor == pytest.approx(expected, rel=1e-12)
+    assert factor == pytest.approx(1.289, abs=1e-3)
+    # more training samples, or a shorter motion to bound, need less of a factor; never below 1
+    assert extreme_value_factor(70_000, sample_rate_hz=500.0, operation_h=8.0) < factor
+    assert extreme_value_factor(35_000, sample_rate_hz=500.0, operation_h=1.0) < factor
+    assert extreme_value_factor(10**9, sample_rate_hz=500.0, operation_h=1e-3) == 1.0
+    for bad in ({"n_train": 1}, {"sample_rate_hz": 0.0}, {"operation_h": -1.0}):
+        kwargs = {"n_train": 35_000, "sample_rate_hz": 500.0, "operation_h": 8.0} | bad
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            extreme_value_factor(kwargs.pop("n_train"), **kwargs)
+
+
+def test_the_scaled_largest_of_gaussian_noise_bounds_a_much_longer_run_where_the_largest_alone_does_not():
+    rng = np.random.default_rng(7)
+    n, long_n = 2_000, 200_000  # a 4 s "training run" and a 400 s motion at 500 Hz
+    factor = extreme_value_factor(n, sample_rate_hz=500.0, operation_h=long_n / 500.0 / 3600.0)
+    raw = scaled = 0
+    for _ in range(40):
+        largest = np.abs(rng.standard_normal(n)).max()
+        long_max = np.abs(rng.standard_normal(long_n)).max()
+        raw += long_max > largest
+        scaled += long_max > factor * largest
+    assert raw >= 36  # the paper's rule: a run 100 times longer exceeds it almost always (100 / 101)
+    assert scaled <= 20  # the factor puts it at the long run's typical largest value
+
+
+def test_the_first_order_filter_on_a_ramp_reaches_the_threshold_when_the_closed_form_says():
+    k, rise, thr = 25.0, 40.0, 0.21
+    h = 1e-5
+    t = np.arange(0.0, 0.2, h)
+    r = np.zeros_like(t)
+    for i in range(1, t.size):  # K / (s + K) of the ramp, integrated finely
+        r[i] = r[i - 1] + h * k * (rise * t[i - 1] - r[i - 1])
+    simulated = t[np.argmax(r >= thr)]
+    delay = first_order_ramp_delay_s(thr, k, rise)
+    assert delay == pytest.approx(simulated, abs=2e-4)
+    # K t small: sqrt(2 thr / (K rise)); the residual's noise grows as K, so the threshold's ratio to K fixes it
+    assert first_order_ramp_delay_s(thr / 100.0, k / 100.0, rise) == pytest.approx(
+        math.sqrt(2 * thr / (k * rise)), rel=0.01
+    )
+    with pytest.raises(ValueError, match="rise_nm_per_s"):
+        first_order_ramp_delay_s(thr, k, 0.0)

@@ -31,6 +31,8 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
             "2",
             "--windows-per-material",
             "0",
+            "--threshold-rule",
+            "extreme_value",
         ]
     )
     assert rc == 0
@@ -51,6 +53,16 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
         assert gains["chosen_by"] == "training touches"
         assert gains["gain_per_s"] in [c["gain_per_s"] for c in gains["candidates"]]
     assert set(out["peak_false_torque_accel_nm"]) >= {"model_based", "model_based_exact", "fuzzy"}
+    assert out["model_error_part_accel_nm"] >= 0.0
+    assert set(out["table"]["model_based_exact"]["filter_on_ramp_ms"]) == {"1.0"}
+    # two training pairs by default; every threshold the paper's (largest contact-free error) times one factor
+    assert out["training_pairs"] == 2 and out["training_samples"] == 4 * 3 * 500
+    rule = out["threshold_rule"]
+    assert rule["rule"] == "extreme_value" and rule["operation_h"] == 8.0 and rule["factor"] > 1.0
+    for method in METHODS:
+        paper = out["paper_rule"][method]
+        assert out["table"][method]["threshold_nm"] == pytest.approx(rule["factor"] * paper["threshold_nm"], rel=1e-9)
+        assert set(paper["detection_time_ms"]) == {"1.0"} and paper["false_alarms_per_min"] >= 0.0
     assert out["model_error_pct"] == {"mass": 25.0, "inertia": 25.0, "friction": -30.0}
     assert out["bed"] == {"touch": "push", "feedforward": True, "ar_criterion": "held_out", "ar_every_sample": True}
     assert out["ar_order"]["criterion"] == "fixed" and (out["ar_order"]["na"], out["ar_order"]["pa"]) == (4, 2)

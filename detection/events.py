@@ -100,8 +100,9 @@ class ContactEventSettings:
             one per joint as a tuple). 2 Nm is :class:`detection.MomentumObserver`'s default: a
             collision-free protocol run stays below 0.5 Nm, a 0.25 m/s hand tap crosses 2 Nm 3 ms
             after its onset (README, "Detection and reaction").
-        end_fraction: a contact may end once every ``|r_j|`` is at or below this fraction of its
-            start threshold, in (0, 1].
+        end_fraction: a contact may end once every joint's residual, averaged over
+            ``ring_period_s`` (the raw ``|r_j|`` with 0), is at or below this fraction of its start
+            threshold, in (0, 1].
         min_gap_s: how long the (mean) residual must stay below the end threshold before the contact
             ends; a new crossing within it continues the contact, s (>= 0). Default 0.2 s: the struck
             body surrogates' bursts of contact lie up to 0.23 s apart (module docstring).
@@ -150,7 +151,8 @@ class Contact:
     Attributes:
         index: its number in the episode (0 first).
         start_s: time of the first sample above the start threshold, s.
-        end_s: time of its last sample above the end threshold, s (None while it lasts).
+        end_s: time of its last sample whose tested residual (the mean over ``ring_period_s``, or
+            the raw one with 0) was above the end threshold, s (None while it lasts).
         peak_nm: the largest ``|r_j|`` over the watched joints so far, Nm.
     """
 

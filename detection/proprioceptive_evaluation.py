@@ -3,7 +3,9 @@
 The protocol, as the paper's:
 
 1. **Data.** Two training runs of the sine chirp (0.05-0.3 Hz, up to 2 rad/s), one contact-free
-   and one with the hand touching at random (:func:`record_run`); for the evaluation, one
+   and one with the hand touching at random (:func:`record_run`; by default two such pairs,
+   ``training_pairs``, a deviation: every threshold then the largest error over both contact-free
+   chirps); for the evaluation, one
    constant-velocity pass with one collision at each of 0.5 and 1.0 rad/s, and ``free_eval_s`` of
    contact-free constant-velocity passes at each speed (the false alarms and the acceleration
    phases). Joint 1's torque is tared on each run's rest at its start (its axis is vertical, so at

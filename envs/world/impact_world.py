@@ -133,7 +133,7 @@ class ImpactWorld:
             world_steps=self.n_world,
             imu=self.imu_spec,
             joint_sensors=self.joint_sensor_spec,
-            gear_error=self.structure_spec.gear_error,
+            gear_error=self.structure_spec.gear_error is not False,  # None: on where Sensing finds a transmission
         )
         self.structure = Structure(self.structure_spec, robot)
         sim, joints = self.sim, self._joints

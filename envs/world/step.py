@@ -214,7 +214,7 @@ def sense_world_step(
     Returns:
         The packed float32 readings (see :func:`~envs.world.sensing.pack_readings`), or an empty
         array without ``read``. The joint readings are of ``q``, ``dq`` and ``tau`` plus the structure's
-        ringing torque; with ``StructureSpec.reads_link_side`` of the link side's position and velocity
+        ringing torque; with ``StructureSpec.link_side_readings`` (default) of the link side's position and velocity
         (``q + Phi eta``, ``dq + Phi eta'``) and the transmission's torque on the link (docs/physics.md 7.6).
     """
     frames, tones, rigid, imu_true, mems, joints, broadband_per_radps = sensing

@@ -9,8 +9,8 @@ joint (``envs.physics.transmission.TRANSMISSIONS[robot].stiffness_at(tau_J)``, d
 so a lightly loaded joint rings lower than a pressing one; a robot without a transmission model keeps
 its constant ``joint_elasticity_nm_per_rad``.
 
-**The gears' kinematic error can drive the same modes** (``StructureSpec.gear_error``, off by default;
-docs/physics.md section 7.3 says why). Each joint's
+**The gears' kinematic error drives the same modes** (``StructureSpec.gear_error``; by default on for
+a robot with a transmission model, the Panda and the iiwa; docs/physics.md section 7.3). Each joint's
 strain-wave gear has a transmission error ``e_j(q_j) = a_j sin(2 N q_j + phase_j)`` (amplitude and
 phase drawn per episode, ``JointTransmission.draw_mesh``), a displacement source in series with the
 gear (Tuttle & Seering 1996): with the motor held by its loop the joint's deflection ``x`` obeys
@@ -29,13 +29,12 @@ directions of the sensor frame, drawn per episode. A bank starts with a contact 
 force drives it and what it adds to the sensor is below 1e-4 m/s^2 (about 1/300 of the
 accelerometer's noise). Every structural frequency carries a per-episode spread.
 
-**The joint readings** (docs/physics.md section 7.6). By default the encoders read the rigid arm's ``q``,
-``dq`` and the torque sensors ``tau + K Phi (eta - eta_static)``: the ringing with the opposite sign of the
-transmission's torque on the link (kept bit for bit: the shipped detectors were trained on it). With
-``StructureSpec.reads_link_side`` (``link_side_readings=True``, or ``gear_error=True`` without it set)
+**The joint readings** (docs/physics.md section 7.6). By default (``StructureSpec.link_side_readings``)
 they are a link-side instrumented joint's: ``q + Phi eta``, ``dq + Phi eta'`` and
 ``tau - K' Phi (eta - eta_static) - D Phi eta' = tau + M Phi eta''`` (:func:`link_readings`), which balance
-the link's momentum, so the momentum observer sees the external torque and none of the modes.
+the link's momentum, so the momentum observer sees the external torque and none of the modes. With
+``link_side_readings=False`` they are the earlier model's, kept bit for bit: the rigid arm's ``q``, ``dq``
+and ``tau + K Phi (eta - eta_static)``, the ringing with the opposite sign of the transmission's torque.
 
 :class:`Structure` owns that state; :class:`StructureState` is the layout of what
 :func:`structure_step` takes (``Structure.args``, plain tuples).
@@ -83,20 +82,20 @@ class StructureSpec:
         local_damping_ratio: damping ratio of the local modes [R].
         frequency_spread: per-episode relative spread of every structural frequency.
         gear_error: drive the gears' kinematic error through the joint modes (docs/physics.md section 7.3).
-            Off by default: the shipped detectors were trained without it, and with the old joint readings
-            (``link_side_readings=False``) the momentum observer takes the mesh ripple, which the rigid links
-            do not answer, for an external torque (2.2 Nm on the Panda's joint 2 in free motion:
-            docs/physics.md, "Why the kinematic error is off by default"). Off, the drive prior's meshing
-            tone (``envs.physics.drive_vibration``) stands in for it at the flange, as before.
+            None (default): on for a robot with a transmission model (``TRANSMISSIONS``: the Panda, the
+            iiwa), off for the others; True on a robot without one is refused. Off, the drive prior's
+            meshing tone (``envs.physics.drive_vibration``) stands in for it at the flange. With the old
+            joint readings (``link_side_readings=False``) the momentum observer takes the mesh ripple,
+            which the rigid links do not answer, for an external torque (2.2 Nm on the Panda's joint 2 in
+            free motion, docs/physics.md section 7.3): a known artefact, kept to reproduce it.
         link_side_readings: the joint readings of a link-side instrumented joint (docs/physics.md section
-            7.6): the encoders read ``q + Phi eta`` and ``dq + Phi eta'`` (the modes' deflection and rate on
-            the rigid arm's state) and the torque sensors the transmission's torque on the link,
+            7.6; default): the encoders read ``q + Phi eta`` and ``dq + Phi eta'`` (the modes' deflection
+            and rate on the rigid arm's state) and the torque sensors the transmission's torque on the link,
             ``tau - K' Phi (eta - eta_static) - D Phi eta' = tau + M Phi eta''`` (``K' Phi = M Phi Omega^2``, the
             frequency spread taken as a spread of the joint stiffness), so the link's momentum balances
-            and the observer sees no mode. False: the rigid arm's ``q``, ``dq`` and the ringing torque
-            ``+K Phi (eta - eta_static)``, whose sign is the opposite of the transmission's (the default's
-            readings, kept bit for bit). None (default): as ``gear_error`` (a kinematic error without them
-            is a known artefact; ``gear_error=True, link_side_readings=False`` reproduces it).
+            and the observer sees no mode. False: the earlier model's readings, bit for bit (determinism
+            baseline 7220f475 with ``gear_error=False``): the rigid arm's ``q``, ``dq`` and the ringing torque
+            ``+K Phi (eta - eta_static)``, whose sign is the opposite of the transmission's.
     """
 
     joint_damping_ratio: float = 0.05
@@ -107,18 +106,17 @@ class StructureSpec:
     local_modal_mass_kg: tuple[float, ...] = (2.0, 4.0)
     local_damping_ratio: float = 0.02
     frequency_spread: float = 0.05
-    gear_error: bool = False
-    link_side_readings: bool | None = None
+    gear_error: bool | None = None
+    link_side_readings: bool = True
 
     def __post_init__(self) -> None:
-        check_bool("gear_error", self.gear_error)
-        if self.link_side_readings is not None:
-            check_bool("link_side_readings", self.link_side_readings)
+        if self.gear_error is not None:
+            check_bool("gear_error", self.gear_error)
+        check_bool("link_side_readings", self.link_side_readings)
 
-    @property
-    def reads_link_side(self) -> bool:
-        """Whether the joint readings are the link side's (``link_side_readings``, None: as ``gear_error``)."""
-        return self.gear_error if self.link_side_readings is None else self.link_side_readings
+    def gear_error_for(self, has_transmission: bool) -> bool:
+        """``gear_error`` for a robot with (or without) a transmission model (None: on where it has one)."""
+        return has_transmission if self.gear_error is None else self.gear_error
 
 
 class StructureState(NamedTuple):
@@ -151,7 +149,7 @@ class StructureState(NamedTuple):
         link_damp: (dof, m) ``M Phi 2 zeta Omega``: the link-side torque per unit modal velocity, Nm s.
         link_read: (2, dof) the link side's joint position and velocity of the latest step (written with
             ``link_side``), rad and rad/s.
-        link_side: whether the joint readings are the link side's (``StructureSpec.reads_link_side``).
+        link_side: whether the joint readings are the link side's (``StructureSpec.link_side_readings``).
     """
 
     joint: ModalKernel
@@ -198,7 +196,7 @@ class Structure:
         self.transmission = transmission if transmission is not None else TRANSMISSIONS.get(robot.name)
         if self.transmission is not None and self.transmission.dof != robot.dof:
             raise ValueError(f"the transmission has {self.transmission.dof} joints, the robot {robot.dof}")
-        if spec.gear_error and self.transmission is None:
+        if spec.gear_error is True and self.transmission is None:
             raise ValueError(
                 f"gear_error=True needs a transmission model; robot {robot.name!r} has none "
                 f"(robots with one: {', '.join(TRANSMISSIONS)})"
@@ -214,7 +212,9 @@ class Structure:
         self.mesh_phase_rad = np.zeros(dof)
         self._mesh_ratio = float(self.transmission.gear_ratio) if self.transmission is not None else 1.0
         self._mesh_scratch = np.zeros((4, dof))
-        self.link_side = spec.reads_link_side  # the joint readings carry the modes (docs/physics.md section 7.6)
+        # The kinematic error on (docs/physics.md section 7.3), and the joint readings carrying the modes (7.6).
+        self.gear_error = spec.gear_error_for(self.transmission is not None)
+        self.link_side = spec.link_side_readings
         self._link_read = np.zeros((2, dof))
         self._phi: NDArray[np.float64] | None = None  # the joint modes' shapes (None: idle placeholder)
         self._idle_joint = (
@@ -281,7 +281,7 @@ class Structure:
         self.local_modes = ModalBank(
             np.array(spec.local_freqs_hz) * self.freq_scale, spec.local_damping_ratio, bin_dt_s=BIN_DT_S
         )
-        driven = self.transmission is not None and self.spec.gear_error
+        driven = self.transmission is not None and self.gear_error
         if driven:
             self.mesh_amplitude_rad[:], self.mesh_phase_rad[:] = self.transmission.draw_mesh(rng)
         self.joint_modes = None
@@ -439,7 +439,7 @@ def structure_step(structure, force, hit, rot, keep_release_ring, q, dq, out):  
 
     Returns:
         The ring torque array (the state's, updated in place): the contact's ringing plus the kinematic
-        error's transmitted torque, less their static shares. With ``link_side`` (``StructureSpec.reads_link_side``)
+        error's transmitted torque, less their static shares. With ``link_side`` (``StructureSpec.link_side_readings``)
         it is the transmission's torque on the link less the drive torque, ``-K' Phi (eta - eta_static) - D Phi
         eta'`` of both, and ``link_read`` holds the link side's ``q + Phi eta``, ``dq + Phi eta'``
         (:func:`link_readings`); without it, ``+K Phi (eta - eta_static)`` (the default's readings).

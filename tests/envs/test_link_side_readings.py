@@ -171,15 +171,14 @@ def test_the_observer_fed_the_link_side_readings_sees_no_mesh_ripple_where_the_o
     assert new_amp < 0.05 * old_amp
 
 
-def test_the_switch_follows_gear_error_unless_set_and_is_validated() -> None:
-    assert not StructureSpec().reads_link_side
-    assert StructureSpec(gear_error=True).reads_link_side
-    assert not StructureSpec(gear_error=True, link_side_readings=False).reads_link_side
-    assert StructureSpec(link_side_readings=True).reads_link_side
+def test_the_link_side_is_the_default_the_old_readings_a_switch_and_both_are_validated() -> None:
+    assert StructureSpec().link_side_readings
+    assert Structure(StructureSpec(), ONE_JOINT).link_side
     with pytest.raises(ValueError, match="link_side_readings"):
         StructureSpec(link_side_readings="yes")
     q, dq = np.array([0.1]), np.array([0.2])
-    st = Structure(StructureSpec(), ONE_JOINT)
+    st = Structure(StructureSpec(link_side_readings=False), ONE_JOINT)
+    assert not st.link_side
     assert st.joint_readings(q, dq) == (q, dq)  # off: the rigid arm's state itself
 
 
@@ -208,7 +207,7 @@ def _world_readings(structure: StructureSpec, steps: int) -> tuple[list, list]:
 
 
 def test_the_world_reads_the_link_side_with_the_switch_and_the_rigid_arm_without() -> None:
-    got, expected = _world_readings(StructureSpec(gear_error=True), 400)
+    got, expected = _world_readings(StructureSpec(), 400)  # the defaults: the error on, the link side's readings
     deflection = 0.0
     for (q_m, dq_m, tau_m), (q, dq, tau, q_rigid) in zip(got, expected, strict=True):
         np.testing.assert_allclose(q_m, q, rtol=0, atol=4e-7)  # float32 readings
@@ -216,7 +215,7 @@ def test_the_world_reads_the_link_side_with_the_switch_and_the_rigid_arm_without
         np.testing.assert_allclose(tau_m, tau, rtol=2e-7, atol=1e-5)
         deflection = max(deflection, float(np.max(np.abs(q - q_rigid))))
     assert deflection > 5e-6  # rad: the modes' deflection is in the encoders' reading
-    got, expected = _world_readings(StructureSpec(), 50)
+    got, expected = _world_readings(StructureSpec(gear_error=False, link_side_readings=False), 50)
     for (q_m, dq_m, _), (q, dq, _, q_rigid) in zip(got, expected, strict=True):
         assert q is q_rigid  # off: the rigid arm's state itself
         np.testing.assert_allclose(q_m, q_rigid, rtol=0, atol=4e-7)

@@ -22,7 +22,7 @@ from envs.world.structure import Structure, StructureSpec, structure_step
 from envs.world.timing import BIN_DT_S, BINS_PER_STEP
 
 SPEC = StructureSpec(frequency_spread=0.0, gear_error=True, link_side_readings=False)  # the old readings
-LINK_SIDE = StructureSpec(frequency_spread=0.0, gear_error=True)  # gear_error implies the link side's readings
+LINK_SIDE = StructureSpec(frequency_spread=0.0, gear_error=True)  # the link side's readings: the default
 GEAR = JointTransmission(gear_sizes=(20,), gear_ratio=100.0, nominal_stiffness_nm_per_rad=(1.5e4,))
 INERTIA = 0.3  # kg m^2: f_n = sqrt(K / J) / 2 pi, about 30 Hz free and 36 Hz on K3
 LEVER = 0.5  # m: the IMU's distance from the joint axis
@@ -87,7 +87,7 @@ def test_the_transmitted_mesh_torque_and_the_imu_follow_the_single_joint_transfe
 
 @pytest.mark.parametrize("dq", [0.3, 2.0])
 def test_the_link_side_reads_the_link_s_momentum_change_of_the_mesh_tone(dq: float) -> None:
-    assert LINK_SIDE.reads_link_side
+    assert LINK_SIDE.link_side_readings
     st = _joint(3, FREE, spec=LINK_SIDE)
     a = st.mesh_amplitude_rad[0]
     k = float(GEAR.stiffness_at(FREE)[0])
@@ -168,8 +168,8 @@ def _world_at_rest(structure: StructureSpec | None):
     return world
 
 
-def test_the_world_drives_the_error_from_the_start_and_drops_the_prior_meshing_tone() -> None:
-    world = _world_at_rest(StructureSpec(gear_error=True))
+def test_by_default_the_world_drives_the_error_from_the_start_and_drops_the_prior_meshing_tone() -> None:
+    world = _world_at_rest(None)  # the defaults: on for a robot with a transmission model
     try:
         dof = world.robot.dof
         assert world.structure.mesh_driven and not world.structure.joint_ringing
@@ -182,8 +182,8 @@ def test_the_world_drives_the_error_from_the_start_and_drops_the_prior_meshing_t
         world.close()
 
 
-def test_by_default_the_error_is_off_and_the_prior_meshing_tone_stays() -> None:
-    world = _world_at_rest(None)
+def test_with_the_error_off_the_prior_meshing_tone_stays() -> None:
+    world = _world_at_rest(StructureSpec(gear_error=False))
     try:
         dof = world.robot.dof
         assert not world.structure.mesh_driven
@@ -199,4 +199,7 @@ def test_gear_error_must_be_a_bool_and_needs_a_transmission_model() -> None:
     robot = SimpleNamespace(name="xarm6", dof=6, joint_elasticity_nm_per_rad=(1e4,) * 6)
     with pytest.raises(ValueError, match=r"'xarm6' has none.*panda"):
         Structure(StructureSpec(gear_error=True), robot)
-    assert not Structure(StructureSpec(), robot).mesh_driven  # off: a robot without one is fine
+    assert not Structure(StructureSpec(), robot).mesh_driven  # the default: off for a robot without one
+    assert not Structure(StructureSpec(), robot).gear_error
+    panda = SimpleNamespace(name="panda", dof=7, joint_elasticity_nm_per_rad=(1e4,) * 7)
+    assert Structure(StructureSpec(), panda).gear_error  # the default: on for a robot with one

@@ -283,7 +283,8 @@ class ImpactWorld:
         sensing = self.sensing
         sensing.settle(self._q, self._dq)
         self.coupling.reset(self.structure.mount_freq_hz, sensing.tool_pos, sensing.tool_vel)
-        return sensing.read(self._q, self._dq, self._tau, rng, in_contact=False, first_contact_s=math.nan)
+        q, dq = self.structure.joint_readings(self._q, self._dq)  # the link side's: the start's static deflection
+        return sensing.read(q, dq, self._tau, rng, in_contact=False, first_contact_s=math.nan)
 
     # ------------------------------------------------------------------ stepping
     def step(self, twist: NDArray[np.float64] | JointDrive, rng: np.random.Generator) -> WorldStep:
@@ -373,7 +374,8 @@ class ImpactWorld:
         if compiled_read:
             return sensing.unpack(packed, in_contact, first)
         tau_link = self._tau + structure.ring_torque
-        return sensing.read(self._q, self._dq, tau_link, rng, in_contact=in_contact, first_contact_s=first)
+        q, dq = structure.joint_readings(self._q, self._dq)  # as the compiled read (docs/physics.md section 7.6)
+        return sensing.read(q, dq, tau_link, rng, in_contact=in_contact, first_contact_s=first)
 
     def _drive_kernel(self) -> None:
         """The :class:`~envs.world.step.DriveKernel` of the controller's current arrays and the friction."""

@@ -182,20 +182,25 @@ def test_the_link_side_is_the_default_the_old_readings_a_switch_and_both_are_val
     assert st.joint_readings(q, dq) == (q, dq)  # off: the rigid arm's state itself
 
 
-def _world_readings(structure: StructureSpec, steps: int) -> tuple[list, list]:
-    """The Panda's world moving the tool at 0.2 m/s, noise-free joint sensors: readings and the expected ones."""
+def _world_readings(structure: StructureSpec, steps: int, control_dt_s: float = 1e-3) -> tuple[list, list]:
+    """The Panda's world moving the tool at 0.2 m/s, noise-free joint sensors: readings and the expected ones.
+
+    The first pair is the reset's reading (the arm at rest: the start's static deflection in the encoders).
+    A control period above one world step takes the readings outside the compiled step.
+    """
     from envs.world.impact_world import ImpactWorld
     from envs.world.sensors import JointSensorSpec
 
     exact = JointSensorSpec(
         torque_noise_nm=0.0, torque_bias_nm=0.0, velocity_noise_radps=0.0, position_resolution_rad=1e-12
     )
-    world = ImpactWorld(ROBOTS["panda"], control_dt_s=1e-3, structure=structure, joint_sensors=exact)
+    world = ImpactWorld(ROBOTS["panda"], control_dt_s=control_dt_s, structure=structure, joint_sensors=exact)
     try:
         rng = np.random.default_rng(0)
-        world.reset(world.start_configuration(np.array([0.45, 0.05, 0.35])), rng)
+        r = world.reset(world.start_configuration(np.array([0.45, 0.05, 0.35])), rng)
+        q, dq = world.structure.joint_readings(world._q, world._dq)
+        got, expected = [(r.joint_pos, r.joint_vel, r.joint_torque)], [(q, dq, world._tau, world._q)]
         twist = np.array([0.0, 0.2, 0.0, 0.0, 0.0, 0.0])
-        got, expected = [], []
         for _ in range(steps):
             r = world.step(twist, rng)
             q, dq = world.structure.joint_readings(world._q, world._dq)
@@ -215,8 +220,17 @@ def test_the_world_reads_the_link_side_with_the_switch_and_the_rigid_arm_without
         np.testing.assert_allclose(tau_m, tau, rtol=2e-7, atol=1e-5)
         deflection = max(deflection, float(np.max(np.abs(q - q_rigid))))
     assert deflection > 5e-6  # rad: the modes' deflection is in the encoders' reading
+    assert float(np.max(np.abs(expected[0][0] - expected[0][3]))) > 5e-6  # already at the reset, at rest
     got, expected = _world_readings(StructureSpec(gear_error=False, link_side_readings=False), 50)
     for (q_m, dq_m, _), (q, dq, _, q_rigid) in zip(got, expected, strict=True):
         assert q is q_rigid  # off: the rigid arm's state itself
         np.testing.assert_allclose(q_m, q_rigid, rtol=0, atol=4e-7)
         np.testing.assert_allclose(dq_m, dq, rtol=0, atol=1e-7)
+
+
+def test_the_readings_outside_the_compiled_step_are_the_link_side_s_too() -> None:
+    got, expected = _world_readings(StructureSpec(), 100, control_dt_s=2e-3)
+    for (q_m, dq_m, tau_m), (q, dq, tau, _) in zip(got, expected, strict=True):
+        np.testing.assert_allclose(q_m, q, rtol=0, atol=4e-7)
+        np.testing.assert_allclose(dq_m, dq, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(tau_m, tau, rtol=2e-7, atol=1e-5)

@@ -51,6 +51,9 @@ What a task sets in ``__init__`` (the base reads them once, when the env is made
   block has ``imu_spec.sample_rate_hz * control_dt_s`` samples.
 * ``imu_spec`` (:class:`ImuSpec`) and ``joint_sensor_spec`` (:class:`JointSensorSpec`): the sensor
   models and rates (defaults: the paper's 10 kHz IMU, the arm's joint sensors).
+* ``structure_spec`` (:class:`~envs.world.structure.StructureSpec`): the structural modes, the gears'
+  kinematic error and what the joints read of them (default: ``StructureSpec()``; the envs' ``structure``
+  make kwarg, :func:`envs.world.structure.structure_spec`).
 * ``sensor_keys``: which of :data:`envs.contract.SENSOR_KEYS` the env observes (default all).
 * ``reset_options``: the ``reset(options=...)`` names it takes, ``"seed"`` among them (the base
   refuses others, naming these, and draws or checks the seed); ``fixed_options``: names it refuses
@@ -119,6 +122,7 @@ from envs.validate import check_bool, check_choice, check_kwargs, check_seed
 from envs.world.impact_world import WORLD_DT_S, ImpactWorld, SurfaceFootprint, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
+from envs.world.structure import StructureSpec
 
 __all__ = ["EpisodeSetup", "GroundTruth", "ImpactGymEnv", "Target", "Task", "check_control_dt"]
 
@@ -220,6 +224,7 @@ class Task(ABC):
     control_dt_s: float = WORLD_DT_S
     imu_spec: ImuSpec = ImuSpec()
     joint_sensor_spec: JointSensorSpec = JointSensorSpec()
+    structure_spec: StructureSpec = StructureSpec()
     sensor_keys: tuple[str, ...] = SENSOR_KEYS
     reset_options: tuple[str, ...] = ("seed",)
     fixed_options: tuple[str, ...] = ()
@@ -446,6 +451,7 @@ class ImpactGymEnv(gym.Env):
             render_mode=self.render_mode,
             imu=task.imu_spec,
             joint_sensors=task.joint_sensor_spec,
+            structure=task.structure_spec,
         )
         self._q0 = {}
         task.build_static(self._world.sim)

@@ -24,6 +24,7 @@ from envs.validate import check_bool, check_number
 from envs.world.impact_world import WORLD_DT_S, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
+from envs.world.structure import structure_spec
 
 __all__ = ["MIN_EPISODE_S", "ImpactProtocolEnv", "ImpactProtocolTask"]
 
@@ -138,6 +139,8 @@ class ImpactProtocolEnv(ImpactGymEnv):
         specimen_spread: draw a specimen per episode (False: the nominal material every time).
         flatten_imu: report the IMU blocks as (3K,) vectors instead of (K, 3).
         episode_s: episode length; None: at least 3 s and long enough for the protocol.
+        structure: fields of :class:`envs.world.structure.StructureSpec` (None: the defaults), e.g.
+            ``{"gear_error": False, "link_side_readings": False}`` for the first version's joint readings.
         render_mode: None, "human" or "rgb_array".
 
     Observation (float32, SI units): ``imu_acc`` (K, 3) specific force in the sensor frame,
@@ -172,8 +175,10 @@ class ImpactProtocolEnv(ImpactGymEnv):
         specimen_spread: bool = True,
         flatten_imu: bool = False,
         episode_s: float | None = None,
+        structure: Mapping[str, Any] | None = None,
         render_mode: str | None = None,
     ) -> None:
+        spec = structure_spec(structure, where="ImpactProtocol-v0's structure")
         task = ImpactProtocolTask(
             robot=robot,
             material=material,
@@ -186,6 +191,7 @@ class ImpactProtocolEnv(ImpactGymEnv):
             specimen_spread=specimen_spread,
             episode_s=episode_s,
         )
+        task.structure_spec = spec
         super().__init__(task, flatten_imu=flatten_imu, render_mode=render_mode)
 
     @property

@@ -39,6 +39,7 @@ from envs.validate import check_choice, check_non_negative, check_number, check_
 from envs.world.impact_world import WORLD_DT_S, SurfaceFootprint, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import BoxPart, Simulation
+from envs.world.structure import structure_spec
 
 __all__ = [
     "BODIES",
@@ -574,6 +575,8 @@ class PackItemEnv(ImpactGymEnv):
         progress_reward_per_m: "dense" only: paid per metre the step shortens the way to the true
             place point (:meth:`PackGeometry.path_to_goal_m`: straight inside the column over the
             opening, over the rim from outside it); a step away costs as much.
+        structure: fields of :class:`envs.world.structure.StructureSpec` (None: the defaults), e.g.
+            ``{"gear_error": False, "link_side_readings": False}`` for the first version's joint readings.
         render_mode: None, "human" or "rgb_array".
 
     Observation: ImpactProtocol's keys (``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``,
@@ -622,8 +625,10 @@ class PackItemEnv(ImpactGymEnv):
         force_penalty_per_kn: float = 0.1,
         time_penalty_per_s: float = 0.1,
         progress_reward_per_m: float = 4.0,
+        structure: Mapping[str, Any] | None = None,
         render_mode: str | None = None,
     ) -> None:
+        spec = structure_spec(structure, where="PackItem-v0's structure")
         task = PackItemTask(
             robot=robot,
             scene=scene,
@@ -639,6 +644,7 @@ class PackItemEnv(ImpactGymEnv):
             time_penalty_per_s=time_penalty_per_s,
             progress_reward_per_m=progress_reward_per_m,
         )
+        task.structure_spec = spec
         super().__init__(task, flatten_imu=flatten_imu, render_mode=render_mode)
 
     @property

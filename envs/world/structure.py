@@ -42,8 +42,9 @@ and ``tau + K Phi (eta - eta_static)``, the ringing with the opposite sign of th
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import NamedTuple
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -51,7 +52,7 @@ from numpy.typing import NDArray
 
 from envs.model.robots import RobotSpec
 from envs.physics.transmission import TRANSMISSIONS, JointTransmission
-from envs.validate import check_bool
+from envs.validate import check_bool, check_kwargs
 from envs.world.modes import ModalBank, ModalKernel, elastic_joint_modes, modal_sensor_block
 from envs.world.timing import BIN_DT_S
 
@@ -62,6 +63,7 @@ __all__ = [
     "StructureState",
     "link_readings",
     "mesh_block",
+    "structure_spec",
     "structure_step",
 ]
 
@@ -117,6 +119,30 @@ class StructureSpec:
     def gear_error_for(self, has_transmission: bool) -> bool:
         """``gear_error`` for a robot with (or without) a transmission model (None: on where it has one)."""
         return has_transmission if self.gear_error is None else self.gear_error
+
+
+def structure_spec(value: StructureSpec | Mapping[str, Any] | None, *, where: str = "structure") -> StructureSpec:
+    """A :class:`StructureSpec` from an env's ``structure`` make kwarg (JSON-simple: a mapping of its fields).
+
+    Args:
+        value: None (the defaults), a :class:`StructureSpec`, or a mapping of some of its fields, e.g.
+            ``{"gear_error": False, "link_side_readings": False}`` (the first version's readings).
+        where: who takes it, for the messages.
+
+    Raises:
+        ValueError: another type, a field it does not have (naming the closest), or a bad value.
+    """
+    if value is None:
+        return StructureSpec()
+    if isinstance(value, StructureSpec):
+        return value
+    if not isinstance(value, Mapping):
+        raise ValueError(
+            f"{where} must be a mapping of StructureSpec fields or a StructureSpec, "
+            f"got {type(value).__name__} {value!r}"
+        )
+    check_kwargs(value, tuple(f.name for f in fields(StructureSpec)), where)
+    return StructureSpec(**value)
 
 
 class StructureState(NamedTuple):

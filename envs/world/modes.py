@@ -6,9 +6,12 @@ natural frequencies are the generalised eigenvalues of ``(K, M(q))`` and move wi
 configuration, while the robot's own motion stays far below them. The modes are recomputed from
 Pinocchio's ``M(q)`` when a contact starts and are driven by the contact force through the
 contact point's Jacobian; what a sensor feels is ``J_s Phi eta''`` (linear) and ``J_s Phi eta'``
-(angular). The link-side torque sensors feel ``K Phi (eta - eta_static)``: the ringing of the
-transmission, without the static part the rigid controller already carries. The gears' kinematic
-error can drive the same modes (``StructureSpec(gear_error=True)``) as a displacement source,
+(angular). The joints read them as a link-side instrumented joint (``envs.world.structure``,
+docs/physics.md section 7.6): the encoders ``q + Phi eta``, the torque sensors the transmission's torque on
+the link without the static part the rigid controller already carries, ``tau + M Phi eta''`` (the first
+version's ``K Phi (eta - eta_static)`` has the opposite sign; ``StructureSpec(link_side_readings=False)``).
+The gears' kinematic error drives the same modes (``StructureSpec.gear_error``, on by default where the
+robot has a transmission model) as a displacement source,
 ``M x'' + D x' + K (x - e(q)) = J^T F``
 (``envs.world.structure``, docs/physics.md section 7.3).
 

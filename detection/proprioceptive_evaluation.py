@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,6 +60,7 @@ from detection.torque_window import TorqueWindowClassifier
 from envs.physics.friction import IIWA_FRICTION
 from envs.tasks.single_joint import TOUCHES
 from envs.validate import check_bool, check_choice, check_int, check_number, check_seed
+from envs.world.structure import structure_spec
 
 __all__ = [
     "MATERIAL_CLASSES",
@@ -223,6 +224,9 @@ class EvaluationSettings:
             the paper's rule's figures, ``paper_rule``).
         operation_h: the motion the "extreme_value" threshold is to bound, h (8: one shift).
         windows_per_material: ImpactProtocol impacts per material for the torque windows.
+        structure: the envs' ``structure`` make kwarg (fields of :class:`envs.world.structure.StructureSpec`)
+            for every run, the torque windows' included; None: the defaults (the gears' kinematic error
+            on, the link side's readings). ``{"gear_error": False}`` takes the error out.
         window_before_s, window_after_s: the torque window around the onset, s.
         folds: the cross-validation's folds.
     """
@@ -247,6 +251,7 @@ class EvaluationSettings:
     threshold_rule: str = "max"
     operation_h: float = 8.0
     windows_per_material: int = 15
+    structure: Mapping[str, Any] | None = None
     window_before_s: float = 0.02
     window_after_s: float = 0.1
     folds: int = 5
@@ -272,6 +277,7 @@ class EvaluationSettings:
         check_choice("threshold_rule", self.threshold_rule, THRESHOLD_RULES)
         check_number("operation_h", self.operation_h, lo=0.0, hi=1e5, lo_open=True, unit="h")
         check_int("windows_per_material", self.windows_per_material, lo=0)
+        structure_spec(self.structure, where="structure")  # refuses a bad field or value here
         check_number("window_before_s", self.window_before_s, lo=0.0, hi=1.0, unit="s")
         check_number("window_after_s", self.window_after_s, lo=0.02, hi=1.0, unit="s")
         check_int("folds", self.folds, lo=2)
@@ -338,6 +344,7 @@ def record_run(
     episode_s: float | None = None,
     touch: str = "push",
     feedforward: bool = False,
+    structure: Mapping[str, Any] | None = None,
 ) -> Run:
     """Record one episode of ``ImpactGym/SingleJointSine-v0`` with a zero action (the profile alone).
 
@@ -352,6 +359,7 @@ def record_run(
         episode_s=episode_s,
         touch=touch,
         feedforward=feedforward,
+        structure=structure,
     )
     try:
         obs, info = env.reset(seed=seed)
@@ -780,7 +788,7 @@ def torque_windows(
     before_n = round(settings.window_before_s * 1000.0)
     after_n = round(settings.window_after_s * 1000.0)
     for material, cls in MATERIAL_CLASSES.items():
-        env = gym.make("ImpactGym/ImpactProtocol-v0", material=material)
+        env = gym.make("ImpactGym/ImpactProtocol-v0", material=material, structure=settings.structure)
         try:
             got = 0
             for _ in range(3 * settings.windows_per_material):
@@ -839,7 +847,7 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
     wall: dict[str, float] = {}
     t0 = time.perf_counter()
     seed = settings.seed
-    bed = {"touch": settings.touch, "feedforward": settings.feedforward}
+    bed = {"touch": settings.touch, "feedforward": settings.feedforward, "structure": settings.structure}
     frees, toucheds = [], []
     for k in range(settings.training_pairs):
         suffix = "" if k == 0 else f"_{k + 1}"
@@ -893,6 +901,7 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
                     speed_radps=v,
                     touch=other,
                     feedforward=settings.feedforward,
+                    structure=settings.structure,
                 )
             )
     wall["simulation"] = time.perf_counter() - t0

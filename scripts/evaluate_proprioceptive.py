@@ -92,6 +92,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--operation-h", type=float, default=8.0, help="hours the extreme_value threshold is to bound")
     p.add_argument("--windows-per-material", type=int, default=15, help="ImpactProtocol impacts per material (0: skip)")
+    p.add_argument(
+        "--structure",
+        type=json.loads,
+        default=None,
+        help="the envs' structure kwarg as JSON, e.g. '{\"gear_error\": false}' (default: the gears' error on)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
 
@@ -120,6 +126,7 @@ def main(argv: list[str] | None = None) -> int:
             threshold_rule=args.threshold_rule,
             operation_h=args.operation_h,
             windows_per_material=args.windows_per_material,
+            structure=args.structure,
         )
     except ValueError as err:
         print(f"evaluate_proprioceptive: {err}", file=sys.stderr)

@@ -109,6 +109,7 @@ from envs.world.drive import JointDrive
 from envs.world.impact_world import WORLD_DT_S, WorldStep
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
+from envs.world.structure import structure_spec
 
 __all__ = [
     "CONTACT_SITES",
@@ -838,6 +839,8 @@ class SingleJointEnv(ImpactGymEnv):
         push_duration_s: (low, high) of a push's uniform duration, s.
         action_scale_radps: the action's full scale (a velocity added to joint 1's profile), rad/s.
         control_dt_s: the control period and the joint streams' sample period (0.002: 500 Hz), s.
+        structure: fields of :class:`envs.world.structure.StructureSpec` (None: the defaults, the iiwa's
+            gears' kinematic error on), e.g. ``{"gear_error": False}``.
         render_mode: None, "human" or "rgb_array".
 
     Reset options: ``motion``, ``collisions``, ``speed_radps``, ``seed``.
@@ -864,8 +867,10 @@ class SingleJointEnv(ImpactGymEnv):
         feedforward: bool = False,
         action_scale_radps: float = 0.2,
         control_dt_s: float = 0.002,
+        structure: Mapping[str, Any] | None = None,
         render_mode: str | None = None,
     ) -> None:
+        spec = structure_spec(structure, where="SingleJointSine-v0's structure")
         task = SingleJointTask(
             motion=motion,
             collisions=collisions,
@@ -883,6 +888,7 @@ class SingleJointEnv(ImpactGymEnv):
             action_scale_radps=action_scale_radps,
             control_dt_s=control_dt_s,
         )
+        task.structure_spec = spec
         super().__init__(task, render_mode=render_mode)
 
     @property

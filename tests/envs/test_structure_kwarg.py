@@ -31,13 +31,15 @@ def test_bad_values_name_themselves(value: object, match: str) -> None:
         structure_spec(value, where="X's structure")
 
 
-@pytest.mark.parametrize("env_id", ["ImpactGym/ImpactProtocol-v0", "ImpactGym/PackItem-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["ImpactGym/ImpactProtocol-v0", "ImpactGym/PackItem-v0", "ImpactGym/SingleJointSine-v0"]
+)
 def test_the_env_builds_its_world_with_it(env_id: str) -> None:
     with gym.make(env_id, structure={"gear_error": False, "link_side_readings": False}) as env:
         env.reset(seed=1)
         st = env.unwrapped.world.structure
         assert not st.gear_error and not st.link_side and not st.mesh_driven
-    with gym.make(env_id) as env:  # the defaults: the Panda's gears drive the modes, link-side readings
+    with gym.make(env_id) as env:  # the defaults: the Panda's (the iiwa's) gears drive the modes, link-side readings
         env.reset(seed=1)
         st = env.unwrapped.world.structure
         assert st.gear_error and st.link_side and st.mesh_driven

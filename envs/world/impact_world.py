@@ -127,15 +127,15 @@ class ImpactWorld:
         self.tool_mass_kg = robot.tool.sphere_mass_kg + robot.tool.imu_mass_kg
         self.friction = FRICTION.get(robot.name)  # link-side joint friction (docs/physics.md section 7.2); None: none
         self._friction_args = None if self.friction is None else self.friction.arrays
+        self.structure = Structure(self.structure_spec, robot)
         self.sensing = Sensing(
             robot,
             self.chain,
             world_steps=self.n_world,
             imu=self.imu_spec,
             joint_sensors=self.joint_sensor_spec,
-            gear_error=self.structure_spec.gear_error is not False,  # None: on where Sensing finds a transmission
+            gear_error=self.structure.gear_error,  # resolved for the robot (None: on where it has a transmission)
         )
-        self.structure = Structure(self.structure_spec, robot)
         sim, joints = self.sim, self._joints
         self.coupling = ContactCoupling(
             self.dyn,

@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 
 from envs.model.robots import RobotSpec
 from envs.physics.transmission import TRANSMISSIONS, JointTransmission
-from envs.validate import check_bool, check_kwargs
+from envs.validate import check_bool, check_kwargs, check_number, check_positive
 from envs.world.modes import ModalBank, ModalKernel, elastic_joint_modes, modal_sensor_block
 from envs.world.timing import BIN_DT_S
 
@@ -112,6 +112,22 @@ class StructureSpec:
     link_side_readings: bool = True
 
     def __post_init__(self) -> None:
+        put = object.__setattr__  # frozen: store the checked values (floats, tuples of floats)
+        for name in ("joint_damping_ratio", "mount_damping_ratio", "local_damping_ratio"):
+            put(self, name, check_number(name, getattr(self, name), lo=0.0, hi=1.0, lo_open=True, hi_open=True))
+        for name in ("joint_modes_max_hz", "mount_freq_hz"):
+            put(self, name, check_positive(name, getattr(self, name), unit="Hz"))
+        put(self, "frequency_spread", check_number("frequency_spread", self.frequency_spread, lo=0.0, hi=0.5))
+        for name, unit in (("local_freqs_hz", "Hz"), ("local_modal_mass_kg", "kg")):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not isinstance(value, (tuple, list)) or not value:
+                raise ValueError(f"{name} must be a non-empty sequence of positive numbers ({unit}), got {value!r}")
+            put(self, name, tuple(check_positive(f"{name}[{i}]", v, unit=unit) for i, v in enumerate(value)))
+        if len(self.local_freqs_hz) != len(self.local_modal_mass_kg):
+            raise ValueError(
+                f"local_freqs_hz and local_modal_mass_kg must have one entry per local mode, got "
+                f"{len(self.local_freqs_hz)} and {len(self.local_modal_mass_kg)}"
+            )
         if self.gear_error is not None:
             check_bool("gear_error", self.gear_error)
         check_bool("link_side_readings", self.link_side_readings)
@@ -153,7 +169,8 @@ class StructureState(NamedTuple):
         joint_gain: (m,) modal force per newton of normal contact force.
         joint_lin: (3, m) the IMU's linear acceleration per unit modal acceleration, world frame.
         joint_ang: (3, m) the IMU's angular velocity per unit modal velocity, world frame.
-        joint_tau: (dof, m) link-side torque per unit modal displacement (``K Phi``), Nm.
+        joint_tau: (dof, m) the first version's ringing torque per unit modal displacement (``K Phi``; the link
+            side's readings use ``link_tau``), Nm.
         joint_omega2: (m,) squared natural frequencies, (rad/s)^2.
         local: the local bank.
         local_gain: (l,) modal force per newton (the inverse modal masses).
@@ -164,7 +181,8 @@ class StructureState(NamedTuple):
             gears' kinematic error drives the joint modes (updated in place).
         ring: (dof,) the transmission's ringing torque of the latest step, Nm (updated in place).
         mesh_state: (m, 2) the joint modes' response to the kinematic error (displacement, velocity).
-        mesh_gain: (m, dof) modal force per unit of each joint's ``sin(2 N q + phase)``: ``Phi^T K diag(a)``, Nm.
+        mesh_gain: (m, dof) modal force per unit of each joint's ``sin(2 N q + phase)``: ``Phi^T K diag(a)``
+            (with ``link_side``: ``Omega^2 Phi^T M diag(a)``, the spread taken as the stiffness's), Nm.
         mesh_phase: (dof,) each gear's phase, rad.
         mesh_ratio: the gear ratio ``N``.
         mesh_scratch: (4, dof) the sine and cosine of each gear's angle and of its increment per bin.
@@ -468,7 +486,7 @@ def structure_step(structure, force, hit, rot, keep_release_ring, q, dq, out):  
         error's transmitted torque, less their static shares. With ``link_side`` (``StructureSpec.link_side_readings``)
         it is the transmission's torque on the link less the drive torque, ``-K' Phi (eta - eta_static) - D Phi
         eta'`` of both, and ``link_read`` holds the link side's ``q + Phi eta``, ``dq + Phi eta'``
-        (:func:`link_readings`); without it, ``+K Phi (eta - eta_static)`` (the default's readings).
+        (:func:`link_readings`); without it, ``+K Phi (eta - eta_static)`` (the first version's readings).
     """
     (joint, j_gain, j_lin, j_ang, j_tau, j_omega2, local, l_gain, l_dirs, l_rate, eye, active, ring) = structure[:13]
     mesh_state, mesh_gain, mesh_phase, mesh_ratio, mesh_scratch, mesh_force = structure[13:19]
@@ -575,7 +593,8 @@ def mesh_block(
     Args:
         ad, bd, h: the joint bank's transition, input response and bin width.
         state: (m, 2) the response's state, updated in place.
-        gain: (m, dof) modal force per unit sine (``Phi^T K diag(a)``); phase: (dof,); ratio: ``N``.
+        gain: (m, dof) modal force per unit sine (``Phi^T K diag(a)``, or ``Omega^2 Phi^T M diag(a)`` with the
+            link side's readings); phase: (dof,); ratio: ``N``.
         q, dq: (dof,) the joint state at the step's end.
         lin, ang: (3, m) the IMU's world linear acceleration and angular velocity per unit modal motion.
         rot: (3, 3) world-from-sensor rotation.

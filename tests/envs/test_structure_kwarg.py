@@ -16,6 +16,8 @@ def test_the_mapping_becomes_the_spec_and_none_the_defaults() -> None:
     )
     spec = StructureSpec(link_side_readings=False)
     assert structure_spec(spec) is spec
+    listed = structure_spec({"local_freqs_hz": [1000, 2000]})  # JSON lists become tuples of floats
+    assert listed.local_freqs_hz == (1000.0, 2000.0) and hash(listed)
 
 
 @pytest.mark.parametrize(
@@ -24,6 +26,12 @@ def test_the_mapping_becomes_the_spec_and_none_the_defaults() -> None:
         ({"gear_eror": False}, r"'gear_eror' \(did you mean 'gear_error'\?\)"),
         (3, "must be a mapping of StructureSpec fields.*got int 3"),
         ({"link_side_readings": "no"}, "link_side_readings"),
+        ({"frequency_spread": -1.0}, r"frequency_spread must be a number in \[0(\.0)?, 0.5\], got -1.0"),
+        ({"joint_damping_ratio": "x"}, r"joint_damping_ratio must be a number in \(0.0, 1.0\), got 'x'"),
+        ({"mount_freq_hz": float("nan")}, "mount_freq_hz must be a positive number"),
+        ({"local_freqs_hz": [1.0, 2.0, 3.0]}, "one entry per local mode, got 3 and 2"),
+        ({"local_freqs_hz": 5.0}, "local_freqs_hz must be a non-empty sequence"),
+        ({"local_modal_mass_kg": [2.0, -4.0]}, r"local_modal_mass_kg\[1\] must be a positive number"),
     ],
 )
 def test_bad_values_name_themselves(value: object, match: str) -> None:

@@ -1,13 +1,15 @@
 """Bit-identity check of ImpactProtocol episodes: one SHA-256 over what a few seeded episodes produce.
 
-    python -m scripts.check_determinism [--json]
+    python -m scripts.check_determinism [--json] [--structure JSON]
 
 Runs seeded ``ImpactGym/ImpactProtocol-v0`` episodes (Panda) under the protocol controller: every
 material family (none, foam, wood, metal, plastic, hand), both locations, and a 45 deg direction,
 and hashes every observation (``imu_acc``, ``imu_gyro``, ``joint_pos``, ``joint_vel``,
 ``joint_torque``, ``ee_pos``, ``ee_vel``) with the info's ``contact_force_n``, ``peak_force_n`` and
 ``onset_time_s`` of every step, byte for byte. A speed-up that leaves the physics alone leaves the
-hash unchanged; any floating-point difference anywhere changes it.
+hash unchanged; any floating-point difference anywhere changes it. ``--structure`` passes the envs'
+``structure`` kwarg (``'{"gear_error": false, "link_side_readings": false}'``: the first version's
+joint readings without the gears' kinematic error, whose hash is the README's ``7220f475...``).
 """
 
 from __future__ import annotations
@@ -72,11 +74,19 @@ def main(argv: list[str] | None = None) -> int:
     """Run the cases and print the combined hash (and each episode's with ``--json``)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true", help="print a JSON object")
+    parser.add_argument(
+        "--structure", type=json.loads, default=None, help="the envs' structure kwarg as JSON (default: none)"
+    )
     args = parser.parse_args(argv)
     total = hashlib.sha256()
     episodes = []
     start = time.perf_counter()
-    with gym.make("ImpactGym/ImpactProtocol-v0", robot="panda") as env:
+    try:
+        env = gym.make("ImpactGym/ImpactProtocol-v0", robot="panda", structure=args.structure)
+    except ValueError as err:
+        print(f"check_determinism: {err}", file=sys.stderr)
+        return 2
+    with env:
         for seed, options in CASES:
             digest, steps = episode_digest(env, seed, options)
             total.update(bytes.fromhex(digest))

@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -60,7 +60,7 @@ from detection.torque_window import TorqueWindowClassifier
 from envs.physics.friction import IIWA_FRICTION
 from envs.tasks.single_joint import TOUCHES
 from envs.validate import check_bool, check_choice, check_int, check_number, check_seed
-from envs.world.structure import structure_spec
+from envs.world.structure import StructureSpec, structure_spec
 
 __all__ = [
     "MATERIAL_CLASSES",
@@ -224,9 +224,10 @@ class EvaluationSettings:
             the paper's rule's figures, ``paper_rule``).
         operation_h: the motion the "extreme_value" threshold is to bound, h (8: one shift).
         windows_per_material: ImpactProtocol impacts per material for the torque windows.
-        structure: the envs' ``structure`` make kwarg (fields of :class:`envs.world.structure.StructureSpec`)
-            for every run, the torque windows' included; None: the defaults (the gears' kinematic error
-            on, the link side's readings). ``{"gear_error": False}`` takes the error out.
+        structure: the envs' ``structure`` make kwarg (a :class:`envs.world.structure.StructureSpec` or a
+            mapping of its fields; kept as the spec) for every run, the torque windows' included; None: the
+            defaults (the gears' kinematic error on, the link side's readings). ``{"gear_error": False}``
+            takes the error out.
         window_before_s, window_after_s: the torque window around the onset, s.
         folds: the cross-validation's folds.
     """
@@ -251,7 +252,7 @@ class EvaluationSettings:
     threshold_rule: str = "max"
     operation_h: float = 8.0
     windows_per_material: int = 15
-    structure: Mapping[str, Any] | None = None
+    structure: StructureSpec | Mapping[str, Any] | None = None
     window_before_s: float = 0.02
     window_after_s: float = 0.1
     folds: int = 5
@@ -277,7 +278,8 @@ class EvaluationSettings:
         check_choice("threshold_rule", self.threshold_rule, THRESHOLD_RULES)
         check_number("operation_h", self.operation_h, lo=0.0, hi=1e5, lo_open=True, unit="h")
         check_int("windows_per_material", self.windows_per_material, lo=0)
-        structure_spec(self.structure, where="structure")  # refuses a bad field or value here
+        # Checked here and kept as the (frozen, hashable) spec itself, which the envs take as well.
+        object.__setattr__(self, "structure", structure_spec(self.structure, where="structure"))
         check_number("window_before_s", self.window_before_s, lo=0.0, hi=1.0, unit="s")
         check_number("window_after_s", self.window_after_s, lo=0.02, hi=1.0, unit="s")
         check_int("folds", self.folds, lo=2)
@@ -949,6 +951,7 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
             "feedforward": settings.feedforward,
             "ar_criterion": settings.ar_criterion,
             "ar_every_sample": settings.ar_every_sample,
+            "structure": asdict(settings.structure),
         },
         f"{other}_detection_time_ms": other_times,
         f"{other}_collisions": {

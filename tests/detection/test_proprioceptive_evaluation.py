@@ -155,3 +155,15 @@ def test_the_first_order_filter_on_a_ramp_reaches_the_threshold_when_the_closed_
     )
     with pytest.raises(ValueError, match="rise_nm_per_s"):
         first_order_ramp_delay_s(thr, k, 0.0)
+
+
+def test_the_settings_keep_the_structure_as_a_checked_hashable_spec() -> None:
+    from detection.proprioceptive_evaluation import EvaluationSettings
+    from envs.world.structure import StructureSpec
+
+    settings = EvaluationSettings(structure={"gear_error": False})
+    assert settings.structure == StructureSpec(gear_error=False)
+    hash(settings)  # frozen and hashable: the mapping is not kept
+    assert EvaluationSettings().structure == StructureSpec()
+    with pytest.raises(ValueError, match="gear_eror"):
+        EvaluationSettings(structure={"gear_eror": False})

@@ -105,8 +105,9 @@ class ContactDetector:
         classifier: an evidence source (:class:`detection.fused.FusedClassifier`, or a
             :class:`SpectrumEvidence`).
         robot: the robot (the observer's model).
-        events: contact-event thresholds (default :class:`ContactEventSettings`: 2 Nm start, half of
-            it to end, 50 ms gap).
+        events: contact-event thresholds (default :class:`ContactEventSettings`: 2 Nm start, half of it
+            to end, tested on the residual's mean over 0.08 s for a 0.2 s gap; the default detector's are
+            the model's, 1 Nm start).
         decision: the threshold table (default :class:`DecisionSettings`).
         observer: the momentum observer (default: :func:`detection.observer.default_observer`, gain 50 /s,
             with the robot's link-side joint friction). Its own

@@ -18,10 +18,15 @@ arm's ringing period:
   the last period (a free ringing decays; a swing beyond the last one is new energy: a new hit);
   once the ringing has died, the raw residual starts contacts again.
 
-Why the mean: a hit rings the arm's elastic-joint modes (docs/physics.md section 3: the link-side
-torque sensors feel ``K Phi (eta - eta_static)``; damping ratio 0.05), which the observer's rigid
-model reads as an external torque. After the release that ringing is a free, decaying oscillation
-about zero: on the training grid's validation experiments it is strongest on joints 2 and 4 at
+Why the mean (measured on the earlier grid, with the first version's joint readings, and kept): a hit
+rings the arm's elastic-joint modes (docs/physics.md section 3; damping ratio 0.05), which those
+readings (torque sensors ``tau + K Phi (eta - eta_static)``, rigid encoders) showed the observer's rigid
+model as an external torque; the link side's readings of the current default balance it with the
+link's motion (docs/physics.md section 7.6), so little of it reaches the residual now, and the mean
+costs nothing there (on the regenerated grid every material's deployed precision is the same with the
+raw rule; the 0.2 s gap below is what lifts "no collision", 0.895 -> 0.939). After the release that
+ringing was a free, decaying oscillation about zero: on the training grid's validation experiments it
+was strongest on joints 2 and 4 at
 11.3-13.3 Hz (5-95 %; median 12.3 Hz, an 81 ms period), 1-4 Nm just after the release and decaying
 with a time constant of about 0.3 s (``1 / (zeta omega)`` = 0.26 s at 12.3 Hz), so the raw
 residual stays above the 0.5 Nm end level for up to 0.45 s after the contact has ended. A contact
@@ -109,7 +114,8 @@ class ContactEventSettings:
         ring_period_s: the period of the arm's ringing that the end test averages over, s (0 to 1;
             0: the raw residual, as before this setting). Default 0.08 s: the lowest elastic-joint
             mode the Panda's hits ring, 12.3 Hz median (11.3-13.3 Hz, 5-95 %) in the residual after
-            the release on the training grid's validation experiments (module docstring). On that
+            the release on the earlier training grid's validation experiments (the first version's joint
+            readings; module docstring). On that
             split's labelled windows (docs/contact_detection.md) 0.08 s put no report on a window
             without contact; 0.06 and 0.1 s (notches at 16.7 and 10 Hz) let the ringing through
             (upper arm precision 0.908 and 0.971).

@@ -85,7 +85,10 @@ FUSED_LABELLINGS: tuple[str, ...] = ("onset", "contact")
 #   shipped model saves only the start, so it takes them) was chosen on the validation split's
 #   labelled windows (deployed_test_precision(part="val")): the residual's mean over the arm's 12 Hz
 #   ringing ends a contact 0.08 s (median) after its force, where the raw residual took 0.30 s
-#   (up to 0.82 s); docs/contact_detection.md, "The contact's end".
+#   (up to 0.82 s); docs/contact_detection.md, "The contact's end". Measured on the earlier grid (the
+#   first version's joint readings, which showed the observer the ringing); kept on the regenerated one,
+#   where the link side's readings take most of the ringing out and the 0.2 s gap still lifts "no
+#   collision" (0.895 with the raw rule, 0.939 with it).
 SHIPPED_EVENTS: dict[str, Any] = {"start_nm": 1.0}
 SHIPPED_DECISION: dict[str, Any] = {
     "default_margin_nats": 20.0,

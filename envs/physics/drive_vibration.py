@@ -8,15 +8,15 @@ the summed joint speed. At rest the drives are silent. Amplitudes are [R] priors
 in flange IMU logs of moving cobots (a few 0.1 m/s^2 at 1 rad/s).
 
 **The meshing tone is replaced where the physics has it.** Where the gears' kinematic error is on
-(``StructureSpec(gear_error=True)``, a robot with a transmission model in
+(``StructureSpec.gear_error``, by default on for a robot with a transmission model in
 ``envs.physics.transmission.TRANSMISSIONS``: the Panda and the iiwa), the flexspline's meshing is
 the gears' kinematic error driven through the elastic-joint modes (``envs.world.structure``,
 docs/physics.md section 7.3): the same excitation at the same frequency, from sourced amplitudes,
 felt by the torque sensors as well as the IMU, and following the load and the joint resonance. Kept
 here as well it would count the same excitation twice, so ``envs.world.sensing`` sets
 ``mesh_mps2_per_radps`` to 0 there (the tones keep their slots and draws, so nothing else
-moves). It is off by default (docs/physics.md section 7.3 says why), and then this prior's meshing
-tone stands. The commutation tone and the broadband roughness stay: they come from the motors and the
+moves). With ``StructureSpec(gear_error=False)`` this prior's meshing tone stands, as it does for the
+xArm6 (no transmission model). The commutation tone and the broadband roughness stay: they come from the motors and the
 bearings, which the transmission model does not have.
 """
 

@@ -30,8 +30,8 @@ that range and its phase uniformly, per episode. In an elastic joint it acts as 
 in series with the gear (Tuttle & Seering 1996): with the motor held by its loop and the link blocked,
 the torque it drives through the joint is ``K_t(tau) e(q)`` (:meth:`JointTransmission.mesh_torque`), so
 it too grows with the load. A free link responds through the elastic-joint modes instead
-(``envs.world.structure`` drives them with it where ``StructureSpec.gear_error`` is on; off by
-default): below its joint resonance the link mostly follows
+(``envs.world.structure`` drives them with it where ``StructureSpec.gear_error`` is on: by default for
+a robot with a transmission model): below its joint resonance the link mostly follows
 ``e`` and transmits only the small torque that takes, near and above it the torque approaches
 ``K e``.
 

@@ -223,7 +223,7 @@ def test_the_world_reads_the_link_side_with_the_switch_and_the_rigid_arm_without
     assert float(np.max(np.abs(expected[0][0] - expected[0][3]))) > 5e-6  # already at the reset, at rest
     got, expected = _world_readings(StructureSpec(gear_error=False, link_side_readings=False), 50)
     for (q_m, dq_m, _), (q, dq, _, q_rigid) in zip(got, expected, strict=True):
-        assert q is q_rigid  # off: the rigid arm's state itself
+        np.testing.assert_array_equal(q, q_rigid)  # off: the encoders read the rigid arm's q
         np.testing.assert_allclose(q_m, q_rigid, rtol=0, atol=4e-7)
         np.testing.assert_allclose(dq_m, dq, rtol=0, atol=1e-7)
 

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 
 import pytest
 
+from envs.world.structure import StructureSpec
 from scripts.evaluate_proprioceptive import main
 
 METHODS = ("fuzzy", "time_series", "model_based", "model_based_exact")
@@ -33,6 +35,8 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
             "0",
             "--threshold-rule",
             "extreme_value",
+            "--structure",
+            '{"gear_error": false}',
         ]
     )
     assert rc == 0
@@ -64,7 +68,9 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
         assert out["table"][method]["threshold_nm"] == pytest.approx(rule["factor"] * paper["threshold_nm"], rel=1e-9)
         assert set(paper["detection_time_ms"]) == {"1.0"} and paper["false_alarms_per_min"] >= 0.0
     assert out["model_error_pct"] == {"mass": 25.0, "inertia": 25.0, "friction": -30.0}
-    assert out["bed"] == {"touch": "push", "feedforward": True, "ar_criterion": "held_out", "ar_every_sample": True}
+    bed = dict(out["bed"])
+    assert bed.pop("structure") == json.loads(json.dumps(asdict(StructureSpec(gear_error=False))))  # recorded
+    assert bed == {"touch": "push", "feedforward": True, "ar_criterion": "held_out", "ar_every_sample": True}
     assert out["ar_order"]["criterion"] == "fixed" and (out["ar_order"]["na"], out["ar_order"]["pa"]) == (4, 2)
     assert set(out["impact_collisions"]) == {"impact_1.0"}
     assert out["collisions"]["eval_1.0"]["peak_tau_ext_nm"] > 0.0  # a push touched the arm

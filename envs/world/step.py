@@ -29,11 +29,11 @@ from envs.model.rigid_body import mass_matrix, rnea
 from envs.world.sensing import add_axis_motion, read_block, sense_rigid
 from envs.world.structure import structure_step
 
-# Callee revision 6 (see the module docstring): 2, MemsKernel.fused_t (mems_block reads it transposed);
+# Callee revision 7 (see the module docstring): 2, MemsKernel.fused_t (mems_block reads it transposed);
 # 3, structure_step drives the joint modes with the gears' kinematic error (takes q, dq); 4, the rigid-body
 # mass_matrix keeps the composite body in compact form (mass, first moment, inertia); 5, StructureState's
 # link-side readings (joint_phi, link_tau, link_damp, link_read, link_side; structure.link_readings); 6,
-# sense_rigid's scratch (RigidInput.scratch).
+# sense_rigid's scratch (RigidInput.scratch); 7, structure_step's two readings in one branch.
 
 __all__ = [
     "DriveKernel",

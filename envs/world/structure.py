@@ -491,63 +491,20 @@ def structure_step(structure, force, hit, rot, keep_release_ring, q, dq, out):  
     (joint, j_gain, j_lin, j_ang, j_tau, j_omega2, local, l_gain, l_dirs, l_rate, eye, active, ring) = structure[:13]
     mesh_state, mesh_gain, mesh_phase, mesh_ratio, mesh_scratch, mesh_force = structure[13:19]
     phi, link_tau, link_damp, link_read, link_side = structure[19:]
-    if link_side:
-        contact = False  # whether the contact's modes are read this step
-        if active[0]:
-            added = modal_sensor_block(joint, force, j_gain, j_lin, j_ang, rot, out)
-            contact = True
-            if not hit and added < RING_FLOOR_MPS2:
-                active[0] = False
-                contact = keep_release_ring
-        if active[2]:
-            mesh_block(
-                joint[0],
-                joint[1],
-                joint[3],
-                mesh_state,
-                mesh_gain,
-                mesh_phase,
-                mesh_ratio,
-                q,
-                dq,
-                j_lin,
-                j_ang,
-                rot,
-                mesh_scratch,
-                mesh_force,
-                out,
-            )
-        link_readings(
-            joint[2],
-            j_gain,
-            force[-1],
-            contact,
-            mesh_state,
-            mesh_force,
-            active[2],
-            j_omega2,
-            phi,
-            link_tau,
-            link_damp,
-            q,
-            dq,
-            ring,
-            link_read,
-        )
-        if hit or active[1]:
-            added = modal_sensor_block(local, force, l_gain, l_dirs, l_rate, eye, out)
-            active[1] = hit or added >= RING_FLOOR_MPS2
-        return ring
+    contact = False  # whether the contact's modes are read this step (the link side's readings)
     if active[0]:
         added = modal_sensor_block(joint, force, j_gain, j_lin, j_ang, rot, out)
-        # Link-side torque sensors feel the transmission's ringing, not its static share.
-        x = joint[2][:, 0] - j_gain * force[-1] / j_omega2  # joint[2]: the bank's state
-        ring[:] = j_tau @ x
+        contact = True
+        if not link_side:
+            # The first version's torque sensors: the transmission's ringing, not its static share.
+            x = joint[2][:, 0] - j_gain * force[-1] / j_omega2  # joint[2]: the bank's state
+            ring[:] = j_tau @ x
         if not hit and added < RING_FLOOR_MPS2:
             active[0] = False
-            if not keep_release_ring:
+            contact = keep_release_ring
+            if not link_side and not keep_release_ring:
                 ring[:] = 0.0
-    else:
+    elif not link_side:
         ring[:] = 0.0
     if active[2]:
         mesh_block(
@@ -567,11 +524,30 @@ def structure_step(structure, force, hit, rot, keep_release_ring, q, dq, out):  
             mesh_force,
             out,
         )
-        for r in range(ring.size):
-            s = 0.0
-            for i in range(mesh_force.size):
-                s += j_tau[r, i] * (mesh_state[i, 0] - mesh_force[i] / j_omega2[i])
-            ring[r] += s
+        if not link_side:
+            for r in range(ring.size):
+                s = 0.0
+                for i in range(mesh_force.size):
+                    s += j_tau[r, i] * (mesh_state[i, 0] - mesh_force[i] / j_omega2[i])
+                ring[r] += s
+    if link_side:
+        link_readings(
+            joint[2],
+            j_gain,
+            force[-1],
+            contact,
+            mesh_state,
+            mesh_force,
+            active[2],
+            j_omega2,
+            phi,
+            link_tau,
+            link_damp,
+            q,
+            dq,
+            ring,
+            link_read,
+        )
     if hit or active[1]:
         # Local modes act along fixed directions of the sensor frame: identity rotation.
         added = modal_sensor_block(local, force, l_gain, l_dirs, l_rate, eye, out)

@@ -98,6 +98,13 @@ class StructureSpec:
             and the observer sees no mode. False: the earlier model's readings, bit for bit (determinism
             baseline 7220f475 with ``gear_error=False``): the rigid arm's ``q``, ``dq`` and the ringing torque
             ``+K Phi (eta - eta_static)``, whose sign is the opposite of the transmission's.
+        gear_seed: which robot instance the gears are. None (default): each episode draws its gears'
+            kinematic error (amplitude and phase per gear, ``JointTransmission.draw_mesh``) from the episode's
+            stream, as a new robot each episode. An int >= 0: one physical robot, whose gears' phases its
+            assembly fixed: every episode's gears are drawn from ``np.random.default_rng(gear_seed)``, so every
+            episode has the same amplitudes and phases. The episode's stream still makes its own draw and
+            discards it, so everything else an episode draws (sensor noise, touches, spreads) is what it is with
+            ``gear_seed=None``.
     """
 
     joint_damping_ratio: float = 0.05
@@ -110,6 +117,7 @@ class StructureSpec:
     frequency_spread: float = 0.05
     gear_error: bool | None = None
     link_side_readings: bool = True
+    gear_seed: int | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen: store the checked values (floats, tuples of floats)
@@ -131,6 +139,12 @@ class StructureSpec:
         if self.gear_error is not None:
             check_bool("gear_error", self.gear_error)
         check_bool("link_side_readings", self.link_side_readings)
+        if self.gear_seed is not None and (
+            isinstance(self.gear_seed, bool) or not isinstance(self.gear_seed, (int, np.integer)) or self.gear_seed < 0
+        ):
+            raise ValueError(f"gear_seed must be None or an int >= 0 (one robot instance), got {self.gear_seed!r}")
+        if self.gear_seed is not None:
+            put(self, "gear_seed", int(self.gear_seed))
 
     def gear_error_for(self, has_transmission: bool) -> bool:
         """``gear_error`` for a robot with (or without) a transmission model (None: on where it has one)."""
@@ -327,7 +341,10 @@ class Structure:
         )
         driven = self.transmission is not None and self.gear_error
         if driven:
-            self.mesh_amplitude_rad[:], self.mesh_phase_rad[:] = self.transmission.draw_mesh(rng)
+            drawn = self.transmission.draw_mesh(rng)  # the episode's stream advances as ever (gear_seed or not)
+            if spec.gear_seed is not None:  # one robot instance: the same gears every episode
+                drawn = self.transmission.draw_mesh(np.random.default_rng(spec.gear_seed))
+            self.mesh_amplitude_rad[:], self.mesh_phase_rad[:] = drawn
         self.joint_modes = None
         self._phi = None
         self._active[:] = False

@@ -53,3 +53,48 @@ def test_the_env_builds_its_world_with_it(env_id: str) -> None:
         assert st.gear_error and st.link_side and st.mesh_driven
     with pytest.raises(ValueError, match="gear_eror"):
         gym.make(env_id, structure={"gear_eror": False})
+
+
+@pytest.mark.parametrize("bad", [True, 1.0, -1, "3"])
+def test_gear_seed_refuses_what_is_not_an_int(bad: object) -> None:
+    with pytest.raises(ValueError, match=rf"gear_seed must be None or an int >= 0.*got {bad!r}"):
+        structure_spec({"gear_seed": bad})
+
+
+def _gears(env_id: str, seeds: tuple[int, ...], **kwargs: object) -> list[tuple]:
+    out = []
+    with gym.make(env_id, **kwargs) as env:
+        for seed in seeds:
+            env.reset(seed=seed)
+            st = env.unwrapped.world.structure
+            out.append((st.mesh_amplitude_rad.copy(), st.mesh_phase_rad.copy()))
+    return out
+
+
+def test_gear_seed_is_one_robot_and_none_a_new_one_each_episode() -> None:
+    import numpy as np
+
+    from envs.physics.transmission import TRANSMISSIONS
+
+    env_id = "ImpactGym/SingleJointSine-v0"
+    fixed = _gears(env_id, (0, 1, 2), structure={"gear_seed": 3})
+    amplitude, phase = TRANSMISSIONS["iiwa"].draw_mesh(np.random.default_rng(3))
+    for a, p in fixed:  # every episode: the draw of default_rng(3)
+        np.testing.assert_array_equal(a, amplitude)
+        np.testing.assert_array_equal(p, phase)
+    per_episode = _gears(env_id, (0, 1))
+    assert not np.array_equal(per_episode[0][1], per_episode[1][1])  # None: a new draw per episode
+    again = _gears(env_id, (0, 1), structure={"gear_seed": None})
+    for (a, p), (a2, p2) in zip(per_episode, again, strict=True):
+        np.testing.assert_array_equal(a, a2)
+        np.testing.assert_array_equal(p, p2)
+    # the episode's stream advances as with None (draw and discard): everything drawn after the gears is unchanged
+    from envs.model.robots import ROBOTS
+    from envs.world.structure import Structure
+
+    states = []
+    for gear_seed in (None, 3):
+        rng = np.random.default_rng(5)
+        Structure(StructureSpec(gear_seed=gear_seed), ROBOTS["iiwa"]).reset(rng)
+        states.append(rng.bit_generator.state)
+    assert states[0] == states[1]

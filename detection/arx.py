@@ -19,6 +19,11 @@ contact-free training data (section 4).
   the held-out one-step prediction error of blocked cross-validation on the same training series
   (``criterion="held_out"``: the BIC is an in-sample measure, and on a chirp a high ``pa`` fits
   the position dependence of one stretch of frequencies that the next stretch does not share).
+- :class:`MeshRegressors`: an extension beyond the paper (off by default; the paper's model is unchanged
+  without it): exogenous regressors ``sin(h N q)``, ``cos(h N q)`` at a strain-wave gear's mesh harmonics
+  (``N`` the gear ratio from the robot's datasheet, ``h = 2`` the two-lobe wave generator), computed at the
+  raw rate and block-averaged with the torque, and ``lags`` of them: an ARX whose exogenous part follows
+  the joint mode's filtered response to the gear's kinematic error (position-dependent torque ripple).
 - :class:`ARDetector`: the streaming detector (a :class:`detection.base.Detector`); with
   ``every_sample=True`` the 100 Hz model is evaluated at every raw sample, on the block means that
   end there (the decimation's ``factor`` phases interleaved), so a detection waits for no block to
@@ -39,7 +44,15 @@ from detection.base import COLLISION, Detection
 from detection.streams import joint_samples, run_start
 from envs.validate import check_bool, check_int, check_number, check_positive
 
-__all__ = ["ORDER_CRITERIA", "ARDetector", "ExternallyDependentAR", "OrderSelection", "decimate", "select_order"]
+__all__ = [
+    "ORDER_CRITERIA",
+    "ARDetector",
+    "ExternallyDependentAR",
+    "MeshRegressors",
+    "OrderSelection",
+    "decimate",
+    "select_order",
+]
 
 MODEL_RATE_HZ = 100.0  # the paper's down-sampling of torque and angle for the AR model (section 3.2)
 NA_RANGE = (1, 20)  # the AR orders the paper's BIC searches (section 3.2)
@@ -85,6 +98,93 @@ def _regressors(qn: NDArray[np.float64], tau: NDArray[np.float64], na: int, pa: 
     return -(lags[:, :, None] * _powers(qn[start:], pa)[:, None, :]).reshape(n - start, na * (pa + 1))
 
 
+@dataclass(frozen=True, kw_only=True)
+class MeshRegressors:
+    """Exogenous regressors of a strain-wave gear's mesh tone: ``sin(h N q)``, ``cos(h N q)`` and their lags.
+
+    A harmonic drive's kinematic error is a known function of the joint angle, ``a sin(2 N q + phase)``
+    for the two-lobe wave generator (Tuttle & Seering 1996), and position-dependent torque ripple is
+    compensated by a Fourier series in the angle at the datasheet's ratio. On a link-side torque sensor
+    the tone is the joint mode's filtered response to that error, so its amplitude and phase change with
+    the speed (its frequency ``h N |dq| / 2 pi``); lags of the regressors (an FIR in the tone's phase
+    increment per model sample) carry that, fitted by the same least squares.
+
+    The model runs on block means of ``factor`` raw samples; at speed the tone is near or above the
+    model's Nyquist rate (25 Hz at 0.5 rad/s, 100 Hz at 2 rad/s for N = 160, h = 2), and the block
+    mean of ``sin(h N q)`` is not ``sin(h N`` (block mean of ``q``)). So the regressors are computed at
+    the raw rate and block-averaged like the torque: a linear relation between the raw tone and the raw
+    regressors stays linear between their block means.
+
+    The tone's response also depends on the speed in a way a few lags cannot follow where the tone
+    sweeps through a lightly damped joint mode; ``speed_order`` > 0 makes each regressor's coefficient a
+    power series in the speed (as the paper's AR coefficients are in the position): the regressors
+    ``sin(h N q) v^k``, ``cos(h N q) v^k`` for k = 0..speed_order, ``v`` the raw position's backward
+    difference over ``speed_scale_radps`` (the first sample of a series: v = 0).
+
+    Attributes:
+        ratio: the gear ratio ``N`` (the robot's datasheet value, ``envs.model.robots``), > 0.
+        harmonics: the harmonics ``h`` of ``N q`` (default ``(2,)``: the two-lobe harmonic drive), distinct ints >= 1.
+        lags: the model samples of each regressor used, ``u[t], u[t-1], ..., u[t-lags+1]``, >= 1.
+        speed_order: the power series' order in the speed (0: constant coefficients), >= 0.
+        speed_scale_radps: the speed that maps to ``v = 1``, rad/s.
+        sample_rate_hz: the raw samples' rate (for the backward difference), Hz.
+    """
+
+    ratio: float
+    harmonics: tuple[int, ...] = (2,)
+    lags: int = 3
+    speed_order: int = 0
+    speed_scale_radps: float = 2.0
+    sample_rate_hz: float = 500.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "ratio", check_positive("ratio", self.ratio))
+        h = self.harmonics
+        if isinstance(h, (str, bytes)) or not isinstance(h, (tuple, list)) or not h:
+            raise ValueError(f"harmonics must be a non-empty sequence of distinct ints >= 1, got {h!r}")
+        h = tuple(check_int(f"harmonics[{i}]", v, lo=1) for i, v in enumerate(h))
+        if len(set(h)) != len(h):
+            raise ValueError(f"harmonics must be distinct, got {h!r}")
+        object.__setattr__(self, "harmonics", h)
+        object.__setattr__(self, "lags", check_int("lags", self.lags, lo=1))
+        object.__setattr__(self, "speed_order", check_int("speed_order", self.speed_order, lo=0, hi=12))
+        object.__setattr__(
+            self, "speed_scale_radps", check_positive("speed_scale_radps", self.speed_scale_radps, unit="rad/s")
+        )
+        object.__setattr__(self, "sample_rate_hz", check_positive("sample_rate_hz", self.sample_rate_hz, unit="Hz"))
+
+    @property
+    def n_inputs(self) -> int:
+        """The regressor series (a sine and a cosine per harmonic and speed power)."""
+        return 2 * len(self.harmonics) * (self.speed_order + 1)
+
+    @property
+    def n_params(self) -> int:
+        """The model's exogenous parameters: ``n_inputs * lags``."""
+        return self.n_inputs * self.lags
+
+    def raw(self, q_rad: ArrayLike, previous_rad: float | None = None) -> NDArray[np.float64]:
+        """The regressors at each raw sample, (N, n_inputs): per harmonic, then per speed power, a sine and a cosine.
+
+        ``previous_rad``: the raw position before ``q_rad[0]`` (streaming; None: the series starts there, v = 0).
+        """
+        q = np.asarray(q_rad, dtype=np.float64)
+        angle = q[:, None] * (self.ratio * np.asarray(self.harmonics, dtype=float))
+        tone = np.stack([np.sin(angle), np.cos(angle)], axis=2)  # (N, H, 2)
+        if self.speed_order == 0:
+            return tone.reshape(q.size, -1)
+        v = np.diff(q, prepend=q[0] if previous_rad is None else previous_rad)
+        v *= self.sample_rate_hz / self.speed_scale_radps
+        powers = v[:, None] ** np.arange(self.speed_order + 1)  # (N, K + 1)
+        return (tone[:, :, None, :] * powers[:, None, :, None]).reshape(q.size, -1)
+
+
+def _exo_lags(u: NDArray[np.float64], lags: int, start: int) -> NDArray[np.float64]:
+    """The exogenous regressors of rows t = start..N-1: ``u[t-j]`` for j = 0..lags-1, columns lag-major."""
+    n = u.shape[0]
+    return np.concatenate([u[start - j : n - j] for j in range(lags)], axis=1)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)  # array fields: identity, not elementwise, equality
 class ExternallyDependentAR:
     """A fitted externally-dependent AR(na)pa model of a torque series (the paper's eqs. 3-4).
@@ -96,6 +196,10 @@ class ExternallyDependentAR:
         q_range_rad: the position range that maps to [0, 1], rad (positions outside are clipped).
         sigma_nm: standard deviation of the training prediction error, Nm (the paper's ``sigma_w``).
         max_error_nm: largest ``|e|`` on the training data, Nm (the paper's threshold).
+        mesh: the mesh-tone regressors (an ARX, :class:`MeshRegressors`; an extension beyond the paper), or
+            None (default: the paper's model).
+        mesh_coefficients: their parameters ``b``, shape (mesh.lags, mesh.n_inputs): the model adds
+            ``sum_j b_j . u[t-j]``, ``u`` the block-averaged regressors (None without ``mesh``).
     """
 
     na: int
@@ -104,6 +208,8 @@ class ExternallyDependentAR:
     q_range_rad: tuple[float, float]
     sigma_nm: float
     max_error_nm: float
+    mesh: MeshRegressors | None = None
+    mesh_coefficients: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         check_int("na", self.na, lo=1)
@@ -118,10 +224,36 @@ class ExternallyDependentAR:
         p.setflags(write=False)
         object.__setattr__(self, "projection", p)
         object.__setattr__(self, "q_range_rad", (lo, hi))
+        if self.mesh is None:
+            if self.mesh_coefficients is not None:
+                raise ValueError("mesh_coefficients need a mesh (MeshRegressors), got mesh=None")
+            return
+        if not isinstance(self.mesh, MeshRegressors):
+            raise ValueError(f"mesh must be a MeshRegressors or None, got {self.mesh!r}")
+        b = np.asarray(self.mesh_coefficients, dtype=np.float64)
+        shape = (self.mesh.lags, self.mesh.n_inputs)
+        if b.shape != shape or not np.all(np.isfinite(b)):
+            raise ValueError(f"mesh_coefficients must be {shape[0]} x {shape[1]} finite numbers, got shape {b.shape}")
+        b = b.copy()
+        b.setflags(write=False)
+        object.__setattr__(self, "mesh_coefficients", b)
+
+    @property
+    def history(self) -> int:
+        """The model samples before ``t`` that its prediction of ``tau[t]`` reads: ``max(na, mesh.lags - 1)``."""
+        return self.na if self.mesh is None else max(self.na, self.mesh.lags - 1)
 
     @classmethod
     def fit(
-        cls, q_rad: ArrayLike, tau_nm: ArrayLike, *, na: int, pa: int, q_range_rad: tuple[float, float] | None = None
+        cls,
+        q_rad: ArrayLike,
+        tau_nm: ArrayLike,
+        *,
+        na: int,
+        pa: int,
+        q_range_rad: tuple[float, float] | None = None,
+        mesh: MeshRegressors | None = None,
+        mesh_inputs: ArrayLike | None = None,
     ) -> ExternallyDependentAR:
         """Least-squares projection parameters of AR(na)pa on a position and torque series (at the model's rate).
 
@@ -131,20 +263,34 @@ class ExternallyDependentAR:
             na: AR order, >= 1.
             pa: power-series order, >= 0.
             q_range_rad: the normalisation range; None: the series' min and max.
+            mesh: the mesh-tone regressors (an ARX; None: the paper's AR).
+            mesh_inputs: with ``mesh``: its regressors at the model's rate, shape (N, mesh.n_inputs), the
+                block means of ``mesh.raw`` over the same blocks as the series (:meth:`ARDetector.train`
+                makes them).
 
         Raises:
             ValueError: bad orders, series of unequal length, too short or not finite, a constant
-                position without ``q_range_rad``.
+                position without ``q_range_rad``, ``mesh`` without ``mesh_inputs`` or of another shape.
         """
         na, pa = check_int("na", na, lo=1), check_int("pa", pa, lo=0)
-        q, tau = _check_series(q_rad, tau_nm, na + na * (pa + 1) + 1)
+        n_x = 0 if mesh is None else mesh.n_params
+        q, tau = _check_series(q_rad, tau_nm, na + na * (pa + 1) + n_x + 1)
         rng = (float(q.min()), float(q.max())) if q_range_rad is None else q_range_rad
         if not rng[1] > rng[0]:
             raise ValueError(f"the position range must not be empty, got {rng!r} (pass q_range_rad)")
         qn = np.clip((q - rng[0]) / (rng[1] - rng[0]), 0.0, 1.0)
-        phi = _regressors(qn, tau, na, pa, na)
-        theta, *_ = np.linalg.lstsq(phi, tau[na:], rcond=None)
-        e = tau[na:] - phi @ theta
+        if mesh is None:
+            phi = _regressors(qn, tau, na, pa, na)
+            theta, *_ = np.linalg.lstsq(phi, tau[na:], rcond=None)
+            e = tau[na:] - phi @ theta
+            b = None
+        else:
+            u = _check_mesh_inputs(mesh, mesh_inputs, tau.size)
+            start = max(na, mesh.lags - 1)
+            phi = np.concatenate([_exo_lags(u, mesh.lags, start), _regressors(qn, tau, na, pa, start)], axis=1)
+            sol, *_ = np.linalg.lstsq(phi, tau[start:], rcond=None)
+            e = tau[start:] - phi @ sol
+            b, theta = sol[:n_x].reshape(mesh.lags, mesh.n_inputs), sol[n_x:]
         return cls(
             na=na,
             pa=pa,
@@ -152,6 +298,8 @@ class ExternallyDependentAR:
             q_range_rad=rng,
             sigma_nm=float(np.std(e)),
             max_error_nm=float(np.max(np.abs(e))),
+            mesh=mesh,
+            mesh_coefficients=b,
         )
 
     def normalise(self, q_rad: ArrayLike) -> NDArray[np.float64]:
@@ -164,10 +312,27 @@ class ExternallyDependentAR:
         qn = np.atleast_1d(self.normalise(q_rad))
         return _powers(qn, self.pa) @ self.projection.T
 
-    def errors(self, q_rad: ArrayLike, tau_nm: ArrayLike) -> NDArray[np.float64]:
-        """One-step-ahead prediction errors ``e[t]`` for t = na..N-1 (eq. 5), Nm."""
-        q, tau = _check_series(q_rad, tau_nm, self.na + 1)
-        return tau[self.na :] - _regressors(self.normalise(q), tau, self.na, self.pa, self.na) @ self.projection.ravel()
+    def errors(self, q_rad: ArrayLike, tau_nm: ArrayLike, mesh_inputs: ArrayLike | None = None) -> NDArray[np.float64]:
+        """One-step-ahead prediction errors ``e[t]`` for t = history..N-1 (eq. 5), Nm.
+
+        ``mesh_inputs``: with a ``mesh``, its regressors at the model's rate (as in :meth:`fit`).
+        """
+        h = self.history
+        q, tau = _check_series(q_rad, tau_nm, h + 1)
+        e = tau[h:] - _regressors(self.normalise(q), tau, self.na, self.pa, h) @ self.projection.ravel()
+        if self.mesh is not None:
+            u = _check_mesh_inputs(self.mesh, mesh_inputs, tau.size)
+            e = e - _exo_lags(u, self.mesh.lags, h) @ self.mesh_coefficients.ravel()
+        return e
+
+
+def _check_mesh_inputs(mesh: MeshRegressors, u: ArrayLike | None, n: int) -> NDArray[np.float64]:
+    if u is None:
+        raise ValueError("a model with mesh regressors needs mesh_inputs (their block means at the model's rate)")
+    u = np.asarray(u, dtype=np.float64)
+    if u.shape != (n, mesh.n_inputs) or not np.all(np.isfinite(u)):
+        raise ValueError(f"mesh_inputs must be {n} x {mesh.n_inputs} finite numbers, got shape {u.shape}")
+    return u
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)  # array fields: identity, not elementwise, equality
@@ -205,6 +370,8 @@ def select_order(
     q_range_rad: tuple[float, float] | None = None,
     criterion: str = "bic",
     folds: int = 2,
+    mesh: MeshRegressors | None = None,
+    mesh_inputs: ArrayLike | None = None,
 ) -> OrderSelection:
     """The orders of smallest BIC (Fassois & Sakellariou 2009, as the paper's section 3.2), or of held-out error.
 
@@ -222,6 +389,9 @@ def select_order(
             over ``folds`` contiguous blocks of the equations, each predicted by the model fitted on
             the others (the BIC table is computed either way).
         folds: the held-out criterion's blocks, >= 2.
+        mesh: the mesh-tone regressors, in every model searched (an ARX; None: the paper's AR); their
+            ``mesh.n_params`` count in each model's parameters (the BIC's penalty).
+        mesh_inputs: with ``mesh``: its regressors at the model's rate, (N, mesh.n_inputs).
 
     Raises:
         ValueError: bad ranges, criterion or folds, or series too short for the largest model.
@@ -233,29 +403,34 @@ def select_order(
     pa_lo, pa_hi = (check_int("pa_range", v, lo=0) for v in pa_range)
     if na_lo > na_hi or pa_lo > pa_hi:
         raise ValueError(f"na_range and pa_range must be (low, high) with low <= high, got {na_range} and {pa_range}")
-    q, tau = _check_series(q_rad, tau_nm, na_hi + 2 * na_hi * (pa_hi + 1))
+    n_x = 0 if mesh is None else mesh.n_params
+    q, tau = _check_series(q_rad, tau_nm, na_hi + 2 * na_hi * (pa_hi + 1) + 2 * n_x)
     rng = (float(q.min()), float(q.max())) if q_range_rad is None else q_range_rad
     if not rng[1] > rng[0]:
         raise ValueError(f"the position range must not be empty, got {rng!r} (pass q_range_rad)")
     qn = np.clip((q - rng[0]) / (rng[1] - rng[0]), 0.0, 1.0)
-    y = tau[na_hi:]
+    start = na_hi if mesh is None else max(na_hi, mesh.lags - 1)
+    y = tau[start:]
     n = y.size
+    phi = _regressors(qn, tau, na_hi, pa_hi, start)
+    if mesh is not None:  # the exogenous columns first: in every model, so each model is a leading block
+        phi = np.concatenate([_exo_lags(_check_mesh_inputs(mesh, mesh_inputs, tau.size), mesh.lags, start), phi], 1)
     # One QR of the largest model's regressors and the torque, [Phi y] = Q R: every sub-model's least
     # squares on the N equations is the same problem on R's rows (Q is orthogonal), a small one.
-    r_full = np.linalg.qr(np.column_stack([_regressors(qn, tau, na_hi, pa_hi, na_hi), y]), mode="r")
+    r_full = np.linalg.qr(np.column_stack([phi, y]), mode="r")
     power = np.arange(na_hi * (pa_hi + 1)) % (pa_hi + 1)
     na_values, pa_values = tuple(range(na_lo, na_hi + 1)), tuple(range(pa_lo, pa_hi + 1))
     bic = np.empty((len(na_values), len(pa_values)))
     for j, pa in enumerate(pa_values):
-        cols = np.flatnonzero(power <= pa)  # lag-major: the first na * (pa + 1) of them are model na
+        cols = _model_columns(power, pa, n_x)  # lag-major: the first n_x + na * (pa + 1) of them are model na
         r = np.linalg.qr(r_full[:, np.append(cols, r_full.shape[1] - 1)], mode="r")
         tail = np.cumsum(r[::-1, -1] ** 2)[::-1]  # tail[p] = RSS of the first p regressors
-        p = np.asarray(na_values) * (pa + 1)
+        p = n_x + np.asarray(na_values) * (pa + 1)
         rss = np.maximum(tail[p], np.finfo(float).tiny)
         bic[:, j] = n * np.log(rss / n) + p * np.log(n)
     held = None
     if criterion == "held_out":
-        held = _held_out_rss(_regressors(qn, tau, na_hi, pa_hi, na_hi), y, power, na_values, pa_values, folds)
+        held = _held_out_rss(phi, y, power, na_values, pa_values, folds, n_x)
     table = bic if held is None else held
     i, j = np.unravel_index(int(np.argmin(table)), table.shape)
     return OrderSelection(
@@ -269,6 +444,12 @@ def select_order(
     )
 
 
+def _model_columns(power: NDArray[np.int_], pa: int, n_x: int) -> NDArray[np.intp]:
+    """The columns of the models of power-series order ``pa``: the ``n_x`` exogenous ones, then the AR's."""
+    cols = np.flatnonzero(power <= pa)
+    return cols if n_x == 0 else np.concatenate([np.arange(n_x), n_x + cols])
+
+
 def _held_out_rss(
     phi: NDArray[np.float64],
     y: NDArray[np.float64],
@@ -276,6 +457,7 @@ def _held_out_rss(
     na_values: tuple[int, ...],
     pa_values: tuple[int, ...],
     folds: int,
+    n_x: int = 0,
 ) -> NDArray[np.float64]:
     """Blocked cross-validation: per (na, pa), the summed squared error on each block of the model fitted on the rest.
 
@@ -289,7 +471,7 @@ def _held_out_rss(
         raise ValueError(f"the series are too short for {folds} held-out blocks of the largest model")
     out = np.zeros((len(na_values), len(pa_values)))
     for j, pa in enumerate(pa_values):
-        cols = np.flatnonzero(power <= pa)
+        cols = _model_columns(power, pa, n_x)
         for f in range(folds):
             test = np.zeros(y.size, bool)
             test[edges[f] : edges[f + 1]] = True
@@ -297,7 +479,7 @@ def _held_out_rss(
             z = q_mat.T @ y[~test]
             held_phi, held_y = phi[test][:, cols], y[test]
             for i, na in enumerate(na_values):
-                p = na * (pa + 1)
+                p = n_x + na * (pa + 1)
                 diag = np.abs(np.diag(r_mat[:p, :p]))
                 if diag.min() <= 1e-12 * diag.max():  # rank-deficient: not a usable model
                     out[i, j] = np.inf
@@ -367,6 +549,7 @@ class ARDetector:
         self.factor = round(ratio)
         self.every_sample = check_bool("every_sample", every_sample)
         self._theta = model.projection.T  # (pa + 1, na)
+        self._n_cols = 2 if model.mesh is None else 2 + model.mesh.n_inputs  # raw columns: q, tau (, mesh regressors)
         self.selection: OrderSelection | None = None
         self.reset()
 
@@ -385,6 +568,10 @@ class ARDetector:
         pa_range: tuple[int, int] = PA_RANGE,
         criterion: str = "bic",
         every_sample: bool = False,
+        mesh_ratio: float | None = None,
+        mesh_harmonics: tuple[int, ...] = (2,),
+        mesh_lags: int = 3,
+        mesh_speed_order: int = 0,
     ) -> ARDetector:
         """The paper's training on contact-free motion: decimate, BIC orders, least squares, threshold = max |e|.
 
@@ -405,6 +592,14 @@ class ARDetector:
                 ``every_sample`` the threshold is the largest ``|e|`` over every raw sample of the
                 training series (all ``factor`` decimation phases), the detector's own largest
                 contact-free training error.
+            mesh_ratio: None (default): the paper's AR model. A gear ratio ``N`` (the robot's datasheet
+                value, never a simulator's drawn phase): an ARX with the mesh-tone regressors
+                ``sin(h N q)``, ``cos(h N q)`` (:class:`MeshRegressors`), computed from the raw position
+                and block-averaged like the torque, in every model the orders are chosen among (their
+                count in the BIC's penalty). An extension beyond the paper.
+            mesh_harmonics: the harmonics ``h`` (default ``(2,)``, the two-lobe wave generator).
+            mesh_lags: the model samples of each mesh regressor, ``u[t] .. u[t - mesh_lags + 1]``.
+            mesh_speed_order: the mesh coefficients' power series in the speed (:class:`MeshRegressors`).
 
         The BIC table, when searched, is kept as ``selection``.
         """
@@ -418,11 +613,21 @@ class ARDetector:
             raise ValueError(f"sample_rate_hz / model_rate_hz must be an integer, got {fs} / {model_rate_hz}")
         q_raw, tau_raw = _check_series(q_rad, tau_nm, 2)
         q, tau = (decimate(x, round(ratio)) for x in (q_raw, tau_raw))
+        mesh = None
+        if mesh_ratio is not None:
+            mesh = MeshRegressors(
+                ratio=mesh_ratio,
+                harmonics=mesh_harmonics,
+                lags=mesh_lags,
+                speed_order=mesh_speed_order,
+                sample_rate_hz=fs,
+            )
+        exo = {} if mesh is None else {"mesh": mesh, "mesh_inputs": decimate(mesh.raw(q_raw), round(ratio))}
         selection = None
         if na is None:
-            selection = select_order(q, tau, na_range=na_range, pa_range=pa_range, criterion=criterion)
+            selection = select_order(q, tau, na_range=na_range, pa_range=pa_range, criterion=criterion, **exo)
             na, pa = selection.na, selection.pa
-        model = ExternallyDependentAR.fit(q, tau, na=na, pa=pa)
+        model = ExternallyDependentAR.fit(q, tau, na=na, pa=pa, **exo)
         threshold = model.max_error_nm
         if check_bool("every_sample", every_sample):
             errors = _every_sample_errors(model, q_raw, tau_raw, round(ratio))
@@ -441,9 +646,11 @@ class ARDetector:
 
     def reset(self) -> None:
         """Forget the episode: the history and the partial block."""
-        self._raw = np.empty((0, 2))  # every_sample: the raw (q, tau) samples the next ones' lags reach back to
+        self._raw = np.empty((0, self._n_cols))  # every_sample: the raw (q, tau[, u]) samples the lags reach back to
+        self._last_q: float | None = None  # with mesh: the latest raw position (the next sample's speed)
         self._tau_hist = np.empty(0)
-        self._pending = np.empty((0, 2))  # raw (q, tau) samples of the incomplete block
+        self._block_hist = np.empty((0, self._n_cols))  # with mesh: the latest model samples (q, tau, u)
+        self._pending = np.empty((0, self._n_cols))  # raw (q, tau[, u]) samples of the incomplete block
         self._pending_t = np.empty(0)
         self.error_nm = 0.0
         self.errors_nm = np.empty(0)
@@ -457,11 +664,19 @@ class ARDetector:
             obs, info, ("joint_pos", "joint_torque"), joint=self.joint, sample_rate_hz=self.sample_rate_hz
         )
         if self.every_sample:
-            self._advance_every_sample(np.column_stack([s["joint_pos"], s["joint_torque"]]), times)
+            new = np.column_stack([s["joint_pos"], s["joint_torque"]])
+            if self.model.mesh is not None:  # the regressors computed as the samples arrive (their speeds too)
+                new = np.column_stack([new, self.model.mesh.raw(s["joint_pos"], self._last_q)])
+                self._last_q = float(s["joint_pos"][-1])
+            self._advance_every_sample(new, times)
             if self.level < 1.0:
                 return None
             return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * self.level))
-        raw = np.concatenate([self._pending, np.column_stack([s["joint_pos"], s["joint_torque"]])])
+        new = np.column_stack([s["joint_pos"], s["joint_torque"]])
+        if self.model.mesh is not None:
+            new = np.column_stack([new, self.model.mesh.raw(s["joint_pos"], self._last_q)])
+            self._last_q = float(s["joint_pos"][-1])
+        raw = np.concatenate([self._pending, new])
         raw_t = np.concatenate([self._pending_t, times])
         m = raw.shape[0] // self.factor
         self.errors_nm, self.error_times_s = np.empty(0), np.empty(0)
@@ -469,7 +684,10 @@ class ARDetector:
         if m:
             block = decimate(raw[: m * self.factor], self.factor)
             block_t = raw_t[self.factor - 1 : m * self.factor : self.factor]
-            self._advance(block[:, 0], block[:, 1], block_t)
+            if self.model.mesh is None:
+                self._advance(block[:, 0], block[:, 1], block_t)
+            else:
+                self._advance_mesh(block, block_t)
         if self.level < 1.0:
             return None
         return Detection(time_s=float(info["time_s"]), label=COLLISION, confidence=min(1.0, 0.5 * self.level))
@@ -491,11 +709,26 @@ class ARDetector:
         self.error_nm, self.level = float(e[-1]), float(levels[-1])
         self.errors_nm, self.error_times_s = e, t
 
+    def _advance_mesh(self, block: NDArray[np.float64], t: NDArray[np.float64]) -> None:
+        """As :meth:`_advance`, for a model with mesh regressors: ``block`` the new model samples (q, tau, u)."""
+        full = np.concatenate([self._block_hist, block])
+        h = self.model.history
+        self._block_hist = full[-h:]
+        if full.shape[0] <= h:
+            return
+        e = self.model.errors(full[:, 0], full[:, 1], full[:, 2:])[-block.shape[0] :]
+        levels = np.abs(e) / self.threshold_nm
+        t = t[t.size - e.size :]
+        self.first_exceed_s = run_start(levels, t, self.first_exceed_s)
+        self.error_nm, self.level = float(e[-1]), float(levels[-1])
+        self.errors_nm, self.error_times_s = e, t
+
     def _advance_every_sample(self, new: NDArray[np.float64], t: NDArray[np.float64]) -> None:
         """Prediction errors at each new raw sample (``every_sample``), vectorised over them; the state after."""
         raw = np.concatenate([self._raw, new])
-        keep = (self.model.na + 1) * self.factor - 1  # the raw samples the next sample's oldest lag reaches
-        e = _every_sample_errors(self.model, raw[:, 0], raw[:, 1], self.factor)
+        keep = (self.model.history + 1) * self.factor - 1  # the raw samples the next sample's oldest lag reaches
+        u = raw[:, 2:] if self.model.mesh is not None else None
+        e = _every_sample_errors(self.model, raw[:, 0], raw[:, 1], self.factor, u)
         self._raw = raw[-keep:] if keep else raw[:0]
         self.errors_nm, self.error_times_s = np.empty(0), np.empty(0)
         e = e[max(e.size - new.shape[0], 0) :]  # the errors at the new samples (the older ones were answered)
@@ -509,22 +742,33 @@ class ARDetector:
 
 
 def _every_sample_errors(
-    model: ExternallyDependentAR, q_raw: NDArray[np.float64], tau_raw: NDArray[np.float64], factor: int
+    model: ExternallyDependentAR,
+    q_raw: NDArray[np.float64],
+    tau_raw: NDArray[np.float64],
+    factor: int,
+    u_raw: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """The model's one-step prediction error at every raw sample that has a full history, oldest first.
 
     The model sample at raw sample ``j`` is the mean of the ``factor`` raw samples ending at ``j``, its
     lags the means ending at ``j - factor``, ..., ``j - na factor``: the errors of the ``factor``
-    decimation phases of the series, interleaved. The first is at ``j = (na + 1) factor - 1``.
+    decimation phases of the series, interleaved. The first is at ``j = (h + 1) factor - 1``, ``h`` the
+    model's ``history`` (``na`` without mesh regressors; theirs are the means of ``mesh.raw`` likewise).
     """
-    na = model.na
+    na, h = model.na, model.history
     if q_raw.size < factor:
         return np.empty(0)
     win = np.lib.stride_tricks.sliding_window_view
     means = np.stack([win(q_raw, factor).mean(axis=1), win(tau_raw, factor).mean(axis=1)], axis=1)  # at j >= f - 1
-    n = means.shape[0] - na * factor  # samples with every lag
+    n = means.shape[0] - h * factor  # samples with every lag
     if n <= 0:
         return np.empty(0)
-    lags = np.stack([means[na * factor - i * factor : na * factor - i * factor + n, 1] for i in range(1, na + 1)], 1)
-    a = _powers(model.normalise(means[na * factor :, 0]), model.pa) @ model.projection.T  # (n, na)
-    return means[na * factor :, 1] + np.sum(a * lags, axis=1)
+    lags = np.stack([means[h * factor - i * factor : h * factor - i * factor + n, 1] for i in range(1, na + 1)], 1)
+    a = _powers(model.normalise(means[h * factor :, 0]), model.pa) @ model.projection.T  # (n, na)
+    e = means[h * factor :, 1] + np.sum(a * lags, axis=1)
+    if model.mesh is not None:
+        u_raw = model.mesh.raw(q_raw) if u_raw is None else u_raw  # the raw regressors (given: as streamed)
+        u = win(u_raw, factor, axis=0).mean(axis=-1)  # (M, n_inputs), the same windows
+        b = model.mesh_coefficients
+        e = e - sum(u[h * factor - j * factor : h * factor - j * factor + n] @ b[j] for j in range(model.mesh.lags))
+    return e

@@ -19,6 +19,13 @@ the epoch that detects the training touches soonest at its own such threshold.
 - :class:`TakagiSugeno`: the fuzzy system (any number of inputs and of membership functions per
   input), :meth:`TakagiSugeno.fit` the hybrid training, :meth:`TakagiSugeno.predict`.
 - :class:`FuzzyDetector`: the streaming detector on one joint (a :class:`detection.base.Detector`).
+
+An extension beyond the paper (off by default; the paper's system unchanged without it): extra
+consequent regressors ``z`` (``TakagiSugeno.fit(X, y, Z)``), in every rule's linear consequent but not in
+the premises (still 27 rules): ``g_r = a_r0 + a_r . u + c_r . z``. :meth:`FuzzyDetector.train` with
+``mesh_ratio`` uses the strain-wave gear's mesh harmonics ``sin(h N q)``, ``cos(h N q)``
+(:class:`detection.arx.MeshRegressors`) of the joint position, so each rule can cancel the mesh tone
+the torque input carries, with an amplitude and phase that the rules blend over the commanded velocity.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from detection.arx import MeshRegressors
 from detection.base import COLLISION, Detection
 from detection.streams import joint_samples, run_start
 from envs.validate import check_choice, check_int, check_positive
@@ -121,20 +129,38 @@ class TakagiSugeno:
             raise ValueError("X must be finite")
         return np.clip((x - lo) / (hi - lo), 0.0, 1.0)
 
-    def _design(self, u: NDArray[np.float64], premises: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray]:
-        """Memberships (N, n, m), normalised strengths (N, R) and the consequents' regressors (N, R, n + 1)."""
+    def _design(
+        self, u: NDArray[np.float64], premises: NDArray[np.float64], z: NDArray[np.float64] | None = None
+    ) -> tuple[NDArray, NDArray, NDArray]:
+        """Memberships (N, n, m), normalised strengths (N, R) and the consequents' regressors (N, R, n + 1 [+ n_z])."""
         mu = _memberships(u, premises)
         w = _rule_strengths(mu)
         wbar = w / (w.sum(axis=1, keepdims=True) + 1e-300)
-        x1 = np.column_stack([np.ones(u.shape[0]), u])
+        x1 = np.column_stack([np.ones(u.shape[0]), u] if z is None else [np.ones(u.shape[0]), u, z])
         return mu, wbar, wbar[:, :, None] * x1[:, None, :]
 
-    def fit(self, X: ArrayLike, y: ArrayLike) -> TakagiSugeno:
+    def _extra(self, Z: ArrayLike | None, n: int) -> NDArray[np.float64] | None:
+        """The consequent-only regressors, checked against the fitted system's count (None: none)."""
+        want = getattr(self, "n_consequent_regressors_", 0)
+        if Z is None:
+            if want:
+                raise ValueError(
+                    f"this system was fitted with {want} consequent regressors; pass Z of shape (N, {want})"
+                )
+            return None
+        z = np.asarray(Z, dtype=np.float64)
+        if z.ndim != 2 or z.shape != (n, want) or not np.all(np.isfinite(z)):
+            raise ValueError(f"Z must be {n} x {want} finite numbers (the consequent regressors), got shape {z.shape}")
+        return z
+
+    def fit(self, X: ArrayLike, y: ArrayLike, Z: ArrayLike | None = None) -> TakagiSugeno:
         """Hybrid training (least squares for the consequents, gradient descent for the premises).
 
         Args:
             X: inputs, shape (N, n_inputs).
             y: targets, shape (N,).
+            Z: optional consequent-only regressors, shape (N, n_z): in every rule's linear consequent, not
+                in the premises (not normalised; e.g. a tone's sine and cosine). None: the paper's system.
 
         Raises:
             ValueError: shapes that do not match, values not finite, an input that is constant.
@@ -148,6 +174,8 @@ class TakagiSugeno:
         lo, hi = x.min(axis=0), x.max(axis=0)
         if np.any(hi <= lo):
             raise ValueError(f"every input must vary over the training data; constant: {np.flatnonzero(hi <= lo)}")
+        self.n_consequent_regressors_ = 0 if Z is None else int(np.shape(Z)[1]) if np.ndim(Z) == 2 else -1
+        z = self._extra(Z, x.shape[0])
         self.input_range_ = np.column_stack([lo, hi])
         u = self._normalise(x)
         premises = grid_premises(x.shape[1], self.n_mfs)
@@ -156,7 +184,7 @@ class TakagiSugeno:
         history, best, stall = [], (np.inf, premises, None), 0
         self.epochs_: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
         for _ in range(self.epochs + 1):
-            consequents, loss = self._least_squares(u, t, premises)  # forward pass: the consequents
+            consequents, loss = self._least_squares(u, t, premises, z)  # forward pass: the consequents
             history.append(loss)
             self.epochs_.append((premises, consequents))
             if loss < best[0]:
@@ -167,7 +195,7 @@ class TakagiSugeno:
             if stall >= PATIENCE or loss == 0.0:
                 break
             # backward pass: a resilient gradient step on the premises (Riedmiller & Braun 1993, RPROP-)
-            grad = self._premise_gradient(u, t, premises, consequents)
+            grad = self._premise_gradient(u, t, premises, consequents, z)
             turn = np.sign(grad * last_grad)
             delta = np.where(turn > 0, np.minimum(1.2 * delta, MAX_STEP), np.where(turn < 0, 0.5 * delta, delta))
             grad = np.where(turn < 0, 0.0, grad)
@@ -190,9 +218,13 @@ class TakagiSugeno:
         return self
 
     def _least_squares(
-        self, u: NDArray[np.float64], t: NDArray[np.float64], premises: NDArray[np.float64]
+        self,
+        u: NDArray[np.float64],
+        t: NDArray[np.float64],
+        premises: NDArray[np.float64],
+        z: NDArray[np.float64] | None = None,
     ) -> tuple[NDArray[np.float64], float]:
-        _, _, design = self._design(u, premises)
+        _, _, design = self._design(u, premises, z)
         d = design.reshape(u.shape[0], -1)
         # Normal equations (N x 108 -> 108 x 108), solved for the minimum-norm solution: the
         # consequents of a grid are not unique (two rules' linear terms blend into one quadratic per cell).
@@ -201,21 +233,27 @@ class TakagiSugeno:
         theta = np.zeros(d.shape[1])
         for _ in range(3):
             theta = theta + scipy.linalg.lstsq(gram, d.T @ (t - d @ theta), cond=1e-13, check_finite=False)[0]
-        return theta.reshape(-1, u.shape[1] + 1), float(np.mean((d @ theta - t) ** 2))
+        return theta.reshape(design.shape[1], -1), float(np.mean((d @ theta - t) ** 2))
 
     def _loss(self, u, t, premises, consequents) -> float:
         _, _, design = self._design(u, premises)
         return float(np.mean((np.einsum("nrc,rc->n", design, consequents) - t) ** 2))
 
     def _premise_gradient(
-        self, u: NDArray[np.float64], t: NDArray[np.float64], premises: NDArray[np.float64], consequents: NDArray
+        self,
+        u: NDArray[np.float64],
+        t: NDArray[np.float64],
+        premises: NDArray[np.float64],
+        consequents: NDArray,
+        z: NDArray[np.float64] | None = None,
     ) -> NDArray[np.float64]:
         """d(mean squared error)/d(premises), (n, m, 3): back-propagated through the normalised strengths."""
         n_in, m = premises.shape[:2]
         mu = _memberships(u, premises)
         w = _rule_strengths(mu)
         s = w.sum(axis=1) + 1e-300
-        f = np.column_stack([np.ones(u.shape[0]), u]) @ consequents.T  # (N, R) rule outputs
+        x1 = np.column_stack([np.ones(u.shape[0]), u] if z is None else [np.ones(u.shape[0]), u, z])
+        f = x1 @ consequents.T  # (N, R) rule outputs
         out = np.sum(w * f, axis=1) / s
         d_w = (2.0 * (out - t) / u.shape[0] / s)[:, None] * (f - out[:, None])  # dE/dw_r
         d_w = d_w.reshape((u.shape[0],) + (m,) * n_in)
@@ -235,12 +273,13 @@ class TakagiSugeno:
             grad[i] = np.stack([(d_mu * da).sum(0), (d_mu * db).sum(0), (d_mu * dc).sum(0)], axis=1)
         return grad
 
-    def predict(self, X: ArrayLike) -> NDArray[np.float64]:
-        """The system's output for inputs ``X`` (N, n_inputs); inputs outside the training range are clipped."""
+    def predict(self, X: ArrayLike, Z: ArrayLike | None = None) -> NDArray[np.float64]:
+        """The system's output for inputs ``X`` (N, n_inputs) (and its consequent regressors ``Z``, as fitted);
+        inputs outside the training range are clipped."""
         if self.premises_ is None:
             raise ValueError("this TakagiSugeno is not fitted; call fit(X, y) first")
         u = self._normalise(X)
-        _, _, design = self._design(u, self.premises_)
+        _, _, design = self._design(u, self.premises_, self._extra(Z, u.shape[0]))
         return np.einsum("nrc,rc->n", design, self.consequents_)
 
 
@@ -253,9 +292,10 @@ def _epoch_row(
     onsets: NDArray[np.intp],
     window: int,
     sample_rate_hz: float,
+    z: NDArray[np.float64] | None = None,
 ) -> dict[str, Any]:
     """One epoch's threshold (largest contact-free error) and its detection delays of the touches at ``onsets``."""
-    est = model.predict(x)
+    est = model.predict(x, z)
     thr = float(np.max(np.abs(est[free] - y[free])))
     above = np.abs(est) >= thr
     ends = np.minimum(onsets + window + 1, est.size)
@@ -289,6 +329,8 @@ class FuzzyDetector:
             largest estimation error on contact-free training data, :meth:`train`).
         joint: the joint's index in the joint streams.
         sample_rate_hz: the streams' sample rate, Hz (the spacing of a block's samples).
+        mesh: the mesh-tone consequent regressors the model was fitted with (``TakagiSugeno.fit``'s ``Z``:
+            ``mesh.raw`` of the joint position; an extension beyond the paper), or None (the paper's system).
 
     Observation keys (:data:`FUZZY_OBS_KEYS`): ``joint_pos`` (rad), ``joint_torque`` (link-side,
     Nm), ``joint_pos_cmd`` and ``joint_vel_cmd`` (the position controller's commanded position, rad,
@@ -306,10 +348,22 @@ class FuzzyDetector:
     """
 
     def __init__(
-        self, model: TakagiSugeno, *, threshold_nm: float, joint: int = 0, sample_rate_hz: float = 500.0
+        self,
+        model: TakagiSugeno,
+        *,
+        threshold_nm: float,
+        joint: int = 0,
+        sample_rate_hz: float = 500.0,
+        mesh: MeshRegressors | None = None,
     ) -> None:
         if not isinstance(model, TakagiSugeno) or model.premises_ is None or model.premises_.shape[0] != 3:
             raise ValueError(f"model must be a TakagiSugeno fitted on 3 inputs, got {model!r}")
+        if mesh is not None and not isinstance(mesh, MeshRegressors):
+            raise ValueError(f"mesh must be a MeshRegressors or None, got {mesh!r}")
+        want = getattr(model, "n_consequent_regressors_", 0)
+        if (0 if mesh is None else mesh.n_inputs) != want:
+            raise ValueError(f"the model has {want} consequent regressors, the mesh {mesh!r} gives another count")
+        self.mesh = mesh
         self.model = model
         self.threshold_nm = check_positive("threshold_nm", threshold_nm, unit="Nm")
         self.joint = check_int("joint", joint, lo=0)
@@ -332,6 +386,10 @@ class FuzzyDetector:
         model: TakagiSugeno | None = None,
         epoch_selection: str = "loss",
         detection_window_s: float = 0.3,
+        joint_position_rad: ArrayLike | None = None,
+        mesh_ratio: float | None = None,
+        mesh_harmonics: tuple[int, ...] = (2,),
+        mesh_speed_order: int = 0,
     ) -> FuzzyDetector:
         """The paper's training: fit on motion with and without contact, threshold = max contact-free error.
 
@@ -357,6 +415,13 @@ class FuzzyDetector:
                 detector is for, on the training data alone. Without touches (no non-zero target
                 outside ``contact_free``) it falls back to "loss".
             detection_window_s: a touch not detected this long after its onset counts as missed, s.
+            joint_position_rad: the joint's measured position, rad (needed with ``mesh_ratio``; the series
+                joined as the others are, each run's first sample the start of a series).
+            mesh_ratio: None (default): the paper's system. A gear ratio ``N`` (the robot's datasheet
+                value): the mesh harmonics ``sin(h N q)``, ``cos(h N q)`` (:class:`detection.arx.MeshRegressors`)
+                as consequent-only regressors in every rule (an extension beyond the paper; still 27 rules).
+            mesh_harmonics: the harmonics ``h`` (default ``(2,)``, the two-lobe wave generator).
+            mesh_speed_order: their coefficients' power series in the speed (:class:`MeshRegressors`).
 
         The epoch table is kept as ``epoch_table`` (None with "loss"): per epoch ``epoch``,
         ``loss``, ``threshold_nm``, ``detected``, ``touches`` and ``median_delay_ms``; and
@@ -379,18 +444,30 @@ class FuzzyDetector:
         check_choice("epoch_selection", epoch_selection, EPOCH_SELECTIONS)
         fs = check_positive("sample_rate_hz", sample_rate_hz, unit="Hz")
         window = round(check_positive("detection_window_s", detection_window_s, unit="s") * fs)
-        fitted = (TakagiSugeno() if model is None else model).fit(x, y)
+        mesh, z = None, None
+        if mesh_ratio is not None:
+            mesh = MeshRegressors(
+                ratio=mesh_ratio, harmonics=mesh_harmonics, lags=1, speed_order=mesh_speed_order, sample_rate_hz=fs
+            )
+            if joint_position_rad is None:
+                raise ValueError("mesh_ratio needs joint_position_rad (the joint's measured position series)")
+            q = np.asarray(joint_position_rad, dtype=np.float64).ravel()
+            if q.shape != y.shape or not np.all(np.isfinite(q)):
+                raise ValueError(f"joint_position_rad must be {y.size} finite positions, got shape {q.shape}")
+            z = mesh.raw(q)
+        fitted = (TakagiSugeno() if model is None else model).fit(x, y, z)
         table = None
         touched = y != 0.0
         onsets = np.flatnonzero(touched & ~np.concatenate([[False], touched[:-1]]) & ~free)
         if epoch_selection == "detection" and onsets.size:
             table = [
-                _epoch_row(fitted.use_epoch(k), k, x, y, free, onsets, window, fs) for k in range(len(fitted.epochs_))
+                _epoch_row(fitted.use_epoch(k), k, x, y, free, onsets, window, fs, z)
+                for k in range(len(fitted.epochs_))
             ]
             best = min(table, key=lambda r: (-r["detected"], r["median_delay_ms"], r["loss"]))
             fitted.use_epoch(best["epoch"])
-        error = np.abs(fitted.predict(x[free]) - y[free])
-        detector = cls(fitted, threshold_nm=float(error.max()), joint=joint, sample_rate_hz=sample_rate_hz)
+        error = np.abs(fitted.predict(x[free], None if z is None else z[free]) - y[free])
+        detector = cls(fitted, threshold_nm=float(error.max()), joint=joint, sample_rate_hz=sample_rate_hz, mesh=mesh)
         detector.epoch_table = table
         kept = [k for k, (p, _) in enumerate(fitted.epochs_) if p is fitted.premises_]
         detector.epoch = kept[-1] if kept else None
@@ -402,12 +479,17 @@ class FuzzyDetector:
         self.estimates_nm = np.empty(0)
         self.level = 0.0
         self.first_exceed_s: float | None = None
+        self._last_q: float | None = None  # with mesh: the latest position (the next sample's speed)
 
     def update(self, obs: Mapping[str, Any], info: Mapping[str, Any]) -> Detection | None:
         """Estimate this step's external torques; a Detection while the latest reaches the threshold."""
         s, times = joint_samples(obs, info, FUZZY_OBS_KEYS, joint=self.joint, sample_rate_hz=self.sample_rate_hz)
         x = np.column_stack([s["joint_pos_cmd"] - s["joint_pos"], s["joint_vel_cmd"], s["joint_torque"]])
-        est = self.model.predict(x)
+        z = None
+        if self.mesh is not None:
+            z = self.mesh.raw(s["joint_pos"], self._last_q)
+            self._last_q = float(s["joint_pos"][-1])
+        est = self.model.predict(x, z)
         levels = np.abs(est) / self.threshold_nm
         self.first_exceed_s = run_start(levels, times, self.first_exceed_s)
         self.estimates_nm, self.estimate_nm, self.level = est, float(est[-1]), float(levels[-1])

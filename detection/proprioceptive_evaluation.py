@@ -53,10 +53,11 @@ from numpy.typing import NDArray
 from threadpoolctl import threadpool_limits
 
 import envs
-from detection.arx import ORDER_CRITERIA, ARDetector
+from detection.arx import ORDER_CRITERIA, ARDetector, MeshRegressors
 from detection.fuzzy import EPOCH_SELECTIONS, FuzzyDetector, TakagiSugeno
 from detection.observer import ModelMismatch, MomentumObserver
 from detection.torque_window import TorqueWindowClassifier
+from envs.model.robots import ROBOTS
 from envs.physics.friction import IIWA_FRICTION
 from envs.tasks.single_joint import TOUCHES
 from envs.validate import check_bool, check_choice, check_int, check_number, check_seed
@@ -64,6 +65,7 @@ from envs.world.structure import StructureSpec, structure_spec
 
 __all__ = [
     "MATERIAL_CLASSES",
+    "MESH_METHODS",
     "METHODS",
     "OBSERVER_GAINS_PER_S",
     "THRESHOLD_RULES",
@@ -88,6 +90,9 @@ __all__ = [
 
 ENV_ID = "ImpactGym/SingleJointSine-v0"
 METHODS = ("fuzzy", "time_series", "model_based", "model_based_exact")
+# The extension beyond the paper (EvaluationSettings.mesh_regressors): the learned torque models again, with the
+# gears' mesh harmonics as regressors (detection.arx.MeshRegressors), scored beside the paper's methods.
+MESH_METHODS = ("fuzzy_mesh", "time_series_mesh")
 # Tab. 1 of the paper: threshold (Nm) and detection time (ms) at 0.5 / 1.0 rad/s.
 PAPER_TABLE = {
     "fuzzy": {"threshold_nm": 0.4, "detection_time_ms": {"0.5": 28.0, "1.0": 16.0}},
@@ -230,6 +235,18 @@ class EvaluationSettings:
             takes the error out.
         window_before_s, window_after_s: the torque window around the onset, s.
         folds: the cross-validation's folds.
+        mesh_regressors: an extension beyond the paper (off by default): also train and score the fuzzy
+            system and the AR model with the iiwa's gears' mesh harmonics as regressors (``fuzzy_mesh``,
+            ``time_series_mesh``; the paper's four methods are unchanged beside them): ``sin(h N q)``,
+            ``cos(h N q)`` at the harmonics ``mesh_harmonics`` of the datasheet's gear ratio ``N``
+            (``envs.model.robots``, never the simulator's drawn phases), in the AR model as an ARX's
+            exogenous regressors (:class:`detection.arx.MeshRegressors`), in the fuzzy system as
+            consequent-only regressors. They can only help where the gears' phases stay the same from
+            training to test: a fixed robot instance (``structure={"gear_seed": ...}``).
+        mesh_harmonics: the harmonics ``h`` (``(2,)``: the two-lobe wave generator's ``2 N q``).
+        mesh_lags: the ARX's lags of each mesh regressor (at 100 Hz).
+        mesh_speed_order: the ARX's mesh coefficients' power series in the speed.
+        fuzzy_mesh_speed_order: the fuzzy consequents' mesh regressors' power series in the speed.
     """
 
     seed: int = 0
@@ -256,6 +273,11 @@ class EvaluationSettings:
     window_before_s: float = 0.02
     window_after_s: float = 0.1
     folds: int = 5
+    mesh_regressors: bool = False
+    mesh_harmonics: tuple[int, ...] = (2,)
+    mesh_lags: int = 6
+    mesh_speed_order: int = 6
+    fuzzy_mesh_speed_order: int = 0
 
     def __post_init__(self) -> None:
         check_seed(self.seed)
@@ -283,6 +305,16 @@ class EvaluationSettings:
         check_number("window_before_s", self.window_before_s, lo=0.0, hi=1.0, unit="s")
         check_number("window_after_s", self.window_after_s, lo=0.02, hi=1.0, unit="s")
         check_int("folds", self.folds, lo=2)
+        check_bool("mesh_regressors", self.mesh_regressors)
+        # the mesh settings checked where they are used, by the same rules (a MeshRegressors of them)
+        MeshRegressors(ratio=1.0, harmonics=self.mesh_harmonics, lags=self.mesh_lags, speed_order=self.mesh_speed_order)
+        check_int("fuzzy_mesh_speed_order", self.fuzzy_mesh_speed_order, lo=0, hi=12)
+        object.__setattr__(self, "mesh_harmonics", tuple(int(h) for h in self.mesh_harmonics))
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The methods scored: the paper's (:data:`METHODS`), and with ``mesh_regressors`` :data:`MESH_METHODS`."""
+        return METHODS + (MESH_METHODS if self.mesh_regressors else ())
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -412,9 +444,17 @@ class TrainedDetectors:
     # the thresholds in force are that times (1 with threshold_rule="max")
     paper_thresholds_nm: dict[str, float] = field(default_factory=dict)
     threshold_factor: float = 1.0
+    # the extension (EvaluationSettings.mesh_regressors): the learned models with the mesh harmonics, or None
+    fuzzy_mesh: FuzzyDetector | None = None
+    time_series_mesh: ARDetector | None = None
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The methods trained: :data:`METHODS`, then those of :data:`MESH_METHODS` that were."""
+        return METHODS + tuple(m for m in MESH_METHODS if getattr(self, m) is not None)
 
     def get(self, method: str) -> Any:
-        """The detector of ``method`` (a name of :data:`METHODS`)."""
+        """The detector of ``method`` (a name of :attr:`methods`)."""
         return getattr(self, method)
 
 
@@ -480,40 +520,69 @@ def train_detectors(
             sum(r.time_s.size for r in frees), sample_rate_hz=frees[0].sample_rate_hz, operation_h=settings.operation_h
         )
     paper: dict[str, float] = {}
+    learned: dict[str, Any] = {}
+    ratio = ROBOTS["iiwa"].gear_ratio  # the datasheet's gear ratio (the bed's robot), never a drawn phase
     with threadpool_limits(1):
-        t0 = time.perf_counter()
         both = [np.concatenate(parts) for parts in zip(*(_fuzzy_inputs(r) for r in frees + toucheds), strict=True)]
         mask = np.concatenate([np.full(r.time_s.size, i < len(frees)) for i, r in enumerate(frees + toucheds)])
-        fuzzy = FuzzyDetector.train(
-            *both,
-            contact_free=mask,
-            joint=0,
-            sample_rate_hz=frees[0].sample_rate_hz,
-            model=TakagiSugeno(epochs=settings.fuzzy_epochs),
-            epoch_selection=settings.fuzzy_epoch_selection,
-        )
-        paper["fuzzy"] = fuzzy.threshold_nm
-        fuzzy.threshold_nm = factor * fuzzy.threshold_nm
-        times["fuzzy"] = time.perf_counter() - t0
-        say(f"fuzzy: threshold {fuzzy.threshold_nm:.3f} Nm ({times['fuzzy']:.1f} s)")
-        t0 = time.perf_counter()
+        q_all = np.concatenate([r.joint_pos[:, 0] for r in frees + toucheds])
+        for name in ("fuzzy", "fuzzy_mesh"):
+            if name == "fuzzy_mesh" and not settings.mesh_regressors:
+                continue
+            t0 = time.perf_counter()
+            mesh = {}
+            if name == "fuzzy_mesh":
+                mesh = {
+                    "joint_position_rad": q_all,
+                    "mesh_ratio": ratio,
+                    "mesh_harmonics": settings.mesh_harmonics,
+                    "mesh_speed_order": settings.fuzzy_mesh_speed_order,
+                }
+            fuzzy = FuzzyDetector.train(
+                *both,
+                contact_free=mask,
+                joint=0,
+                sample_rate_hz=frees[0].sample_rate_hz,
+                model=TakagiSugeno(epochs=settings.fuzzy_epochs),
+                epoch_selection=settings.fuzzy_epoch_selection,
+                **mesh,
+            )
+            paper[name] = fuzzy.threshold_nm
+            fuzzy.threshold_nm = factor * fuzzy.threshold_nm
+            times[name] = time.perf_counter() - t0
+            learned[name] = fuzzy
+            say(f"{name}: threshold {fuzzy.threshold_nm:.3f} Nm ({times[name]:.1f} s)")
         na, pa = (None, None) if settings.ar_order is None else settings.ar_order
-        ar = ARDetector.train(
-            frees[0].joint_pos[:, 0],
-            frees[0].joint_torque[:, 0],
-            joint=0,
-            sample_rate_hz=frees[0].sample_rate_hz,
-            na=na,
-            pa=pa,
-            criterion=settings.ar_criterion,
-            every_sample=settings.ar_every_sample,
-        )
-        for run in frees[1:]:
-            ar.threshold_nm = max(ar.threshold_nm, float(np.abs(series(ar, run)[1]).max()))
-        paper["time_series"] = ar.threshold_nm
-        ar.threshold_nm = factor * ar.threshold_nm
-        times["time_series"] = time.perf_counter() - t0
-        say(f"time series: AR({ar.model.na}){ar.model.pa}, threshold {ar.threshold_nm:.3f} Nm")
+        for name in ("time_series", "time_series_mesh"):
+            if name == "time_series_mesh" and not settings.mesh_regressors:
+                continue
+            t0 = time.perf_counter()
+            mesh = {}
+            if name == "time_series_mesh":
+                mesh = {
+                    "mesh_ratio": ratio,
+                    "mesh_harmonics": settings.mesh_harmonics,
+                    "mesh_lags": settings.mesh_lags,
+                    "mesh_speed_order": settings.mesh_speed_order,
+                }
+            ar = ARDetector.train(
+                frees[0].joint_pos[:, 0],
+                frees[0].joint_torque[:, 0],
+                joint=0,
+                sample_rate_hz=frees[0].sample_rate_hz,
+                na=na,
+                pa=pa,
+                criterion=settings.ar_criterion,
+                every_sample=settings.ar_every_sample,
+                **mesh,
+            )
+            for run in frees[1:]:
+                ar.threshold_nm = max(ar.threshold_nm, float(np.abs(series(ar, run)[1]).max()))
+            paper[name] = ar.threshold_nm
+            ar.threshold_nm = factor * ar.threshold_nm
+            times[name] = time.perf_counter() - t0
+            learned[name] = ar
+            say(f"{name}: AR({ar.model.na}){ar.model.pa}, threshold {ar.threshold_nm:.3f} Nm")
     observers, gains = {}, {}
     for name, error in (("model_based", settings.model_error), ("model_based_exact", None)):
         t0 = time.perf_counter()
@@ -526,8 +595,7 @@ def train_detectors(
         times[name] = time.perf_counter() - t0
         say(f"{name}: K_O {observers[name].gain_per_s:g} /s, threshold {observers[name].threshold_nm[0]:.3f} Nm")
     return TrainedDetectors(
-        fuzzy=fuzzy,
-        time_series=ar,
+        **learned,
         train_s=times,
         observer_gains=gains,
         paper_thresholds_nm=paper,
@@ -648,7 +716,7 @@ def detection_times_ms(
 ) -> dict[str, dict[str, float | None]]:
     """Each method's detection time of each run's first collision, ms (None: missed), keyed by the run's speed."""
     out: dict[str, dict[str, float | None]] = {}
-    for method in METHODS:
+    for method in detectors.methods:
         det = detectors.get(method)
         thr = _threshold(det)
         out[method] = {}
@@ -666,7 +734,7 @@ def score(detectors: TrainedDetectors, collision_runs: Sequence[Run], free_runs:
     alarms: dict[str, Any] = {}
     accel_peak: dict[str, float] = {}
     traces: dict[str, Any] = {}
-    for method in METHODS:
+    for method in detectors.methods:
         det = detectors.get(method)
         thr = _threshold(det)
         entry: dict[str, Any] = {
@@ -753,7 +821,7 @@ def _paper_rule(
     if detectors.threshold_factor == 1.0:
         return None
     out: dict[str, Any] = {}
-    for method in METHODS:
+    for method in detectors.methods:
         thr = detectors.paper_thresholds_nm[method]
         times, count, minutes = {}, 0, 0.0
         for run in collision_runs:
@@ -936,7 +1004,8 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
             "model_based_exact": scores.peak_false_torque_accel_nm["model_based_exact"],
             "fuzzy": scores.peak_false_torque_accel_nm["fuzzy"],
             "time_series": scores.peak_false_torque_accel_nm["time_series"],
-        },
+        }
+        | {m: scores.peak_false_torque_accel_nm[m] for m in detectors.methods if m in MESH_METHODS},
         "model_error_pct": {"mass": me.mass_pct, "inertia": me.inertia_pct, "friction": me.friction_pct},
         "model_error_part_accel_nm": scores.model_error_part_accel_nm,
         "threshold_rule": {
@@ -946,12 +1015,30 @@ def evaluate(settings: EvaluationSettings, *, log: Callable[[str], None] | None 
         },
         "paper_rule": scores.paper_rule,
         "ar_order": _ar_order(ar, settings),
+        **(
+            {"ar_order_mesh": _ar_order(detectors.time_series_mesh, settings)}
+            if detectors.time_series_mesh is not None
+            else {}
+        ),
         "bed": {
             "touch": settings.touch,
             "feedforward": settings.feedforward,
             "ar_criterion": settings.ar_criterion,
             "ar_every_sample": settings.ar_every_sample,
             "structure": asdict(settings.structure),
+            **(
+                {
+                    "mesh_regressors": {
+                        "gear_ratio": ROBOTS["iiwa"].gear_ratio,
+                        "harmonics": list(settings.mesh_harmonics),
+                        "ar_lags": settings.mesh_lags,
+                        "ar_speed_order": settings.mesh_speed_order,
+                        "fuzzy_speed_order": settings.fuzzy_mesh_speed_order,
+                    }
+                }
+                if settings.mesh_regressors
+                else {}
+            ),
         },
         f"{other}_detection_time_ms": other_times,
         f"{other}_collisions": {

@@ -16,7 +16,9 @@ threshold, ``lag_ms``: the detection time less that, ``joint_torque_moved_by_thr
 joint 1's torque sensor had moved by the threshold, ``false_alarms_before_collision``),
 ``paper_table`` (Tab. 1), ``false_alarms_per_min``, ``peak_false_torque_accel_nm``,
 ``model_error_pct``, ``ar_order`` (with the BIC's own choice), ``bed`` (touch kind, feed-forward,
-AR criterion and evaluation), ``observer_gains`` (each observer's ``K_O`` and the training-run
+AR criterion and evaluation, the structure with its ``gear_seed``, and with ``--mesh-regressors`` the
+extension's settings; its rows ``fuzzy_mesh`` and ``time_series_mesh`` join ``table`` and ``ar_order_mesh``
+the JSON), ``observer_gains`` (each observer's ``K_O`` and the training-run
 table it was chosen from), ``fuzzy_training`` (the kept epoch, and the least-loss one beside it),
 ``collisions`` (onset, peak, rise rate), ``impact_detection_time_ms``
 and ``impact_collisions`` (the same detectors on one ISO/TS 15066 transient contact per speed),
@@ -98,12 +100,37 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="the envs' structure kwarg as JSON, e.g. '{\"gear_error\": false}' (default: the gears' error on)",
     )
+    p.add_argument(
+        "--gear-seed",
+        type=int,
+        default=None,
+        help="one robot instance: every episode's gears from this seed (the structure's gear_seed; default: "
+        "drawn per episode)",
+    )
+    p.add_argument(
+        "--mesh-regressors",
+        action="store_true",
+        help="also score fuzzy_mesh and time_series_mesh: the learned models with the gears' mesh harmonics as "
+        "regressors (an extension beyond the paper)",
+    )
+    p.add_argument("--mesh-harmonics", type=int, nargs="+", default=[2], help="harmonics h of N q (default: 2)")
+    p.add_argument("--mesh-lags", type=int, default=6, help="the ARX's lags of each mesh regressor (100 Hz)")
+    p.add_argument("--mesh-speed-order", type=int, default=6, help="the ARX's mesh coefficients' order in the speed")
+    p.add_argument(
+        "--fuzzy-mesh-speed-order", type=int, default=0, help="the fuzzy mesh regressors' order in the speed"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    structure = args.structure
+    if args.gear_seed is not None:
+        if structure is not None and not isinstance(structure, dict):
+            print(f"evaluate_proprioceptive: --structure must be a JSON object, got {structure!r}", file=sys.stderr)
+            return 2
+        structure = {**(structure or {}), "gear_seed": args.gear_seed}
     try:
         settings = EvaluationSettings(
             seed=args.seed,
@@ -126,7 +153,12 @@ def main(argv: list[str] | None = None) -> int:
             threshold_rule=args.threshold_rule,
             operation_h=args.operation_h,
             windows_per_material=args.windows_per_material,
-            structure=args.structure,
+            structure=structure,
+            mesh_regressors=args.mesh_regressors,
+            mesh_harmonics=tuple(args.mesh_harmonics),
+            mesh_lags=args.mesh_lags,
+            mesh_speed_order=args.mesh_speed_order,
+            fuzzy_mesh_speed_order=args.fuzzy_mesh_speed_order,
         )
     except ValueError as err:
         print(f"evaluate_proprioceptive: {err}", file=sys.stderr)

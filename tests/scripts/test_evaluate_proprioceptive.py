@@ -37,11 +37,22 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
             "extreme_value",
             "--structure",
             '{"gear_error": false}',
+            "--gear-seed",
+            "3",
+            "--mesh-regressors",
+            "--mesh-lags",
+            "2",
+            "--mesh-speed-order",
+            "1",
         ]
     )
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out["table"]) == set(METHODS)
+    assert set(out["table"]) == set(METHODS) | {"fuzzy_mesh", "time_series_mesh"}  # the extension's rows beside
+    for method in ("fuzzy_mesh", "time_series_mesh"):
+        assert out["table"][method]["threshold_nm"] > 0.0 and method in out["false_alarms_per_min"]
+        assert out["paper_rule"][method]["threshold_nm"] > 0.0
+    assert (out["ar_order_mesh"]["na"], out["ar_order_mesh"]["pa"]) == (4, 2)
     for method in METHODS:
         row = out["table"][method]
         assert row["threshold_nm"] > 0.0
@@ -69,7 +80,14 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
         assert set(paper["detection_time_ms"]) == {"1.0"} and paper["false_alarms_per_min"] >= 0.0
     assert out["model_error_pct"] == {"mass": 25.0, "inertia": 25.0, "friction": -30.0}
     bed = dict(out["bed"])
-    assert bed.pop("structure") == json.loads(json.dumps(asdict(StructureSpec(gear_error=False))))  # recorded
+    assert bed.pop("structure") == json.loads(json.dumps(asdict(StructureSpec(gear_error=False, gear_seed=3))))
+    assert bed.pop("mesh_regressors") == {
+        "gear_ratio": 160.0,  # the iiwa's datasheet ratio
+        "harmonics": [2],
+        "ar_lags": 2,
+        "ar_speed_order": 1,
+        "fuzzy_speed_order": 0,
+    }
     assert bed == {"touch": "push", "feedforward": True, "ar_criterion": "held_out", "ar_every_sample": True}
     assert out["ar_order"]["criterion"] == "fixed" and (out["ar_order"]["na"], out["ar_order"]["pa"]) == (4, 2)
     assert set(out["impact_collisions"]) == {"impact_1.0"}

@@ -242,7 +242,8 @@ class EvaluationSettings:
             (``envs.model.robots``, never the simulator's drawn phases), in the AR model as an ARX's
             exogenous regressors (:class:`detection.arx.MeshRegressors`), in the fuzzy system as
             consequent-only regressors. They can only help where the gears' phases stay the same from
-            training to test: a fixed robot instance (``structure={"gear_seed": ...}``).
+            training to test: one robot instance (``structure={"instance_seed": ...}``: its gears and its
+            structural frequencies the same every episode).
         mesh_harmonics: the harmonics ``h`` (``(2,)``: the two-lobe wave generator's ``2 N q``).
         mesh_lags: the ARX's lags of each mesh regressor (at 100 Hz).
         mesh_speed_order: the ARX's mesh coefficients' power series in the speed.

@@ -16,7 +16,7 @@ threshold, ``lag_ms``: the detection time less that, ``joint_torque_moved_by_thr
 joint 1's torque sensor had moved by the threshold, ``false_alarms_before_collision``),
 ``paper_table`` (Tab. 1), ``false_alarms_per_min``, ``peak_false_torque_accel_nm``,
 ``model_error_pct``, ``ar_order`` (with the BIC's own choice), ``bed`` (touch kind, feed-forward,
-AR criterion and evaluation, the structure with its ``gear_seed``, and with ``--mesh-regressors`` the
+AR criterion and evaluation, the structure with its ``instance_seed``, and with ``--mesh-regressors`` the
 extension's settings; its rows ``fuzzy_mesh`` and ``time_series_mesh`` join ``table`` and ``ar_order_mesh``
 the JSON), ``observer_gains`` (each observer's ``K_O`` and the training-run
 table it was chosen from), ``fuzzy_training`` (the kept epoch, and the least-loss one beside it),
@@ -101,11 +101,11 @@ def _parser() -> argparse.ArgumentParser:
         help="the envs' structure kwarg as JSON, e.g. '{\"gear_error\": false}' (default: the gears' error on)",
     )
     p.add_argument(
-        "--gear-seed",
+        "--instance-seed",
         type=int,
         default=None,
-        help="one robot instance: every episode's gears from this seed (the structure's gear_seed; default: "
-        "drawn per episode)",
+        help="one robot instance: every episode's structural frequencies and gears from this seed (the "
+        "structure's instance_seed; default: drawn per episode)",
     )
     p.add_argument(
         "--mesh-regressors",
@@ -126,11 +126,11 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     structure = args.structure
-    if args.gear_seed is not None:
+    if args.instance_seed is not None:
         if structure is not None and not isinstance(structure, dict):
             print(f"evaluate_proprioceptive: --structure must be a JSON object, got {structure!r}", file=sys.stderr)
             return 2
-        structure = {**(structure or {}), "gear_seed": args.gear_seed}
+        structure = {**(structure or {}), "instance_seed": args.instance_seed}
     try:
         settings = EvaluationSettings(
             seed=args.seed,

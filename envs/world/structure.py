@@ -98,13 +98,14 @@ class StructureSpec:
             and the observer sees no mode. False: the earlier model's readings, bit for bit (determinism
             baseline 7220f475 with ``gear_error=False``): the rigid arm's ``q``, ``dq`` and the ringing torque
             ``+K Phi (eta - eta_static)``, whose sign is the opposite of the transmission's.
-        gear_seed: which robot instance the gears are. None (default): each episode draws its gears'
-            kinematic error (amplitude and phase per gear, ``JointTransmission.draw_mesh``) from the episode's
-            stream, as a new robot each episode. An int >= 0: one physical robot, whose gears' phases its
-            assembly fixed: every episode's gears are drawn from ``np.random.default_rng(gear_seed)``, so every
-            episode has the same amplitudes and phases. The episode's stream still makes its own draw and
-            discards it, so everything else an episode draws (sensor noise, touches, spreads) is what it is with
-            ``gear_seed=None``.
+        instance_seed: which robot instance the arm is. None (default): each episode draws, from its own
+            stream, the relative scale of the structural frequencies (``frequency_spread``) and the gears'
+            kinematic error (amplitude and phase per gear, ``JointTransmission.draw_mesh``): a new robot each
+            episode. An int >= 0: one physical robot, whose structure and gear assembly are what they are:
+            its frequency scale and its gears are drawn once, from ``np.random.default_rng(instance_seed)``
+            (the scale first, then the gears), and every episode has them. The episode's stream still makes
+            its own draws and discards them, so everything else an episode draws (sensor noise, touches,
+            local-mode directions) is what it is with ``instance_seed=None``.
     """
 
     joint_damping_ratio: float = 0.05
@@ -117,7 +118,7 @@ class StructureSpec:
     frequency_spread: float = 0.05
     gear_error: bool | None = None
     link_side_readings: bool = True
-    gear_seed: int | None = None
+    instance_seed: int | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__  # frozen: store the checked values (floats, tuples of floats)
@@ -139,12 +140,11 @@ class StructureSpec:
         if self.gear_error is not None:
             check_bool("gear_error", self.gear_error)
         check_bool("link_side_readings", self.link_side_readings)
-        if self.gear_seed is not None and (
-            isinstance(self.gear_seed, bool) or not isinstance(self.gear_seed, (int, np.integer)) or self.gear_seed < 0
-        ):
-            raise ValueError(f"gear_seed must be None or an int >= 0 (one robot instance), got {self.gear_seed!r}")
-        if self.gear_seed is not None:
-            put(self, "gear_seed", int(self.gear_seed))
+        seed = self.instance_seed
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"instance_seed must be None or an int >= 0 (one robot instance), got {seed!r}")
+        if seed is not None:
+            put(self, "instance_seed", int(seed))
 
     def gear_error_for(self, has_transmission: bool) -> bool:
         """``gear_error`` for a robot with (or without) a transmission model (None: on where it has one)."""
@@ -262,6 +262,12 @@ class Structure:
         self.contact_stiffness = self.joint_elasticity  # the stiffness of the latest contact's modes, Nm/rad
         self.freq_scale = 1.0
         self.mount_freq_hz = spec.mount_freq_hz
+        # One robot instance (StructureSpec.instance_seed): its frequency scale and gears, drawn once.
+        self._instance: tuple[float, tuple[NDArray[np.float64], NDArray[np.float64]] | None] | None = None
+        if spec.instance_seed is not None:
+            unit = np.random.default_rng(spec.instance_seed)
+            scale = float(np.exp(unit.uniform(-spec.frequency_spread, spec.frequency_spread)))
+            self._instance = (scale, self.transmission.draw_mesh(unit) if self.transmission is not None else None)
         self.joint_modes: ModalBank | None = None
         dof, n_local = robot.dof, len(spec.local_freqs_hz)
         self._active = np.zeros(3, dtype=np.bool_)
@@ -315,7 +321,9 @@ class Structure:
     def draw_spread(self, rng: np.random.Generator) -> None:
         """Draw this episode's relative frequency scale (every structural frequency, the mount's too)."""
         spread = self.spec.frequency_spread
-        self.freq_scale = float(np.exp(rng.uniform(-spread, spread)))
+        self.freq_scale = float(np.exp(rng.uniform(-spread, spread)))  # the episode's stream advances as ever
+        if self._instance is not None:  # one robot instance: its own scale every episode
+            self.freq_scale = self._instance[0]
         self.mount_freq_hz = self.spec.mount_freq_hz * self.freq_scale
 
     def reset(
@@ -341,9 +349,9 @@ class Structure:
         )
         driven = self.transmission is not None and self.gear_error
         if driven:
-            drawn = self.transmission.draw_mesh(rng)  # the episode's stream advances as ever (gear_seed or not)
-            if spec.gear_seed is not None:  # one robot instance: the same gears every episode
-                drawn = self.transmission.draw_mesh(np.random.default_rng(spec.gear_seed))
+            drawn = self.transmission.draw_mesh(rng)  # the episode's stream advances as ever (instance or not)
+            if self._instance is not None:  # one robot instance: the same gears every episode
+                drawn = self._instance[1]
             self.mesh_amplitude_rad[:], self.mesh_phase_rad[:] = drawn
         self.joint_modes = None
         self._phi = None

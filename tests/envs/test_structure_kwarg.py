@@ -56,45 +56,55 @@ def test_the_env_builds_its_world_with_it(env_id: str) -> None:
 
 
 @pytest.mark.parametrize("bad", [True, 1.0, -1, "3"])
-def test_gear_seed_refuses_what_is_not_an_int(bad: object) -> None:
-    with pytest.raises(ValueError, match=rf"gear_seed must be None or an int >= 0.*got {bad!r}"):
-        structure_spec({"gear_seed": bad})
+def test_instance_seed_refuses_what_is_not_an_int(bad: object) -> None:
+    with pytest.raises(ValueError, match=rf"instance_seed must be None or an int >= 0.*got {bad!r}"):
+        structure_spec({"instance_seed": bad})
 
 
-def _gears(env_id: str, seeds: tuple[int, ...], **kwargs: object) -> list[tuple]:
+def _instance(env_id: str, seeds: tuple[int, ...], **kwargs: object) -> list[tuple]:
+    """Per episode: the gears' amplitudes and phases and the structural frequency scale."""
     out = []
     with gym.make(env_id, **kwargs) as env:
         for seed in seeds:
             env.reset(seed=seed)
             st = env.unwrapped.world.structure
-            out.append((st.mesh_amplitude_rad.copy(), st.mesh_phase_rad.copy()))
+            out.append((st.mesh_amplitude_rad.copy(), st.mesh_phase_rad.copy(), st.freq_scale))
     return out
 
 
-def test_gear_seed_is_one_robot_and_none_a_new_one_each_episode() -> None:
+def test_instance_seed_is_one_robot_and_none_a_new_one_each_episode() -> None:
+    import math
+
     import numpy as np
 
     from envs.physics.transmission import TRANSMISSIONS
 
     env_id = "ImpactGym/SingleJointSine-v0"
-    fixed = _gears(env_id, (0, 1, 2), structure={"gear_seed": 3})
-    amplitude, phase = TRANSMISSIONS["iiwa"].draw_mesh(np.random.default_rng(3))
-    for a, p in fixed:  # every episode: the draw of default_rng(3)
+    fixed = _instance(env_id, (0, 1, 2), structure={"instance_seed": 3})
+    unit = np.random.default_rng(3)  # the instance's draws: the frequency scale, then the gears
+    scale = math.exp(unit.uniform(-StructureSpec().frequency_spread, StructureSpec().frequency_spread))
+    amplitude, phase = TRANSMISSIONS["iiwa"].draw_mesh(unit)
+    for a, p, f in fixed:  # every episode: the draws of default_rng(3)
         np.testing.assert_array_equal(a, amplitude)
         np.testing.assert_array_equal(p, phase)
-    per_episode = _gears(env_id, (0, 1))
+        assert f == scale
+    per_episode = _instance(env_id, (0, 1))
     assert not np.array_equal(per_episode[0][1], per_episode[1][1])  # None: a new draw per episode
-    again = _gears(env_id, (0, 1), structure={"gear_seed": None})
-    for (a, p), (a2, p2) in zip(per_episode, again, strict=True):
+    assert per_episode[0][2] != per_episode[1][2]
+    again = _instance(env_id, (0, 1), structure={"instance_seed": None})
+    for (a, p, f), (a2, p2, f2) in zip(per_episode, again, strict=True):
         np.testing.assert_array_equal(a, a2)
         np.testing.assert_array_equal(p, p2)
-    # the episode's stream advances as with None (draw and discard): everything drawn after the gears is unchanged
+        assert f == f2
+    # the episode's stream advances as with None (draw and discard): everything drawn after is unchanged
     from envs.model.robots import ROBOTS
     from envs.world.structure import Structure
 
     states = []
-    for gear_seed in (None, 3):
+    for instance_seed in (None, 3):
         rng = np.random.default_rng(5)
-        Structure(StructureSpec(gear_seed=gear_seed), ROBOTS["iiwa"]).reset(rng)
+        structure = Structure(StructureSpec(instance_seed=instance_seed), ROBOTS["iiwa"])
+        structure.draw_spread(rng)
+        structure.reset(rng)
         states.append(rng.bit_generator.state)
     assert states[0] == states[1]

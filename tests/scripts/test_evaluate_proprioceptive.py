@@ -37,7 +37,7 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
             "extreme_value",
             "--structure",
             '{"gear_error": false}',
-            "--gear-seed",
+            "--instance-seed",
             "3",
             "--mesh-regressors",
             "--mesh-lags",
@@ -80,7 +80,7 @@ def test_tiny_run_writes_json_and_plots(tmp_path, capsys):
         assert set(paper["detection_time_ms"]) == {"1.0"} and paper["false_alarms_per_min"] >= 0.0
     assert out["model_error_pct"] == {"mass": 25.0, "inertia": 25.0, "friction": -30.0}
     bed = dict(out["bed"])
-    assert bed.pop("structure") == json.loads(json.dumps(asdict(StructureSpec(gear_error=False, gear_seed=3))))
+    assert bed.pop("structure") == json.loads(json.dumps(asdict(StructureSpec(gear_error=False, instance_seed=3))))
     assert bed.pop("mesh_regressors") == {
         "gear_ratio": 160.0,  # the iiwa's datasheet ratio
         "harmonics": [2],

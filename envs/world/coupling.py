@@ -61,6 +61,9 @@ if TYPE_CHECKING:
 
 __all__ = [
     "AWAY_M",
+    "IO_IMPULSE",
+    "IO_IN_CONTACT",
+    "IO_NORMAL_N",
     "ContactCoupling",
     "ContactState",
     "ExchangeKernel",
@@ -185,7 +188,7 @@ class ContactCoupling:
         self.plan: ProtocolPlan | None = None
         self.footprint: SurfaceFootprint | None = None
         self._mu = 0.0  # the friction coefficient (property: the compiled call reads it from _io)
-        self.last_normal_n = 0.0  # the mean normal force of the latest step, N
+        self._io = np.zeros(_IO_SIZE)  # the compiled exchange's inputs and outputs (last_normal_n lives here)
         self.last_impulse_ns = 0.0  # the subsystem's impulse over the latest step, N s
         self.last_friction_n = np.zeros(3)  # the friction applied in the latest step, world frame, N
         self.in_contact = False  # the tool touches the target at the end of the latest step
@@ -207,7 +210,6 @@ class ContactCoupling:
         self._rigid_args = rigid.args
         self._tool_point = (np.array([joint], np.int64), point)
         self._work = (np.zeros((4, 6, 6)), np.zeros((n, n)), np.zeros((8, n)), np.zeros((4, 3)))
-        self._io = np.zeros(_IO_SIZE)
         self._io[_IO_DT], self._io[_IO_RADIUS] = WORLD_DT_S, sphere_radius_m
         self._kernel = None  # an ExchangeKernel, made with the impact subsystem (set_specimen)
         self._exchange_call = BoundKernel(exchange_step)
@@ -235,6 +237,19 @@ class ContactCoupling:
         self._kernel = None
         self._forget_step()
         self.friction_coefficient = 0.0
+
+    @property
+    def last_normal_n(self) -> float:
+        """The mean normal force of the latest step in which the subsystem ran, N (0 after a reset).
+
+        Held in the compiled exchange's io vector, so that the world's fused call
+        (:func:`envs.world.step.world_step`) reads the same value as the separate calls.
+        """
+        return float(self._io[_IO_NORMAL_N])
+
+    @last_normal_n.setter
+    def last_normal_n(self, value: float) -> None:
+        self._io[_IO_NORMAL_N] = value
 
     @property
     def friction_coefficient(self) -> float:
@@ -396,6 +411,23 @@ class ContactCoupling:
             return self._took(ran, tool_pos)
         return self._exchange_reference(q, dq, tau, tool_pos, tool_vel, jac_tool, s, v)
 
+    @property
+    def fusable(self) -> bool:
+        """Whether the exchange is :func:`exchange_step` on :attr:`kernel` (compiled, a subsystem, no gate):
+        the world may then run it inside its own compiled call and hand the result to :meth:`took`."""
+        return self.compiled and self.impact is not None and not self._gated
+
+    @property
+    def kernel(self) -> ExchangeKernel | None:
+        """The compiled exchange's :class:`ExchangeKernel` (None: no subsystem)."""
+        return self._kernel
+
+    def took(self, code: int, tool_pos: NDArray[np.float64]) -> bool:
+        """What :meth:`exchange` does after its compiled call, for a call made elsewhere (``code``:
+        :func:`exchange_step`'s): the attributes set, the target relaxed or the force applied. Whether it ran."""
+        self._ran = False
+        return self._took(code, tool_pos)
+
     def _took(self, ran: int, tool_pos: NDArray[np.float64]) -> bool:
         """What the compiled exchange left (``ran``: :func:`exchange_step`'s code): apply its force."""
         if ran != _RAN:
@@ -403,8 +435,7 @@ class ContactCoupling:
                 self.impact.relax_target(BINS_PER_STEP)  # only the surrogate settles
             self.in_contact = False
             return False
-        io = self._io
-        self.last_normal_n = float(io[_IO_NORMAL_N])
+        io = self._io  # its _IO_NORMAL_N is last_normal_n
         self.last_impulse_ns = float(io[_IO_IMPULSE])
         self.in_contact = io[_IO_IN_CONTACT] > 0.5
         self._ran = True
@@ -525,6 +556,8 @@ class ContactCoupling:
 # outputs of the latest step.
 _IO_MU, _IO_DT, _IO_RADIUS, _IO_POINT, _IO_NORMAL_N, _IO_IMPULSE, _IO_IN_CONTACT, _IO_APPLY = 0, 1, 2, 3, 6, 7, 8, 9
 _IO_SIZE = 10
+# The slots that envs.world.step's world_step reads.
+IO_NORMAL_N, IO_IMPULSE, IO_IN_CONTACT = _IO_NORMAL_N, _IO_IMPULSE, _IO_IN_CONTACT
 # exchange_step's codes: the tool is away (the target at rest, or moving: it relaxes), or it ran.
 _AWAY, _AWAY_TARGET_MOVING, _RAN = 0, 1, 2
 # Rows of its (4, 3) small work array.

@@ -15,10 +15,17 @@ Multi-rate co-simulation (docs/design.md section 4), composed of one module per 
   drives' vibration (``envs.physics.drive_vibration``); the sensor chains (``envs.world.sensors``)
   turn that into samples, the joint sensors read the link side.
 
-A world step is: one compiled call for the controller's torques and the link-side friction
-(``envs.world.step.drive_torques``), the coupling's exchange, PyBullet's step, the coupling's
-correction, then one compiled call (``envs.world.step``) on the state objects of sensing, structure
-and coupling. Both compiled calls go past numba's dispatcher (``envs.world.fastcall``).
+A world step is: the controller's torques and the link-side friction, the coupling's exchange,
+PyBullet's step, the coupling's correction, then the sensing and the structure on their state objects.
+On the default path (the Cartesian controller with its compiled dynamics, an instrumented surface
+without a footprint on the compiled coupling) the compiled parts are one call per world step
+(``envs.world.step.world_step``): after PyBullet's step and state read, the correction, the sensing
+and, where the control step goes on, the next world step's torques and exchange; the first world
+step of a control step gets its torques and exchange from a call of its own. Elsewhere (a joint-space
+drive, a footprint, no target, the reference paths) they are separate calls
+(``envs.world.step.drive_torques``, ``ContactCoupling.exchange`` and ``follow``,
+``envs.world.step.step_kernel_call``). The compiled calls go past numba's dispatcher
+(``envs.world.fastcall``).
 """
 
 from __future__ import annotations
@@ -43,12 +50,23 @@ from envs.world.sensing import EE_SPEED_RANGE_MPS, SENSED_FRAMES, Sensing, World
 from envs.world.sensors import ImuSpec, JointSensorSpec
 from envs.world.sim import Simulation
 from envs.world.step import (
+    WORLD_DIRTY,
+    WORLD_FOLLOW,
+    WORLD_IO_CODE,
+    WORLD_IO_CORRECTED,
+    WORLD_IO_FIRST_BIN,
+    WORLD_PRE,
+    WORLD_READ,
+    WORLD_SENSE,
+    WORLD_STATES,
     drive_torques,
     link_side_torque,
     new_drive_kernel,
     new_step_kernel,
+    new_world_kernel,
     set_step_structure,
     step_kernel_call,
+    world_step,
 )
 from envs.world.structure import Structure, StructureSpec
 from envs.world.timing import BIN_DT_S, BINS_PER_STEP, WORLD_DT_S
@@ -157,6 +175,18 @@ class ImpactWorld:
         self._drive_call = BoundKernel(drive_torques)
         self._drive = None
         self._drive_of: tuple[NDArray[np.float64], ...] = ()
+        # The fused path's one call per world step (world_step) on the world's state buffer: q, dq, the drive
+        # torques and the link side's (rows); the kernel is remade when the drive's or the exchange's is.
+        self._joint_states_raw = self.sim.joint_states_raw("robot", self._joints)
+        self._state = np.zeros((4, robot.dof))
+        self._joint_new = np.zeros((2, robot.dof))
+        self._world_io = np.zeros(3)
+        self._world = None
+        self._world_of: tuple = (None, None)
+        self._world_call = BoundKernel(world_step)
+        self._states_any = None  # a getJointStates tuple: world_step's argument where it reads none
+        self._handed: tuple = (None, None, None)  # the fused path's last (q, dq, tau): fresh copies of its state
+        self.fused = True  # the one-call path where it applies (False: the separate calls everywhere)
         self.time_s = 0.0
 
     # ------------------------------------------------------------------ set-up
@@ -278,6 +308,7 @@ class ImpactWorld:
         self.sensing.reset(rng)
         self.time_s = 0.0
         self._q, self._dq = self.sim.joint_states("robot", self._joints)
+        self._states_any = self._joint_states_raw()
         self._tau = self.dyn.gravity(self._q)
         self.structure.reset(rng, self._q, self.dyn.mass_matrix(self._q), self.sensing.imu_jacobian(self._q), self._tau)
         sensing = self.sensing
@@ -300,6 +331,8 @@ class ImpactWorld:
         modes, then the compiled sensing (and, where it applies, the readings) in one call.
         """
         sensing, structure, coupling = self.sensing, self.structure, self.coupling
+        if self.fused and type(twist) is np.ndarray and self.controller.compiled_dynamics and coupling.fusable:
+            return self._step_fused(_as_twist(twist), rng)
         contact = coupling.state
         compiled_read = sensing.compiled_read
         first = math.nan
@@ -376,6 +409,91 @@ class ImpactWorld:
         tau_link = self._tau + structure.ring_torque
         q, dq = structure.joint_readings(self._q, self._dq)  # as the compiled read (docs/physics.md section 7.6)
         return sensing.read(q, dq, tau_link, rng, in_contact=in_contact, first_contact_s=first)
+
+    def _step_fused(self, twist: NDArray[np.float64], rng: np.random.Generator) -> WorldStep:
+        """:meth:`step` on the default path: one compiled call per world step (``world_step``), bit for bit.
+
+        The first world step's drive torques and exchange come from a call of their own (the twist is
+        this control step's); each world step after PyBullet's is one call, which takes the next world
+        step's drive and exchange too while the control step goes on. Python keeps PyBullet's calls, what
+        the exchange's result asks of PyBullet and of the subsystem (:meth:`ContactCoupling.took`), the
+        follow's state handed to PyBullet, and a contact's start (the joint modes from Pinocchio's
+        ``M(q)``), on whose step the call is split around it.
+        """
+        sensing, structure, coupling = self.sensing, self.structure, self.coupling
+        controller = self.controller
+        held = self._drive_of
+        if self._drive is None or not (
+            held[0] is controller.q_ref and held[1] is controller.posture and held[2] is controller.d
+        ):
+            self._drive_kernel()  # the controller was reset: its arrays are new
+        if self._world is None or self._world_of[0] is not self._drive or self._world_of[1] is not coupling.kernel:
+            self._world = new_world_kernel(
+                self._kernel, self._drive, coupling.kernel, self._state, self._joint_new, sensing.forces, self._world_io
+            )
+            self._world_of = (self._drive, coupling.kernel)
+        state, handed = self._state, self._handed
+        if self._q is not handed[0] or self._dq is not handed[1] or self._tau is not handed[2]:
+            state[0], state[1], state[2] = self._q, self._dq, self._tau  # set elsewhere (a reset, the separate path)
+        world, call, io = self._world, self._world_call.call, self._world_io
+        contact, tool_pos, tau_link = coupling.state, sensing.tool_pos, state[3]
+        compiled_read = sensing.compiled_read
+        dirty = WORLD_DIRTY if sensing.forces_dirty else 0
+        first = math.nan
+        in_contact = wrote = False
+        packed = None
+        imu_noise, joint_noise = self._no_imu_noise, self._no_joint_noise
+        n_world = self.n_world
+        call(world, self._states_any, twist, 0, WORLD_PRE, imu_noise, joint_noise)
+        for k in range(n_world):
+            ran = coupling.took(int(io[WORLD_IO_CODE]), tool_pos)
+            starts = contact.flags[1] and not structure.joint_ringing
+            self._set_torques(tau_link)
+            self._pyb_step()
+            self.time_s += WORLD_DT_S
+            states = self._joint_states_raw()
+            if compiled_read:  # one world step per control step: the readings come from the same call
+                imu_noise, joint_noise = sensing.imu.draw_noise(rng), sensing.joint_sensors.draw_noise(rng)
+            flags = WORLD_STATES | WORLD_FOLLOW | WORLD_SENSE | dirty
+            if compiled_read:
+                flags |= WORLD_READ
+            if k + 1 < n_world:
+                flags |= WORLD_PRE
+            if starts:  # a contact starts: the joint modes of the configuration it meets (Pinocchio's M(q))
+                call(world, states, twist, k, WORLD_STATES | WORLD_FOLLOW, imu_noise, joint_noise)
+                self._hand_follow()
+                q = state[0]
+                sensing.update_kinematics(q, state[1])
+                structure.start_contact(
+                    self.dyn.mass_matrix(q), sensing.jac_tool[:3], contact.normal, sensing.jac_imu, state[2]
+                )
+                flags &= ~(WORLD_STATES | WORLD_FOLLOW)
+            if structure.args is not self._kernel_structure:  # rebuilt at a reset or a contact's start
+                self._kernel_structure = structure.args
+                set_step_structure(self._kernel, structure.args)
+            packed = call(world, states, twist, k, flags, imu_noise, joint_noise)
+            if not starts:
+                self._hand_follow()
+            in_contact = False
+            if ran:
+                in_contact = coupling.in_contact
+                wrote = True
+                if math.isnan(first) and io[WORLD_IO_FIRST_BIN] >= 0.0:
+                    first = self.time_s - WORLD_DT_S + int(io[WORLD_IO_FIRST_BIN]) * BIN_DT_S
+        sensing.forces_dirty = wrote  # the force buffer holds this step's subsystem output
+        fresh = state[:3].copy()  # the state handed on: fresh arrays (a caller may keep the last ones)
+        self._q, self._dq, self._tau = fresh[0], fresh[1], fresh[2]
+        self._handed = (self._q, self._dq, self._tau)
+        if compiled_read:
+            return sensing.unpack(packed, in_contact, first)
+        q, dq = structure.joint_readings(self._q, self._dq)  # as the compiled read (docs/physics.md section 7.6)
+        return sensing.read(q, dq, self._tau + structure.ring_torque, rng, in_contact=in_contact, first_contact_s=first)
+
+    def _hand_follow(self) -> None:
+        """PyBullet's joint state set to the follow's correction, where the latest call made one."""
+        if self._world_io[WORLD_IO_CORRECTED]:
+            state = self._state
+            self.sim.set_joint_states("robot", self._joints, state[0], state[1])
 
     def _drive_kernel(self) -> None:
         """The :class:`~envs.world.step.DriveKernel` of the controller's current arrays and the friction."""

@@ -263,6 +263,16 @@ class Simulation:
 
         return set_torques, step_once, states
 
+    def joint_states_raw(self, body: str, indices: list[int]):
+        """A bound call for the 1 kHz loop: PyBullet's ``getJointStates`` tuple as it is (position,
+        velocity, reaction wrench, applied torque per joint), for a compiled caller to unpack (no arrays made)."""
+        b, cid, idx, get_states = self._bodies[body], self._cid, list(indices), p.getJointStates
+
+        def states_raw() -> tuple:
+            return get_states(b, idx, physicsClientId=cid)
+
+        return states_raw
+
     def link_index(self, body: str, link: str) -> int:
         """Index of link ``link`` of ``body``."""
         return self._link_index[body][link]

@@ -11,10 +11,18 @@ Before PyBullet's step, :func:`drive_torques` gives the controller's drive torqu
 side's (less the joint friction) in one call on a :class:`DriveKernel`. The world calls both past
 numba's dispatcher (:class:`envs.world.fastcall.BoundKernel`).
 
+On the default path (the Cartesian controller with its compiled dynamics, an ungated instrumented
+surface on the compiled coupling) the world makes one call per world step instead, :func:`world_step`
+on a :class:`WorldKernel`: PyBullet's joint states in, the coupling's correction
+(:func:`envs.world.coupling.follow_step`), the step above, and, where another world step of the same
+control step follows (the twist is known), that step's drive torques and the coupling's exchange
+(:func:`envs.world.coupling.exchange_step`); the first world step of a control step gets its drive and
+exchange from a call of its own (the twist arrives with the control step).
+
 numba's cache keys a compiled function on its own file's contents only, and the functions here
 compile in what they call (``envs.world.sensing``, ``envs.world.sensors``, ``envs.world.structure``,
-``envs.model.rigid_body``, ``envs.model.kinematics``, ``envs.model.controller``): a change there that
-leaves this file as it is leaves its cached kernels running the old code. Such a change must change
+``envs.model.rigid_body``, ``envs.model.kinematics``, ``envs.model.controller``, ``envs.world.coupling``): a
+change there that leaves this file as it is leaves its cached kernels running the old code. Such a change must change
 this file too: count it up in the callee revision comment below the imports.
 """
 
@@ -25,26 +33,38 @@ from numba import njit, types
 from numba.experimental import structref
 
 from envs.model.controller import _impedance
+from envs.model.kinematics import forward_kinematics
 from envs.model.rigid_body import mass_matrix, rnea
+from envs.world.coupling import IO_IMPULSE, IO_IN_CONTACT, IO_NORMAL_N, exchange_step, follow_step
 from envs.world.sensing import add_axis_motion, read_block, sense_rigid
 from envs.world.structure import structure_step
 
-# Callee revision 7 (see the module docstring): 2, MemsKernel.fused_t (mems_block reads it transposed);
+# Callee revision 8 (see the module docstring): 2, MemsKernel.fused_t (mems_block reads it transposed);
 # 3, structure_step drives the joint modes with the gears' kinematic error (takes q, dq); 4, the rigid-body
 # mass_matrix keeps the composite body in compact form (mass, first moment, inertia); 5, StructureState's
 # link-side readings (joint_phi, link_tau, link_damp, link_read, link_side; structure.link_readings); 6,
-# sense_rigid's scratch (RigidInput.scratch); 7, structure_step's two readings in one branch.
+# sense_rigid's scratch (RigidInput.scratch); 7, structure_step's two readings in one branch; 8, world_step
+# compiles in envs.world.coupling's exchange_step and follow_step.
 
 __all__ = [
+    "WORLD_DIRTY",
+    "WORLD_FOLLOW",
+    "WORLD_PRE",
+    "WORLD_READ",
+    "WORLD_SENSE",
+    "WORLD_STATES",
     "DriveKernel",
     "StepKernel",
+    "WorldKernel",
     "drive_torques",
     "link_side_torque",
     "new_drive_kernel",
     "new_step_kernel",
+    "new_world_kernel",
     "sense_world_step",
     "set_step_structure",
     "step_kernel_call",
+    "world_step",
 ]
 
 
@@ -351,3 +371,127 @@ def _cholesky_solve(a, b):  # pragma: no cover - compiled
         for k in range(r + 1, n):
             v -= a[k, r] * b[k]
         b[r] = v / a[r, r]
+
+
+# world_step's flags: what the call does (bits), in this order.
+WORLD_STATES = 1  # read PyBullet's joint states (its getJointStates tuple) into the state's q, dq
+WORLD_FOLLOW = 2  # the coupling's correction of the arm onto the subsystem's normal motion
+WORLD_SENSE = 4  # the step kernel (sensing, structure) and the contact force onto the control step's bins
+WORLD_READ = 8  # ... and the readings (the compiled read)
+WORLD_DIRTY = 16  # the force bins hold an earlier output: a step the subsystem skips writes zeros
+WORLD_PRE = 32  # the next world step's drive torques and exchange with the subsystem
+# Slots of the kernel's io vector: the exchange's code (coupling.exchange_step), whether the follow corrected
+# the state, the first bin with a force (-1: none).
+WORLD_IO_CODE, WORLD_IO_CORRECTED, WORLD_IO_FIRST_BIN = 0, 1, 2
+_WORLD_IO_SIZE = 3
+
+
+@structref.register
+class WorldKernelType(types.StructRef):
+    """numba's type of :class:`WorldKernel`."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class WorldKernel(structref.StructRefProxy):
+    """What :func:`world_step` reads and writes: the world's three kernels and its state, in one object.
+
+    The kernels are held by reference (a :func:`set_step_structure` on ``step`` reaches this object);
+    the world makes a new one when the controller's or the coupling's kernel is replaced.
+
+    Fields: ``step`` (:class:`StepKernel`), ``drive`` (:class:`DriveKernel`), ``exchange``
+    (:class:`~envs.world.coupling.ExchangeKernel`), ``state`` ((4, n): the joint positions rad and
+    velocities rad/s at the latest step's end, the step's drive torques and the link side's, Nm),
+    ``joint_new`` ((2, n): the follow's output), ``forces`` (the contact force on the control step's
+    bins, :attr:`envs.world.sensing.Sensing.forces`), ``io`` (the ``WORLD_IO_*`` slots).
+    """
+
+    def __new__(cls, step, drive, exchange, state, joint_new, forces, io):
+        return structref.StructRefProxy.__new__(cls, step, drive, exchange, state, joint_new, forces, io)
+
+
+structref.define_proxy(
+    WorldKernel, WorldKernelType, ["step", "drive", "exchange", "state", "joint_new", "forces", "io"]
+)
+
+
+@njit(cache=True)
+def new_world_kernel(step, drive, exchange, state, joint_new, forces, io):  # pragma: no cover - compiled
+    """A :class:`WorldKernel` (compiled and cached, unlike the proxy's constructor)."""
+    return WorldKernel(step, drive, exchange, state, joint_new, forces, io)
+
+
+@njit(cache=True)
+def world_step(world, joint_states, twist, k, flags, imu_noise, joint_noise):  # pragma: no cover - compiled
+    """One world step's compiled work after PyBullet's step, and the next one's before it, in one call.
+
+    What :meth:`envs.world.impact_world.ImpactWorld.step` does between PyBullet's calls on its separate
+    path, in its order, bit for bit; ``flags`` (the ``WORLD_*`` bits) says which parts:
+
+    1. ``WORLD_STATES``: PyBullet's joint positions and velocities from ``joint_states`` (the
+       ``getJointStates`` tuple, as PyBullet returns it) into ``state``'s rows 0 and 1.
+    2. ``WORLD_FOLLOW``: where the subsystem ran and touched or pushed, the frames at that state and
+       :func:`~envs.world.coupling.follow_step`; a correction replaces the state (``io`` says so: the
+       caller hands it to PyBullet).
+    3. ``WORLD_SENSE``: :func:`sense_world_step` (with ``WORLD_READ``, the readings) and the contact
+       force onto bins ``k`` of ``forces`` (the first bin with a force into ``io``).
+    4. ``WORLD_PRE``: :func:`drive_torques` at the state (rows 2 and 3) and
+       :func:`~envs.world.coupling.exchange_step` with the link side's torques (its code into ``io``).
+
+    Args:
+        world: the :class:`WorldKernel`.
+        joint_states: PyBullet's joint states (read only with ``WORLD_STATES``; a tuple of the same type otherwise).
+        twist: (6,) the commanded tool twist, m/s and rad/s (read only with ``WORLD_PRE``).
+        k: the world step's index within the control step.
+        flags: the ``WORLD_*`` bits.
+        imu_noise, joint_noise: the readings' unit noise (read only with ``WORLD_READ``).
+
+    Returns:
+        The packed float32 readings with ``WORLD_READ`` (:func:`~envs.world.sensing.pack_readings`), else empty.
+    """
+    step, state, io, exchange = world.step, world.state, world.io, world.exchange
+    sensing, contact = step.sensing, step.contact
+    q, dq, tau, tau_link = state[0], state[1], state[2], state[3]
+    frames = sensing[0]
+    tool_pos, jac_tool, tool_vel = frames[0][1], frames[2][1], sensing[2][2]
+    force, flags_c = contact[0], contact[3]
+    packed = np.empty(0, np.float32)
+    if flags & WORLD_STATES:
+        for i in range(q.size):
+            joint = joint_states[i]
+            q[i] = joint[0]
+            dq[i] = joint[1]
+    if flags & WORLD_FOLLOW:
+        io[WORLD_IO_CORRECTED] = 0.0
+        x_io = exchange.io
+        if flags_c[0] and (x_io[IO_IN_CONTACT] > 0.5 or x_io[IO_IMPULSE] > 0.0):
+            forward_kinematics(q, step.chain, frames)  # Sensing.update_kinematics
+            np.dot(jac_tool[:3], dq, tool_vel)
+            new = world.joint_new
+            if follow_step(exchange, q, dq, tool_pos, tool_vel, jac_tool, new[0], new[1]):
+                q[:] = new[0]
+                dq[:] = new[1]
+                io[WORLD_IO_CORRECTED] = 1.0
+    if flags & WORLD_SENSE:
+        read = (flags & WORLD_READ) != 0
+        packed = sense_world_step(
+            q, dq, tau, step.chain, sensing, step.structure, contact, k, read, imu_noise, joint_noise
+        )
+        forces, n = world.forces, force.size
+        io[WORLD_IO_FIRST_BIN] = -1.0
+        if flags_c[0]:
+            for i in range(n):
+                forces[k * n + i] = force[i]
+            for i in range(n):
+                if force[i] > 0.0:
+                    io[WORLD_IO_FIRST_BIN] = i
+                    break
+        elif flags & WORLD_DIRTY:
+            for i in range(n):
+                forces[k * n + i] = 0.0
+    if flags & WORLD_PRE:
+        last_normal = exchange.io[IO_NORMAL_N]
+        drive_torques(world.drive, jac_tool, twist, q, dq, last_normal, tau, tau_link)
+        io[WORLD_IO_CODE] = exchange_step(exchange, q, dq, tau_link, tool_pos, tool_vel, jac_tool, last_normal)
+    return packed

@@ -9,13 +9,25 @@
   listed, and so is the same figure for every material. For scale, ``rtf_pybullet_only`` and
   ``rtf_pybullet_and_control``: the same arm's PyBullet calls alone, and with the controller.
   ``step_breakdown``: one default episode's wall time per step, in and out of contact, and the
-  parts of it spent in those PyBullet calls and in the contact exchange (``exchange_us_*``).
+  parts of it spent in those PyBullet calls and in the world's compiled calls (``world_step_us_*``:
+  ``envs.world.step.world_step``, the controller, the contact exchange, the sensing and the
+  structure), the rest (``rest_us_mean``) being the Python of the world and of the env.
   ``rtf_fraction_of_pybullet_floor``: ``rtf_impact_protocol / rtf_pybullet_only`` of the same run
   (the ratio is what this shared machine measures reliably). ``vector_rtf_aggregate``: the vector env's
   (``gym.make_vec(..., vectorization_mode="vector_entry_point")``) simulated seconds of all its
   scenes per wall second, one core, at the best of ``vector_num_envs_tried`` (``vector_best_num_envs``),
   each scene driven by its own protocol controller; ``vector_fraction_of_pybullet_floor`` is that
   over ``rtf_pybullet_only``.
+* ``rtf_pybullet_shared_world``: for the owner's question whether N arms in one PyBullet world would
+  serve a vector env: for N in ``pybullet_shared_world_num_arms``, the env's robot loaded N times
+  into one PyBullet client at the same base pose (the arms filtered from each other by collision
+  groups, no coordinate offsets, so each arm's arithmetic is the one-arm world's), each held at the
+  env's start configuration by its gravity torques (as ``rtf_pybullet_only``), three kinds of call
+  per step (each arm's torques set, one ``stepSimulation``, each arm's joint states read): simulated
+  seconds of all arms per wall second, one core. ``pybullet_shared_world_us_per_arm_step``: wall time
+  per arm and step; ``pybullet_shared_world_arm0_bit_equal``: whether arm 0's joint trajectory
+  equals the one-arm world's bit for bit under the same torques (no contacts: PyBullet's island
+  solve keeps each arm's arithmetic apart). The shared-world vector env itself is not built.
 * ``dataset_bytes_per_impact`` (a 16-impact sub-grid) and ``dataset_full_grid_s`` (Table I, 6000
   impacts, only with ``--dataset-full``): dataset generation with one worker per core.
 * ``spectrum_cycle_us_mean`` and ``spectrum_cycle_us_p99``: the shipped spectrum detector's
@@ -107,6 +119,7 @@ def bench_rtf(episodes: int) -> dict[str, Any]:
         }
         breakdown = _step_breakdown(env, seed=0)
         floor = _rtf_floor(env)
+        shared = _rtf_shared_world(env)
     vector = {n: _vector_rtf(n, seed=0) for n in VECTOR_NUM_ENVS}
     best = max(vector, key=vector.get)
     rtf = statistics.median(default)
@@ -122,6 +135,7 @@ def bench_rtf(episodes: int) -> dict[str, Any]:
         "vector_rtf_aggregate": vector[best],
         "vector_fraction_of_pybullet_floor": vector[best] / floor["rtf_pybullet_only"],
         "step_breakdown": breakdown,
+        **shared,
     }
 
 
@@ -156,10 +170,11 @@ def _vector_rtf(num_envs: int, *, seed: int) -> float:
 def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
     """Where one default episode's time goes: wall time per ``env.step``, with and without contact,
     and the share of it spent in the arm's three PyBullet calls (set torques, step, read states) and
-    in the contact exchange (``ContactCoupling.exchange`` and ``follow``: the compiled exchange with
-    the impact subsystem, and the correction after PyBullet's step).
+    in the world's compiled calls (``envs.world.step.world_step``: the controller, the contact
+    exchange and the correction after PyBullet's step, the sensing, the structure); ``rest_us_mean``
+    is the remainder, the Python of the world and of the env (``envs.core``).
 
-    Each ``env.step``, each PyBullet call and each exchange call is timed with ``time.perf_counter``;
+    Each ``env.step``, each PyBullet call and each compiled call is timed with ``time.perf_counter``;
     the timers add about 1 us per step. ``pybullet_calls_us_mean`` against ``rtf_pybullet_only``'s
     1 ms / RTF shows what the same calls cost inside the env's loop rather than alone.
     """
@@ -167,9 +182,10 @@ def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
 
     obs, info = env.reset(seed=seed)
     world = env.unwrapped.world
-    coupling = world.coupling
-    spent = [0.0, 0.0]  # PyBullet's calls, the exchange's
-    bound = {name: getattr(world, name) for name in ("_set_torques", "_pyb_step", "_joint_states")}
+    spent = [0.0, 0.0]  # PyBullet's calls, the compiled calls'
+    names = ("_set_torques", "_pyb_step", "_joint_states", "_joint_states_raw")
+    bound = {name: getattr(world, name) for name in names}
+    kernel = world._world_call
 
     def timed(call, slot):
         def run(*args):
@@ -180,12 +196,21 @@ def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
 
         return run
 
+    class TimedKernel:  # the world's BoundKernel, timed (its call is looked up each time: it binds on the first)
+        bound = property(lambda self: kernel.bound)
+
+        def call(self, *args):
+            t = time.perf_counter()
+            out = kernel.call(*args)
+            spent[1] += time.perf_counter() - t
+            return out
+
     for name, call in bound.items():
         setattr(world, name, timed(call, 0))
-    coupling.exchange, coupling.follow = timed(coupling.exchange, 1), timed(coupling.follow, 1)
+    world._world_call = TimedKernel()
     try:
         ctrl = envs.ProtocolController(env)
-        step_s, contact, pyb_s, exchange_s = [], [], [], []
+        step_s, contact, pyb_s, kernel_s = [], [], [], []
         truncated = False
         while not truncated:
             action = ctrl.act(obs, info)
@@ -194,14 +219,14 @@ def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
             obs, _, _, truncated, info = env.step(action)
             step_s.append(time.perf_counter() - t)
             pyb_s.append(spent[0])
-            exchange_s.append(spent[1])
+            kernel_s.append(spent[1])
             contact.append(info["in_contact"])
     finally:
         for name, call in bound.items():
             setattr(world, name, call)
-        del coupling.exchange, coupling.follow  # the class's methods again
+        world._world_call = kernel
     steps, touching, pyb = np.array(step_s) * 1e6, np.array(contact), np.array(pyb_s) * 1e6
-    exchange = np.array(exchange_s) * 1e6
+    compiled = np.array(kernel_s) * 1e6
     return {
         "steps": int(steps.size),
         "contact_step_fraction": float(touching.mean()),
@@ -209,8 +234,10 @@ def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
         "step_us_in_contact_mean": float(steps[touching].mean()) if touching.any() else math.nan,
         "step_us_free_mean": float(steps[~touching].mean()) if (~touching).any() else math.nan,
         "pybullet_calls_us_mean": float(pyb.mean()),
-        "exchange_us_mean": float(exchange.mean()),
-        "exchange_us_in_contact_mean": float(exchange[touching].mean()) if touching.any() else math.nan,
+        "world_step_us_mean": float(compiled.mean()),
+        "world_step_us_in_contact_mean": float(compiled[touching].mean()) if touching.any() else math.nan,
+        "world_step_us_free_mean": float(compiled[~touching].mean()) if (~touching).any() else math.nan,
+        "rest_us_mean": float((steps - pyb - compiled).mean()),
     }
 
 
@@ -243,6 +270,74 @@ def _rtf_floor(env: gym.Env, steps: int = 3000) -> dict[str, float]:
             q, dq = states()
         out[name] = steps * 1e-3 / (time.perf_counter() - clock)
     return out
+
+
+SHARED_WORLD_NUM_ARMS = (1, 2, 4, 8)
+
+
+def _rtf_shared_world(env: gym.Env, steps: int = 3000) -> dict[str, Any]:
+    """N copies of the env's arm in one PyBullet world, held by their gravity torques (module docstring).
+
+    Each N gets a fresh client like the env's (``envs.world.sim.Simulation``: the same time step,
+    gravity and the picture-only floor), the arms loaded at the same base pose and put in collision
+    groups of their own (arm ``i`` collides only with group ``i``), each reset to the env's start
+    configuration with its default motors off. The timed loop is the env's three calls per arm
+    (``Simulation.joint_io``); arm 0's joint states are kept for the comparison with N = 1.
+    """
+    import numpy as np
+
+    from envs.model.robots import urdf_path
+    from envs.world.sim import Simulation
+    from envs.world.timing import WORLD_DT_S
+
+    env.reset(seed=0, options={"material": "none"})
+    world = env.unwrapped.world
+    robot = world.robot
+    q0 = world._q.copy()
+    tau = world.dyn.gravity(q0)
+    _, urdf_file = urdf_path(robot)
+    rates, per_arm, equal = {}, {}, {}
+    reference = None
+    for n in SHARED_WORLD_NUM_ARMS:
+        sim = Simulation(dt_s=WORLD_DT_S)
+        try:
+            sim.load_plane()
+            arms = []
+            for i in range(n):
+                name = f"arm{i}"
+                sim.load_robot(name, urdf_file)
+                sim.set_collision_group(name, i)
+                joints = sim.joint_indices(name, robot.joint_names)
+                sim.reset_joints(name, joints, q0)
+                arms.append(sim.joint_io(name, joints))
+            setters = [a[0] for a in arms]
+            readers = [a[2] for a in arms]
+            step = arms[0][1]
+            trajectory = []
+            clock = time.perf_counter()
+            for _ in range(steps):
+                for set_torques in setters:
+                    set_torques(tau)
+                step()
+                trajectory.append(readers[0]())
+                for states in readers[1:]:
+                    states()
+            wall = time.perf_counter() - clock
+        finally:
+            sim.close()
+        arm0 = np.array([np.concatenate(x) for x in trajectory])
+        if reference is None:
+            reference = arm0
+        rates[str(n)] = n * steps * WORLD_DT_S / wall
+        per_arm[str(n)] = wall / (steps * n) * 1e6
+        equal[str(n)] = bool(np.array_equal(arm0, reference))
+    return {
+        "rtf_pybullet_shared_world": rates,
+        "pybullet_shared_world_us_per_arm_step": per_arm,
+        "pybullet_shared_world_arm0_bit_equal": equal,
+        "pybullet_shared_world_num_arms": list(SHARED_WORLD_NUM_ARMS),
+        "pybullet_shared_world_steps": steps,
+    }
 
 
 def bench_materials() -> dict[str, Any]:

@@ -288,6 +288,19 @@ class Simulation:
         for link in (-1, *self._link_index.get(body_a, {}).values()):
             self._disable_pair(a, b, link, -1)
 
+    def set_collision_group(self, body: str, group: int) -> None:
+        """Put every part of ``body`` (base and links) in collision group bit ``group`` only, colliding with
+        that group only: bodies in different groups pass through each other (N scenes in one world).
+
+        Raises:
+            ValueError: ``group`` outside 0-30 (PyBullet's masks are 32-bit signed ints).
+        """
+        if not 0 <= group <= 30:
+            raise ValueError(f"a collision group is a bit 0-30, got {group!r}")
+        b, c = self._bodies[body], self.client
+        for link in (-1, *self._link_index.get(body, {}).values()):
+            c.setCollisionFilterGroupMask(b, link, 1 << group, 1 << group)
+
     def _disable_pair(self, body_a: int, body_b: int, link_a: int, link_b: int) -> None:
         """Disable one pair's contact and remember it (:meth:`remove_body` enables it again)."""
         self.client.setCollisionFilterPair(body_a, body_b, link_a, link_b, 0)

@@ -40,11 +40,21 @@ def test_benchmark_json_has_the_figures(capsys, monkeypatch) -> None:
         "step_us_in_contact_mean",
         "step_us_free_mean",
         "pybullet_calls_us_mean",
-        "exchange_us_mean",
-        "exchange_us_in_contact_mean",
+        "world_step_us_mean",
+        "world_step_us_in_contact_mean",
+        "world_step_us_free_mean",
+        "rest_us_mean",
     }
     assert parts["steps"] == 3000 and 0.0 < parts["contact_step_fraction"] < 1.0
     assert all(_positive(parts[k]) for k in parts if k.endswith("_us_mean"))
+    # N arms in one PyBullet world: a rate, a cost per arm and a bit-equality verdict per N.
+    arms = out["pybullet_shared_world_num_arms"]
+    assert arms == [1, 2, 4, 8] and out["pybullet_shared_world_steps"] > 0
+    for key in ("rtf_pybullet_shared_world", "pybullet_shared_world_us_per_arm_step"):
+        assert set(out[key]) == {str(n) for n in arms} and all(map(_positive, out[key].values())), key
+    equal = out["pybullet_shared_world_arm0_bit_equal"]
+    assert set(equal) == {str(n) for n in arms} and all(isinstance(v, bool) for v in equal.values())
+    assert equal["1"] is True  # the one-arm world against itself
     metal = out["materials"]["metal"]
     assert set(metal) == {
         "contact_duration_s",

@@ -185,7 +185,7 @@ def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
     spent = [0.0, 0.0]  # PyBullet's calls, the compiled calls'
     names = ("_set_torques", "_pyb_step", "_joint_states", "_joint_states_raw")
     bound = {name: getattr(world, name) for name in names}
-    kernel = world._world_call
+    kernels = {name: getattr(world, name) for name in ("_world_call", "_world_pre_call")}
 
     def timed(call, slot):
         def run(*args):
@@ -196,18 +196,20 @@ def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
 
         return run
 
-    class TimedKernel:  # the world's BoundKernel, timed (its call is looked up each time: it binds on the first)
-        bound = property(lambda self: kernel.bound)
+    class TimedKernel:  # a BoundKernel of the world's, timed (its call is looked up each time: it binds on the first)
+        def __init__(self, kernel):
+            self.kernel = kernel
 
         def call(self, *args):
             t = time.perf_counter()
-            out = kernel.call(*args)
+            out = self.kernel.call(*args)
             spent[1] += time.perf_counter() - t
             return out
 
     for name, call in bound.items():
         setattr(world, name, timed(call, 0))
-    world._world_call = TimedKernel()
+    for name, kernel in kernels.items():
+        setattr(world, name, TimedKernel(kernel))
     try:
         ctrl = envs.ProtocolController(env)
         step_s, contact, pyb_s, kernel_s = [], [], [], []
@@ -224,7 +226,8 @@ def _step_breakdown(env: gym.Env, *, seed: int) -> dict[str, float]:
     finally:
         for name, call in bound.items():
             setattr(world, name, call)
-        world._world_call = kernel
+        for name, kernel in kernels.items():
+            setattr(world, name, kernel)
     steps, touching, pyb = np.array(step_s) * 1e6, np.array(contact), np.array(pyb_s) * 1e6
     compiled = np.array(kernel_s) * 1e6
     return {

@@ -66,6 +66,7 @@ from envs.world.step import (
     new_world_kernel,
     set_step_structure,
     step_kernel_call,
+    world_pre,
     world_step,
 )
 from envs.world.structure import Structure, StructureSpec
@@ -184,8 +185,11 @@ class ImpactWorld:
         self._world = None
         self._world_of: tuple = (None, None)
         self._world_call = BoundKernel(world_step)
-        self._states_any = None  # a getJointStates tuple: world_step's argument where it reads none
-        self._handed: tuple = (None, None, None)  # the fused path's last (q, dq, tau): fresh copies of its state
+        self._world_pre_call = BoundKernel(world_pre)
+        # Who holds the world's joint state and torques of the latest step: the separate path's arrays (_qa, _dqa,
+        # _taua), or the fused path's buffer (_state), of which the _q, _dq and _tau properties hand out copies.
+        self._fused_current = False
+        self._fresh: NDArray[np.float64] | None = None
         self.fused = True  # the one-call path where it applies (False: the separate calls everywhere)
         self.time_s = 0.0
 
@@ -307,15 +311,16 @@ class ImpactWorld:
         self._drive_kernel()
         self.sensing.reset(rng)
         self.time_s = 0.0
-        self._q, self._dq = self.sim.joint_states("robot", self._joints)
-        self._states_any = self._joint_states_raw()
-        self._tau = self.dyn.gravity(self._q)
-        self.structure.reset(rng, self._q, self.dyn.mass_matrix(self._q), self.sensing.imu_jacobian(self._q), self._tau)
+        self._qa, self._dqa = self.sim.joint_states("robot", self._joints)
+        self._fused_current = False
+        self._taua = self.dyn.gravity(self._qa)
+        q0 = self._qa
+        self.structure.reset(rng, q0, self.dyn.mass_matrix(q0), self.sensing.imu_jacobian(q0), self._taua)
         sensing = self.sensing
-        sensing.settle(self._q, self._dq)
+        sensing.settle(self._qa, self._dqa)
         self.coupling.reset(self.structure.mount_freq_hz, sensing.tool_pos, sensing.tool_vel)
-        q, dq = self.structure.joint_readings(self._q, self._dq)  # the link side's: the start's static deflection
-        return sensing.read(q, dq, self._tau, rng, in_contact=False, first_contact_s=math.nan)
+        q, dq = self.structure.joint_readings(self._qa, self._dqa)  # the link side's: the start's static deflection
+        return sensing.read(q, dq, self._taua, rng, in_contact=False, first_contact_s=math.nan)
 
     # ------------------------------------------------------------------ stepping
     def step(self, twist: NDArray[np.float64] | JointDrive, rng: np.random.Generator) -> WorldStep:
@@ -333,6 +338,9 @@ class ImpactWorld:
         sensing, structure, coupling = self.sensing, self.structure, self.coupling
         if self.fused and type(twist) is np.ndarray and self.controller.compiled_dynamics and coupling.fusable:
             return self._step_fused(_as_twist(twist), rng)
+        if self._fused_current:  # the latest step was the fused path's: its state, as arrays of their own
+            self._qa, self._dqa, self._taua = self._q, self._dq, self._tau
+            self._fused_current = False
         contact = coupling.state
         compiled_read = sensing.compiled_read
         first = math.nan
@@ -355,7 +363,7 @@ class ImpactWorld:
         drive_call, step_call, dof = self._drive_call.call, self._step_call.call, self.robot.dof
         jac_tool, jac_lin = sensing.jac_tool, sensing.jac_tool_lin  # views of the frames' buffer (updated in place)
         for k in range(self.n_world):
-            q, dq = self._q, self._dq
+            q, dq = self._qa, self._dqa
             if fused:
                 tau, tau_link = np.empty(dof), np.empty(dof)  # fresh: handed on as this step's torques
                 drive_call(self._drive, jac_tool, twist, q, dq, coupling.last_normal_n, tau, tau_link)
@@ -372,13 +380,13 @@ class ImpactWorld:
             self._set_torques(tau_link)
             self._pyb_step()
             self.time_s += WORLD_DT_S
-            self._tau = tau
+            self._taua = tau
             q, dq = self._joint_states()
             in_contact = False
             if ran:
                 q, dq = coupling.follow(q, dq, sensing)
                 in_contact = coupling.in_contact
-            self._q, self._dq = q, dq
+            self._qa, self._dqa = q, dq
             if contact.flags[1] and not structure.joint_ringing:
                 # A contact starts: the joint modes of the configuration it meets (frames at the new state).
                 sensing.update_kinematics(q, dq)
@@ -406,8 +414,8 @@ class ImpactWorld:
         sensing.forces_dirty = wrote  # the force buffer holds this step's subsystem output
         if compiled_read:
             return sensing.unpack(packed, in_contact, first)
-        tau_link = self._tau + structure.ring_torque
-        q, dq = structure.joint_readings(self._q, self._dq)  # as the compiled read (docs/physics.md section 7.6)
+        tau_link = self._taua + structure.ring_torque
+        q, dq = structure.joint_readings(self._qa, self._dqa)  # as the compiled read (docs/physics.md section 7.6)
         return sensing.read(q, dq, tau_link, rng, in_contact=in_contact, first_contact_s=first)
 
     def _step_fused(self, twist: NDArray[np.float64], rng: np.random.Generator) -> WorldStep:
@@ -432,9 +440,9 @@ class ImpactWorld:
                 self._kernel, self._drive, coupling.kernel, self._state, self._joint_new, sensing.forces, self._world_io
             )
             self._world_of = (self._drive, coupling.kernel)
-        state, handed = self._state, self._handed
-        if self._q is not handed[0] or self._dq is not handed[1] or self._tau is not handed[2]:
-            state[0], state[1], state[2] = self._q, self._dq, self._tau  # set elsewhere (a reset, the separate path)
+        state = self._state
+        if not self._fused_current:  # the latest step was a reset or the separate path's
+            state[0], state[1], state[2] = self._qa, self._dqa, self._taua
         world, call, io = self._world, self._world_call.call, self._world_io
         contact, tool_pos, tau_link = coupling.state, sensing.tool_pos, state[3]
         compiled_read = sensing.compiled_read
@@ -444,9 +452,9 @@ class ImpactWorld:
         packed = None
         imu_noise, joint_noise = self._no_imu_noise, self._no_joint_noise
         n_world = self.n_world
-        call(world, self._states_any, twist, 0, WORLD_PRE, imu_noise, joint_noise)
+        code = self._world_pre_call.call(world, twist)
         for k in range(n_world):
-            ran = coupling.took(int(io[WORLD_IO_CODE]), tool_pos)
+            ran = coupling.took(code, tool_pos)
             starts = contact.flags[1] and not structure.joint_ringing
             self._set_torques(tau_link)
             self._pyb_step()
@@ -472,8 +480,10 @@ class ImpactWorld:
                 self._kernel_structure = structure.args
                 set_step_structure(self._kernel, structure.args)
             packed = call(world, states, twist, k, flags, imu_noise, joint_noise)
-            if not starts:
+            if not starts and io[WORLD_IO_CORRECTED]:
                 self._hand_follow()
+            if k + 1 < n_world:
+                code = int(io[WORLD_IO_CODE])
             in_contact = False
             if ran:
                 in_contact = coupling.in_contact
@@ -481,13 +491,32 @@ class ImpactWorld:
                 if math.isnan(first) and io[WORLD_IO_FIRST_BIN] >= 0.0:
                     first = self.time_s - WORLD_DT_S + int(io[WORLD_IO_FIRST_BIN]) * BIN_DT_S
         sensing.forces_dirty = wrote  # the force buffer holds this step's subsystem output
-        fresh = state[:3].copy()  # the state handed on: fresh arrays (a caller may keep the last ones)
-        self._q, self._dq, self._tau = fresh[0], fresh[1], fresh[2]
-        self._handed = (self._q, self._dq, self._tau)
+        self._fused_current, self._fresh = True, None  # _q, _dq, _tau: copies of this step's, when asked
         if compiled_read:
             return sensing.unpack(packed, in_contact, first)
         q, dq = structure.joint_readings(self._q, self._dq)  # as the compiled read (docs/physics.md section 7.6)
         return sensing.read(q, dq, self._tau + structure.ring_torque, rng, in_contact=in_contact, first_contact_s=first)
+
+    def _fresh_state(self) -> NDArray[np.float64]:
+        """(3, n) a copy of the fused path's q, dq and torques of the latest step (one per step, made when asked)."""
+        if self._fresh is None:
+            self._fresh = self._state[:3].copy()
+        return self._fresh
+
+    @property
+    def _q(self) -> NDArray[np.float64]:
+        """The arm's joint positions at the latest step's end, rad (an array that later steps leave alone)."""
+        return self._fresh_state()[0] if self._fused_current else self._qa
+
+    @property
+    def _dq(self) -> NDArray[np.float64]:
+        """The arm's joint velocities at the latest step's end, rad/s (an array that later steps leave alone)."""
+        return self._fresh_state()[1] if self._fused_current else self._dqa
+
+    @property
+    def _tau(self) -> NDArray[np.float64]:
+        """The drive torques of the latest world step, Nm (an array that later steps leave alone)."""
+        return self._fresh_state()[2] if self._fused_current else self._taua
 
     def _hand_follow(self) -> None:
         """PyBullet's joint state set to the follow's correction, where the latest call made one."""

@@ -64,6 +64,7 @@ __all__ = [
     "sense_world_step",
     "set_step_structure",
     "step_kernel_call",
+    "world_pre",
     "world_step",
 ]
 
@@ -437,7 +438,8 @@ def world_step(world, joint_states, twist, k, flags, imu_noise, joint_noise):  #
     3. ``WORLD_SENSE``: :func:`sense_world_step` (with ``WORLD_READ``, the readings) and the contact
        force onto bins ``k`` of ``forces`` (the first bin with a force into ``io``).
     4. ``WORLD_PRE``: :func:`drive_torques` at the state (rows 2 and 3) and
-       :func:`~envs.world.coupling.exchange_step` with the link side's torques (its code into ``io``).
+       :func:`~envs.world.coupling.exchange_step` with the link side's torques (its code into ``io``):
+       :func:`world_pre`.
 
     Args:
         world: the :class:`WorldKernel`.
@@ -452,7 +454,7 @@ def world_step(world, joint_states, twist, k, flags, imu_noise, joint_noise):  #
     """
     step, state, io, exchange = world.step, world.state, world.io, world.exchange
     sensing, contact = step.sensing, step.contact
-    q, dq, tau, tau_link = state[0], state[1], state[2], state[3]
+    q, dq, tau = state[0], state[1], state[2]
     frames = sensing[0]
     tool_pos, jac_tool, tool_vel = frames[0][1], frames[2][1], sensing[2][2]
     force, flags_c = contact[0], contact[3]
@@ -491,7 +493,24 @@ def world_step(world, joint_states, twist, k, flags, imu_noise, joint_noise):  #
             for i in range(n):
                 forces[k * n + i] = 0.0
     if flags & WORLD_PRE:
-        last_normal = exchange.io[IO_NORMAL_N]
-        drive_torques(world.drive, jac_tool, twist, q, dq, last_normal, tau, tau_link)
-        io[WORLD_IO_CODE] = exchange_step(exchange, q, dq, tau_link, tool_pos, tool_vel, jac_tool, last_normal)
+        world_pre(world, twist)
     return packed
+
+
+@njit(cache=True)
+def world_pre(world, twist):  # pragma: no cover - compiled
+    """:func:`world_step`'s ``WORLD_PRE`` alone, for the first world step of a control step: the drive
+    torques at the state and the exchange with the subsystem; returns the exchange's code (also in ``io``).
+
+    A call of its own rather than :func:`world_step` with only that flag: it takes no joint-state tuple
+    and returns no array, whose unboxing and boxing cost about 1.4 and 0.7 us a call here.
+    """
+    step, state, exchange = world.step, world.state, world.exchange
+    frames = step.sensing[0]
+    tool_pos, jac_tool, tool_vel = frames[0][1], frames[2][1], step.sensing[2][2]
+    q, dq, tau, tau_link = state[0], state[1], state[2], state[3]
+    last_normal = exchange.io[IO_NORMAL_N]
+    drive_torques(world.drive, jac_tool, twist, q, dq, last_normal, tau, tau_link)
+    code = exchange_step(exchange, q, dq, tau_link, tool_pos, tool_vel, jac_tool, last_normal)
+    world.io[WORLD_IO_CODE] = code
+    return code

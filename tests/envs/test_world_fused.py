@@ -25,8 +25,8 @@ def _episode(env: gym.Env, fused: bool, options: dict) -> tuple[list, dict]:
     obs, info = env.reset(seed=3, options=options)
     world = env.unwrapped.world
     world.fused = fused
-    counts = {"calls": 0, "pre_in_post": 0, "split": 0, "corrections": 0, "starts": 0}
-    bound = world._world_call
+    counts = {"calls": 0, "pre": 0, "pre_in_post": 0, "split": 0, "corrections": 0, "starts": 0}
+    bound, bound_pre = world._world_call, world._world_pre_call
 
     class Counted:  # the world's BoundKernel, counted (its own call rebinds itself on the first call)
         def call(self, *args):
@@ -36,13 +36,18 @@ def _episode(env: gym.Env, fused: bool, options: dict) -> tuple[list, dict]:
             counts["split"] += not flags & WORLD_SENSE and bool(flags & WORLD_FOLLOW)
             return bound.call(*args)
 
+    class CountedPre:
+        def call(self, *args):
+            counts["pre"] += 1
+            return bound_pre.call(*args)
+
     set_states = world.sim.set_joint_states
 
     def counted_states(*args):
         counts["corrections"] += 1
         return set_states(*args)
 
-    world._world_call, world.sim.set_joint_states = Counted(), counted_states
+    world._world_call, world._world_pre_call, world.sim.set_joint_states = Counted(), CountedPre(), counted_states
     ctrl = envs.ProtocolController(env)
     out = []
     ringing = False
@@ -60,7 +65,7 @@ def _episode(env: gym.Env, fused: bool, options: dict) -> tuple[list, dict]:
             )
             done = terminated or truncated
     finally:
-        world._world_call, world.sim.set_joint_states = bound, set_states
+        world._world_call, world._world_pre_call, world.sim.set_joint_states = bound, bound_pre, set_states
     return out, counts
 
 
@@ -76,9 +81,10 @@ def test_the_fused_call_gives_the_separate_calls_observations_bit_for_bit(materi
         for x, y in zip(a, b, strict=True):
             assert np.array_equal(x, y, equal_nan=True), (material, control_dt_s, step)
     n_world = round(control_dt_s / 1e-3)
-    # Per control step: one call for the first world step's drive and exchange, one per world step after.
-    assert counts["calls"] >= len(fused) * (1 + n_world)
-    assert counts_separate["calls"] == 0
+    # Per control step: one call for the first world step's drive and exchange, one per world step after
+    # PyBullet's (two on a contact's start).
+    assert counts["pre"] == len(fused) and counts["calls"] == len(fused) * n_world + counts["split"]
+    assert counts_separate["calls"] == counts_separate["pre"] == 0
     assert (counts["pre_in_post"] > 0) == (n_world > 1)
     assert counts["starts"] >= 1 and counts["split"] >= counts["starts"]  # a contact's start splits the call
     if material == "metal":  # a stiff contact: PyBullet's arm ends steps off the subsystem's motion

@@ -62,6 +62,7 @@ from envs.world.step import (
     drive_torques,
     link_side_torque,
     new_drive_kernel,
+    new_drive_work,
     new_step_kernel,
     new_world_kernel,
     set_step_structure,
@@ -533,8 +534,9 @@ class ImpactWorld:
             phi1, phi2, phi3 = self._friction_args
         gains = np.array([lam2, gain, dt, WORLD_DT_S])
         normal = self.coupling.state.normal
+        six, work = new_drive_work(self.robot.dof)
         self._drive = new_drive_kernel(
-            rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains
+            rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains, six, work
         )
         self._drive_of = (q_ref, posture, d)
 

@@ -34,7 +34,7 @@ from numba.experimental import structref
 
 from envs.model.controller import _impedance
 from envs.model.kinematics import forward_kinematics
-from envs.model.rigid_body import mass_matrix, rnea
+from envs.model.rigid_body import mass_matrix_work, rnea
 from envs.world.coupling import IO_IMPULSE, IO_IN_CONTACT, IO_NORMAL_N, exchange_step, follow_step
 from envs.world.sensing import add_axis_motion, read_block, sense_rigid
 from envs.world.structure import structure_step
@@ -59,6 +59,7 @@ __all__ = [
     "drive_torques",
     "link_side_torque",
     "new_drive_kernel",
+    "new_drive_work",
     "new_step_kernel",
     "new_world_kernel",
     "sense_world_step",
@@ -128,12 +129,15 @@ class DriveKernel(structref.StructRefProxy):
     (scratch: ``C dq + g``), ``posture``, ``q_ref``, ``k``, ``d``, ``max_error``, ``effort`` (the
     controller's), ``phi1``, ``phi2``, ``phi3`` (the friction's, ``GazFriction.arrays``; empty: none),
     ``normal`` (the instrumented surface's), ``gains`` (``dls_damping**2``, the posture gain 1/s, the
-    control period s, the world step s).
+    control period s, the world step s), ``six`` ((4, 6, 6)) and ``work`` ((2 n + 4, n)): the friction's
+    scratch (:func:`new_drive_work`), so that a call allocates nothing.
     """
 
-    def __new__(cls, rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains):
+    def __new__(
+        cls, rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains, six, work
+    ):
         return structref.StructRefProxy.__new__(
-            cls, rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains
+            cls, rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains, six, work
         )
 
 
@@ -152,16 +156,26 @@ _DRIVE_FIELDS = [
     "phi3",
     "normal",
     "gains",
+    "six",
+    "work",
 ]
 structref.define_proxy(DriveKernel, DriveKernelType, _DRIVE_FIELDS)
 
 
+def new_drive_work(dof: int) -> tuple[np.ndarray, np.ndarray]:
+    """The friction's scratch of a :class:`DriveKernel` for ``dof`` joints: ``(six, work)``, shapes (4, 6, 6)
+    and (2 dof + 4, dof)."""
+    return np.zeros((4, 6, 6)), np.zeros((2 * dof + 4, dof))
+
+
 @njit(cache=True)
 def new_drive_kernel(
-    rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains
+    rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains, six, work
 ):  # pragma: no cover - compiled
     """A :class:`DriveKernel` (compiled and cached, unlike the proxy's constructor)."""
-    return DriveKernel(rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains)
+    return DriveKernel(
+        rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, phi1, phi2, phi3, normal, gains, six, work
+    )
 
 
 @njit(cache=True)
@@ -203,7 +217,23 @@ def drive_torques(kernel, jac, twist, q, dq, normal_force, tau, tau_link):  # pr
         tau_link[:] = tau
         return
     phi1, phi2, phi3 = kernel.phi1, kernel.phi2, kernel.phi3
-    _link_side_torque(q, dq, tau, jac, kernel.normal, normal_force, rigid, nle, phi1, phi2, phi3, gains[3], tau_link)
+    _link_side_torque(
+        q,
+        dq,
+        tau,
+        jac,
+        kernel.normal,
+        normal_force,
+        rigid,
+        nle,
+        phi1,
+        phi2,
+        phi3,
+        gains[3],
+        tau_link,
+        kernel.six,
+        kernel.work,
+    )
 
 
 @njit(cache=True)
@@ -309,28 +339,31 @@ def link_side_torque(
     nle = np.empty(n)
     zero = np.zeros(n)
     rnea(q, dq, zero, rigid, True, nle)
-    _link_side_torque(q, dq, tau, jac_tool, normal, normal_force, rigid, nle, phi1, phi2, phi3, dt, out)
+    six, work = np.empty((4, 6, 6)), np.empty((2 * n + 4, n))
+    _link_side_torque(q, dq, tau, jac_tool, normal, normal_force, rigid, nle, phi1, phi2, phi3, dt, out, six, work)
 
 
 @njit(cache=True)
 def _link_side_torque(
-    q, dq, tau, jac_tool, normal, normal_force, rigid, nle, phi1, phi2, phi3, dt, out
+    q, dq, tau, jac_tool, normal, normal_force, rigid, nle, phi1, phi2, phi3, dt, out, six, work
 ):  # pragma: no cover - compiled
-    """:func:`link_side_torque` with ``C(q, dq) dq + g(q)`` given (``nle``); ``jac_tool``'s first 3 rows are read."""
+    """:func:`link_side_torque` with ``C(q, dq) dq + g(q)`` given (``nle``); ``jac_tool``'s first 3 rows are read.
+
+    ``six`` ((4, 6, 6)) and ``work`` ((2 n + 4, n)): scratch (the mass matrix, its factor, four vectors).
+    """
     n = q.size
-    m = np.empty((n, n))
-    mass_matrix(q, rigid, m)
-    rhs = np.empty(n)
+    m = work[0:n]
+    mass_matrix_work(q, rigid, six, m)
+    rhs, c_dt, b, y = work[2 * n], work[2 * n + 1], work[2 * n + 2], work[2 * n + 3]
     for j in range(n):
         push = 0.0
         if normal_force > 0.0:
             for i in range(3):
                 push += jac_tool[i, j] * (normal[i] * normal_force)
         rhs[j] = tau[j] + push - nle[j]
-    chol = m.copy()
+    chol = work[n : 2 * n]
+    chol[:] = m
     _cholesky_solve(chol, rhs)  # rhs <- the free acceleration
-    c_dt = np.empty(n)
-    b = np.empty(n)
     for j in range(n):
         x0 = phi2[j] * phi3[j]
         x = phi2[j] * (dq[j] + phi3[j])
@@ -339,7 +372,7 @@ def _link_side_torque(
         b[j] = phi1[j] * (s - _logistic(x0)) + c_dt[j] * rhs[j]
     for j in range(n):
         m[j, j] += c_dt[j]
-    y = b.copy()
+    y[:] = b
     _cholesky_solve(m, y)  # y <- (M + dt C)^-1 b
     for j in range(n):
         out[j] = tau[j] - (b[j] - c_dt[j] * y[j])

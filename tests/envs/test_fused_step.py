@@ -14,7 +14,7 @@ from envs.physics.friction import FRICTION
 from envs.world.fastcall import BoundKernel
 from envs.world.impact_world import _as_twist
 from envs.world.sensing import SENSED_FRAMES
-from envs.world.step import drive_torques, link_side_torque, new_drive_kernel
+from envs.world.step import drive_torques, link_side_torque, new_drive_kernel, new_drive_work
 from envs.world.timing import WORLD_DT_S
 
 
@@ -33,7 +33,8 @@ def _kernel(ctl, friction, normal):
     rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, lam2, gain, dt = ctl.compiled_state()
     phi = (np.empty(0),) * 3 if friction is None else friction.arrays
     gains = np.array([lam2, gain, dt, WORLD_DT_S])
-    return new_drive_kernel(rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, *phi, normal, gains)
+    six, work = new_drive_work(q_ref.size)
+    return new_drive_kernel(rigid, no_acc, nle, posture, q_ref, k, d, max_error, effort, *phi, normal, gains, six, work)
 
 
 @pytest.mark.parametrize("name", sorted(ROBOTS))

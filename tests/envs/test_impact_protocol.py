@@ -144,6 +144,9 @@ def test_friction_of_a_pressed_tool_never_chatters(direction: float) -> None:
     with gym.make(ENV_ID, material="wood", speed_mps=0.2, direction_deg=direction, specimen_spread=False) as env:
         env.reset(seed=0)
         world = env.unwrapped.world
+        # The recording wraps ContactCoupling.exchange: the separate calls (the fused world_step runs the same
+        # exchange inside itself, bit for bit: tests/envs/test_world_fused.py).
+        world.fused = False
         applied, limits = [], []
         coupling = world.coupling
         original = coupling.exchange

@@ -263,6 +263,16 @@ class Simulation:
 
         return set_torques, step_once, states
 
+    def joint_states_raw(self, body: str, indices: list[int]):
+        """A bound call for the 1 kHz loop: PyBullet's ``getJointStates`` tuple as it is (position,
+        velocity, reaction wrench, applied torque per joint), for a compiled caller to unpack (no arrays made)."""
+        b, cid, idx, get_states = self._bodies[body], self._cid, list(indices), p.getJointStates
+
+        def states_raw() -> tuple:
+            return get_states(b, idx, physicsClientId=cid)
+
+        return states_raw
+
     def link_index(self, body: str, link: str) -> int:
         """Index of link ``link`` of ``body``."""
         return self._link_index[body][link]
@@ -277,6 +287,19 @@ class Simulation:
         a, b = self._bodies[body_a], self._bodies[body_b]
         for link in (-1, *self._link_index.get(body_a, {}).values()):
             self._disable_pair(a, b, link, -1)
+
+    def set_collision_group(self, body: str, group: int) -> None:
+        """Put every part of ``body`` (base and links) in collision group bit ``group`` only, colliding with
+        that group only: bodies in different groups pass through each other (N scenes in one world).
+
+        Raises:
+            ValueError: ``group`` outside 0-30 (PyBullet's masks are 32-bit signed ints).
+        """
+        if not 0 <= group <= 30:
+            raise ValueError(f"a collision group is a bit 0-30, got {group!r}")
+        b, c = self._bodies[body], self.client
+        for link in (-1, *self._link_index.get(body, {}).values()):
+            c.setCollisionFilterGroupMask(b, link, 1 << group, 1 << group)
 
     def _disable_pair(self, body_a: int, body_b: int, link_a: int, link_b: int) -> None:
         """Disable one pair's contact and remember it (:meth:`remove_body` enables it again)."""

@@ -23,7 +23,9 @@ keeps the reference: Pinocchio's terms and the subsystem's Python step.
 numba's cache keys a compiled function on its own file's contents only, and the kernels here compile
 in what they call (``envs.model.rigid_body``, ``envs.physics.impact``, ``envs.physics.foam``): a change
 there that leaves this file as it is leaves its cached kernels running the old code. Such a change
-must change this file too: count it up in the callee revision comment below the imports.
+must change this file too: count it up in the callee revision comment below the imports. The exchange
+and the follow are compiled into ``envs.world.step.world_step`` as well (the default path's one call per
+world step): a change here, or to a callee of these kernels, must count up step.py's callee revision too.
 """
 
 from __future__ import annotations
@@ -326,7 +328,8 @@ class ContactCoupling:
         if enabled == self._target_enabled:
             return
         self._target_enabled = enabled
-        self._gated = self.footprint is not None or not enabled
+        # A surface that appears while the tool is past its plane stays gated until the tool is back above.
+        self._gated = self.footprint is not None or not enabled or self._beneath
         if not enabled and self.impact is not None and self.impact.state.in_contact:
             self.impact.reset(s_arm_m=AWAY_M)
             self.last_normal_n = 0.0
@@ -363,6 +366,8 @@ class ContactCoupling:
         over = self._target_enabled and (self.footprint is None or self.footprint.meets(px, py, self.radius_m))
         if s <= 0.0:
             self._beneath = False  # above the plane
+            if self.footprint is None and self._target_enabled:
+                self._gated = False  # an enabled surface everywhere: ungated from here on
         elif not over:
             self._beneath = True  # past the plane where the surface is not: it stays unfelt until back above
         return over and not self._beneath

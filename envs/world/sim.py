@@ -15,6 +15,8 @@ import pybullet_data
 from numpy.typing import NDArray
 from pybullet_utils.bullet_client import BulletClient
 
+from envs.validate import check_int
+
 __all__ = ["BoxPart", "Simulation"]
 
 
@@ -295,8 +297,7 @@ class Simulation:
         Raises:
             ValueError: ``group`` outside 0-30 (PyBullet's masks are 32-bit signed ints).
         """
-        if not 0 <= group <= 30:
-            raise ValueError(f"a collision group is a bit 0-30, got {group!r}")
+        group = check_int("collision group (a bit)", group, lo=0, hi=30)
         b, c = self._bodies[body], self.client
         for link in (-1, *self._link_index.get(body, {}).values()):
             c.setCollisionFilterGroupMask(b, link, 1 << group, 1 << group)

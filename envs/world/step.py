@@ -21,7 +21,8 @@ exchange from a call of its own (the twist arrives with the control step).
 
 numba's cache keys a compiled function on its own file's contents only, and the functions here
 compile in what they call (``envs.world.sensing``, ``envs.world.sensors``, ``envs.world.structure``,
-``envs.model.rigid_body``, ``envs.model.kinematics``, ``envs.model.controller``, ``envs.world.coupling``): a
+``envs.model.rigid_body``, ``envs.model.kinematics``, ``envs.model.controller``, ``envs.world.coupling`` and,
+through its exchange and follow, ``envs.physics.impact`` and ``envs.physics.foam``): a
 change there that leaves this file as it is leaves its cached kernels running the old code. Such a change must change
 this file too: count it up in the callee revision comment below the imports.
 """
@@ -536,7 +537,7 @@ def world_pre(world, twist):  # pragma: no cover - compiled
     torques at the state and the exchange with the subsystem; returns the exchange's code (also in ``io``).
 
     A call of its own rather than :func:`world_step` with only that flag: it takes no joint-state tuple
-    and returns no array, whose unboxing and boxing cost about 1.4 and 0.7 us a call here.
+    and returns no array (numba's unboxing and boxing of those cost a few microseconds a call).
     """
     step, state, exchange = world.step, world.state, world.exchange
     frames = step.sensing[0]

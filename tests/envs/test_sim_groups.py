@@ -50,8 +50,9 @@ def test_arms_in_different_groups_pass_through_each_other() -> None:
 def test_a_bad_group_is_refused_and_the_raw_states_are_the_arrays() -> None:
     sim, joints = _two_arms((0, 1))
     try:
-        with pytest.raises(ValueError, match=r"bit 0-30, got 31"):
-            sim.set_collision_group("a", 31)
+        for bad in (31, -1, True, 2.5):
+            with pytest.raises(ValueError, match=rf"must be an integer in \[0, 30\], got {bad!r}"):
+                sim.set_collision_group("a", bad)
         raw = sim.joint_states_raw("b", joints)()
         q, dq = sim.joint_states("b", joints)
         assert np.array_equal([s[0] for s in raw], q) and np.array_equal([s[1] for s in raw], dq)

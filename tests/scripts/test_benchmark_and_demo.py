@@ -54,7 +54,7 @@ def test_benchmark_json_has_the_figures(capsys, monkeypatch) -> None:
         assert set(out[key]) == {str(n) for n in arms} and all(map(_positive, out[key].values())), key
     equal = out["pybullet_shared_world_arm0_bit_equal"]
     assert set(equal) == {str(n) for n in arms} and all(isinstance(v, bool) for v in equal.values())
-    assert equal["1"] is True  # the one-arm world against itself
+    assert equal["2"] is True  # a second scene in the world leaves the first bit for bit
     metal = out["materials"]["metal"]
     assert set(metal) == {
         "contact_duration_s",

@@ -109,8 +109,9 @@ class MeshRegressors:
     the speed (its frequency ``h N |dq| / 2 pi``); lags of the regressors (an FIR in the tone's phase
     increment per model sample) carry that, fitted by the same least squares.
 
-    The model runs on block means of ``factor`` raw samples; at speed the tone is near or above the
-    model's Nyquist rate (25 Hz at 0.5 rad/s, 100 Hz at 2 rad/s for N = 160, h = 2), and the block
+    The model runs on block means of ``factor`` raw samples; at speed the tone reaches the 100 Hz
+    model's Nyquist frequency of 50 Hz and beyond (25 / 51 / 102 Hz at 0.5 / 1 / 2 rad/s for N = 160,
+    h = 2), and the block
     mean of ``sin(h N q)`` is not ``sin(h N`` (block mean of ``q``)). So the regressors are computed at
     the raw rate and block-averaged like the torque: a linear relation between the raw tone and the raw
     regressors stays linear between their block means.

@@ -30,6 +30,7 @@ the torque input carries, with an amplitude and phase that the rules blend over 
 
 from __future__ import annotations
 
+import itertools
 import math
 import string
 from collections.abc import Mapping
@@ -174,8 +175,14 @@ class TakagiSugeno:
         lo, hi = x.min(axis=0), x.max(axis=0)
         if np.any(hi <= lo):
             raise ValueError(f"every input must vary over the training data; constant: {np.flatnonzero(hi <= lo)}")
-        self.n_consequent_regressors_ = 0 if Z is None else int(np.shape(Z)[1]) if np.ndim(Z) == 2 else -1
-        z = self._extra(Z, x.shape[0])
+        z = None
+        if Z is not None:  # checked before the fitted state changes (a failed refit leaves the system as it was)
+            z = np.asarray(Z, dtype=np.float64)
+            if z.ndim != 2 or z.shape[0] != x.shape[0] or not np.all(np.isfinite(z)):
+                raise ValueError(
+                    f"Z must be {x.shape[0]} x n_z finite numbers (the consequent regressors), got shape {z.shape}"
+                )
+        self.n_consequent_regressors_ = 0 if z is None else z.shape[1]
         self.input_range_ = np.column_stack([lo, hi])
         u = self._normalise(x)
         premises = grid_premises(x.shape[1], self.n_mfs)
@@ -390,6 +397,7 @@ class FuzzyDetector:
         mesh_ratio: float | None = None,
         mesh_harmonics: tuple[int, ...] = (2,),
         mesh_speed_order: int = 0,
+        series_starts: ArrayLike | None = None,
     ) -> FuzzyDetector:
         """The paper's training: fit on motion with and without contact, threshold = max contact-free error.
 
@@ -416,12 +424,15 @@ class FuzzyDetector:
                 outside ``contact_free``) it falls back to "loss".
             detection_window_s: a touch not detected this long after its onset counts as missed, s.
             joint_position_rad: the joint's measured position, rad (needed with ``mesh_ratio``; the series
-                joined as the others are, each run's first sample the start of a series).
+                joined as the others are).
             mesh_ratio: None (default): the paper's system. A gear ratio ``N`` (the robot's datasheet
                 value): the mesh harmonics ``sin(h N q)``, ``cos(h N q)`` (:class:`detection.arx.MeshRegressors`)
                 as consequent-only regressors in every rule (an extension beyond the paper; still 27 rules).
             mesh_harmonics: the harmonics ``h`` (default ``(2,)``, the two-lobe wave generator).
             mesh_speed_order: their coefficients' power series in the speed (:class:`MeshRegressors`).
+            series_starts: where the joined series' runs start (sample indices; 0 is always one): the speed's
+                backward difference starts afresh there (v = 0 at a run's first sample), not across the join.
+                None: one run.
 
         The epoch table is kept as ``epoch_table`` (None with "loss"): per epoch ``epoch``,
         ``loss``, ``threshold_nm``, ``detected``, ``touches`` and ``median_delay_ms``; and
@@ -454,7 +465,12 @@ class FuzzyDetector:
             q = np.asarray(joint_position_rad, dtype=np.float64).ravel()
             if q.shape != y.shape or not np.all(np.isfinite(q)):
                 raise ValueError(f"joint_position_rad must be {y.size} finite positions, got shape {q.shape}")
-            z = mesh.raw(q)
+            starts = np.unique(np.concatenate([[0], np.asarray([] if series_starts is None else series_starts)]))
+            ok = starts.dtype.kind in "iuf" and np.all(starts == np.round(starts))
+            if not ok or starts[0] < 0 or starts[-1] >= q.size:
+                raise ValueError(f"series_starts must be sample indices in [0, {q.size}), got {series_starts!r}")
+            bounds = [*starts.astype(int).tolist(), q.size]
+            z = np.concatenate([mesh.raw(q[a:b]) for a, b in itertools.pairwise(bounds)])
         fitted = (TakagiSugeno() if model is None else model).fit(x, y, z)
         table = None
         touched = y != 0.0

@@ -538,6 +538,7 @@ def train_detectors(
                     "mesh_ratio": ratio,
                     "mesh_harmonics": settings.mesh_harmonics,
                     "mesh_speed_order": settings.fuzzy_mesh_speed_order,
+                    "series_starts": np.cumsum([0] + [r.time_s.size for r in frees + toucheds])[:-1],
                 }
             fuzzy = FuzzyDetector.train(
                 *both,

@@ -79,3 +79,24 @@ def test_the_fuzzy_detector_with_the_mesh_streams_what_it_was_trained_on() -> No
     np.testing.assert_allclose(det.estimates_nm, det.model.predict(x, det.mesh.raw(q)), atol=1e-9)
     with pytest.raises(ValueError, match="needs joint_position_rad"):
         FuzzyDetector.train(x[:, 0], x[:, 1], x[:, 2], y, contact_free=free, model=TakagiSugeno(epochs=0), mesh_ratio=N)
+
+
+def test_joined_runs_start_the_speed_afresh_at_each_series_start() -> None:
+    x, q, ts, tone = _case(2000, 2)
+    q = q.copy()
+    q[1000:] += 0.5  # a second run starting half a radian away: no speed across the join
+    y = ts + tone
+    free = np.zeros(y.size, bool)
+    free[:600] = free[1000:1600] = True
+    kwargs = {"contact_free": free, "joint_position_rad": q, "mesh_ratio": N, "mesh_speed_order": 1}
+    inputs = (x[:, 0], x[:, 1], x[:, 2], y)
+    det = FuzzyDetector.train(*inputs, model=TakagiSugeno(epochs=0), series_starts=[1000], **kwargs)
+    mesh = MeshRegressors(ratio=N, lags=1, speed_order=1)
+    z = np.concatenate([mesh.raw(q[:1000]), mesh.raw(q[1000:])])
+    assert np.abs(z[:, 2:]).max() < 5.0  # the speed terms stay of the order of the speed (v = 0 at each start)
+    assert np.abs(mesh.raw(q)[:, 2:]).max() > 100.0  # across the join: a 0.5 rad jump in one sample
+    reference = TakagiSugeno(epochs=0).fit(np.column_stack([x[:, 0], x[:, 1], x[:, 2]]), y, z)
+    np.testing.assert_array_equal(det.model.consequents_, reference.consequents_)
+    for bad in ([2000], [-1], [0.5]):
+        with pytest.raises(ValueError, match="series_starts must be sample indices"):
+            FuzzyDetector.train(x[:, 0], x[:, 1], x[:, 2], y, model=TakagiSugeno(epochs=0), series_starts=bad, **kwargs)

@@ -73,8 +73,6 @@ def _instance(env_id: str, seeds: tuple[int, ...], **kwargs: object) -> list[tup
 
 
 def test_instance_seed_is_one_robot_and_none_a_new_one_each_episode() -> None:
-    import math
-
     import numpy as np
 
     from envs.physics.transmission import TRANSMISSIONS
@@ -82,7 +80,7 @@ def test_instance_seed_is_one_robot_and_none_a_new_one_each_episode() -> None:
     env_id = "ImpactGym/SingleJointSine-v0"
     fixed = _instance(env_id, (0, 1, 2), structure={"instance_seed": 3})
     unit = np.random.default_rng(3)  # the instance's draws: the frequency scale, then the gears
-    scale = math.exp(unit.uniform(-StructureSpec().frequency_spread, StructureSpec().frequency_spread))
+    scale = float(np.exp(unit.uniform(-StructureSpec().frequency_spread, StructureSpec().frequency_spread)))
     amplitude, phase = TRANSMISSIONS["iiwa"].draw_mesh(unit)
     for a, p, f in fixed:  # every episode: the draws of default_rng(3)
         np.testing.assert_array_equal(a, amplitude)

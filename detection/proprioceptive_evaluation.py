@@ -307,8 +307,16 @@ class EvaluationSettings:
         check_number("window_after_s", self.window_after_s, lo=0.02, hi=1.0, unit="s")
         check_int("folds", self.folds, lo=2)
         check_bool("mesh_regressors", self.mesh_regressors)
-        # the mesh settings checked where they are used, by the same rules (a MeshRegressors of them)
-        MeshRegressors(ratio=1.0, harmonics=self.mesh_harmonics, lags=self.mesh_lags, speed_order=self.mesh_speed_order)
+        # the mesh settings checked by MeshRegressors' rules, the message naming this class's field
+        for name, kwargs in (
+            ("mesh_harmonics", {"harmonics": self.mesh_harmonics}),
+            ("mesh_lags", {"lags": self.mesh_lags}),
+            ("mesh_speed_order", {"speed_order": self.mesh_speed_order}),
+        ):
+            try:
+                MeshRegressors(ratio=1.0, **kwargs)
+            except ValueError as exc:
+                raise ValueError(f"{name}: {exc}") from None
         check_int("fuzzy_mesh_speed_order", self.fuzzy_mesh_speed_order, lo=0, hi=12)
         object.__setattr__(self, "mesh_harmonics", tuple(int(h) for h in self.mesh_harmonics))
 

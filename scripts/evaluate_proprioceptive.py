@@ -130,6 +130,14 @@ def main(argv: list[str] | None = None) -> int:
         if structure is not None and not isinstance(structure, dict):
             print(f"evaluate_proprioceptive: --structure must be a JSON object, got {structure!r}", file=sys.stderr)
             return 2
+        given = (structure or {}).get("instance_seed")
+        if given is not None and given != args.instance_seed:
+            print(
+                f"evaluate_proprioceptive: --instance-seed {args.instance_seed} and --structure's instance_seed "
+                f"{given!r} disagree; give one",
+                file=sys.stderr,
+            )
+            return 2
         structure = {**(structure or {}), "instance_seed": args.instance_seed}
     try:
         settings = EvaluationSettings(

@@ -167,3 +167,18 @@ def test_the_settings_keep_the_structure_as_a_checked_hashable_spec() -> None:
     assert EvaluationSettings().structure == StructureSpec()
     with pytest.raises(ValueError, match="gear_eror"):
         EvaluationSettings(structure={"gear_eror": False})
+
+
+@pytest.mark.parametrize(
+    ("field", "bad", "message"),
+    [
+        ("mesh_lags", 0, r"mesh_lags: lags must be an integer >= 1, got 0"),
+        ("mesh_harmonics", (0,), r"mesh_harmonics: harmonics\[0\] must be an integer >= 1, got 0"),
+        ("mesh_speed_order", -1, r"mesh_speed_order: speed_order must be an integer in \[0, 12\], got -1"),
+    ],
+)
+def test_bad_mesh_settings_are_refused_naming_the_field(field: str, bad: object, message: str) -> None:
+    from detection.proprioceptive_evaluation import EvaluationSettings
+
+    with pytest.raises(ValueError, match=message):
+        EvaluationSettings(**{field: bad})

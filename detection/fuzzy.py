@@ -242,8 +242,8 @@ class TakagiSugeno:
             theta = theta + scipy.linalg.lstsq(gram, d.T @ (t - d @ theta), cond=1e-13, check_finite=False)[0]
         return theta.reshape(design.shape[1], -1), float(np.mean((d @ theta - t) ** 2))
 
-    def _loss(self, u, t, premises, consequents) -> float:
-        _, _, design = self._design(u, premises)
+    def _loss(self, u, t, premises, consequents, z=None) -> float:
+        _, _, design = self._design(u, premises, z)
         return float(np.mean((np.einsum("nrc,rc->n", design, consequents) - t) ** 2))
 
     def _premise_gradient(

@@ -74,20 +74,26 @@ def test_hybrid_training_fits_a_system_with_moved_memberships():
     assert model.premises_[2, 2, 0] == pytest.approx(0.7, abs=0.02)
 
 
-def test_the_premise_gradient_is_the_derivative_of_the_loss():
+@pytest.mark.parametrize("with_z", [False, True], ids=["paper", "consequent regressors"])
+def test_the_premise_gradient_is_the_derivative_of_the_loss(with_z: bool):
     u, _ = _inputs(400, seed=5)
     y = np.sin(3 * u[:, 0]) + u[:, 1] * u[:, 2]
+    z = None
+    if with_z:  # consequent-only regressors (a tone's sine and cosine): in the consequents, not the premises
+        phase = np.random.default_rng(7).uniform(0.0, 60.0, 400)
+        z = np.column_stack([np.sin(phase), np.cos(phase)])
+        y = y + 0.3 * z[:, 0]
     model = TakagiSugeno()
     model.input_range_ = np.column_stack([LO, HI])
     premises = _ordered(grid_premises(3) + np.random.default_rng(6).normal(0.0, 0.03, (3, 3, 3)))
-    consequents, _ = model._least_squares(u, y, premises)
-    grad = model._premise_gradient(u, y, premises, consequents)
+    consequents, _ = model._least_squares(u, y, premises, z)
+    grad = model._premise_gradient(u, y, premises, consequents, z)
     numeric, h = np.zeros_like(premises), 1e-6
     for idx in np.ndindex(premises.shape):
         up, down = premises.copy(), premises.copy()
         up[idx] += h
         down[idx] -= h
-        numeric[idx] = (model._loss(u, y, up, consequents) - model._loss(u, y, down, consequents)) / (2 * h)
+        numeric[idx] = (model._loss(u, y, up, consequents, z) - model._loss(u, y, down, consequents, z)) / (2 * h)
     np.testing.assert_allclose(grad, numeric, atol=1e-8 * np.abs(grad).max() + 1e-12)
 
 

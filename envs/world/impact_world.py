@@ -18,10 +18,11 @@ Multi-rate co-simulation (docs/design.md section 4), composed of one module per 
 A world step is: the controller's torques and the link-side friction, the coupling's exchange,
 PyBullet's step, the coupling's correction, then the sensing and the structure on their state objects.
 On the default path (the Cartesian controller with its compiled dynamics, an enabled instrumented
-surface without a footprint on the compiled coupling; ``ImpactWorld.fused = False`` turns it off) the compiled parts are one call per world step
-(``envs.world.step.world_step``): after PyBullet's step and state read, the correction, the sensing
-and, where the control step goes on, the next world step's torques and exchange; the first world
-step of a control step gets its torques and exchange from a call of its own. Elsewhere (a joint-space
+surface without a footprint on the compiled coupling; ``ImpactWorld.fused = False`` turns it off) the
+compiled parts are one call per world step (``envs.world.step.world_step``): after PyBullet's step and
+state read, the correction, the sensing and, where the control step goes on, the next world step's
+torques and exchange; the first world step of a control step gets its torques and exchange from a call
+of its own. Elsewhere (a joint-space
 drive, a footprint, no target, the reference paths) they are separate calls
 (``envs.world.step.drive_torques``, ``ContactCoupling.exchange`` and ``follow``,
 ``envs.world.step.step_kernel_call``). The compiled calls go past numba's dispatcher

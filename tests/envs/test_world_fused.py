@@ -69,17 +69,28 @@ def _episode(env: gym.Env, fused: bool, options: dict) -> tuple[list, dict]:
     return out, counts
 
 
-@pytest.mark.parametrize("control_dt_s", [0.001, 0.002])
-@pytest.mark.parametrize("material", ["metal", "foam"])
-def test_the_fused_call_gives_the_separate_calls_observations_bit_for_bit(material: str, control_dt_s: float) -> None:
-    with gym.make("ImpactGym/ImpactProtocol-v0", robot="panda", control_dt_s=control_dt_s) as env:
+@pytest.mark.parametrize(
+    ("robot", "material", "control_dt_s"),
+    [
+        ("panda", "metal", 0.001),
+        ("panda", "metal", 0.002),
+        ("panda", "foam", 0.001),
+        ("panda", "foam", 0.002),
+        ("iiwa", "metal", 0.001),
+        ("iiwa", "foam", 0.002),
+    ],
+)
+def test_the_fused_call_gives_the_separate_calls_observations_bit_for_bit(
+    robot: str, material: str, control_dt_s: float
+) -> None:
+    with gym.make("ImpactGym/ImpactProtocol-v0", robot=robot, control_dt_s=control_dt_s) as env:
         options = {"material": material, "location": "C2"}
         fused, counts = _episode(env, True, options)
         separate, counts_separate = _episode(env, False, options)
     assert len(fused) == len(separate) > 100
     for step, (a, b) in enumerate(zip(fused, separate, strict=True)):
         for x, y in zip(a, b, strict=True):
-            assert np.array_equal(x, y, equal_nan=True), (material, control_dt_s, step)
+            assert np.array_equal(x, y, equal_nan=True), (robot, material, control_dt_s, step)
     n_world = round(control_dt_s / 1e-3)
     # Per control step: one call for the first world step's drive and exchange, one per world step after
     # PyBullet's (two on a contact's start).
